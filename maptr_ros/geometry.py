@@ -1,0 +1,135 @@
+"""Polyline geometry shared by the data, the losses and the evaluation.
+
+The one place for arc-length resampling and for the permutation groups of
+permutation-equivalent modeling (MapTR section 3.1).
+
+Conventions: a polyline is ``(K, 2)`` metres; a *closed* element (polygon ring) is stored
+with its first vertex repeated as its last, so a resampled ring of ``n`` points has
+``n - 1`` distinct points and ``pts[0] == pts[-1]``.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+
+#: Points per map element in the network (Nv).
+NUM_POINTS: int = 20
+#: Fill value of padded permutations: far from any normalised point, so it never wins a match.
+PERMUTATION_FILL: float = -10000.0
+
+
+class PermutationGroup(str, Enum):
+    """Which equivalent orders a closed element (polygon) is given in training.
+
+    ``FULL`` is the paper's group: every start point in both directions,
+    ``2 * (n - 1)`` orders for a ring of ``n`` resampled points. ``V2`` is the reference
+    implementation's pattern: one direction only (rings normalised clockwise), every start
+    point, ``n - 1`` orders. ``FIXED`` gives every element its stored order only (the
+    paper's fixed-order ablation). Open polylines have 2 orders (forward, reversed) except
+    under ``FIXED``.
+    """
+
+    FULL = "full"
+    V2 = "v2"
+    FIXED = "fixed"
+
+
+def polyline_length(pts: np.ndarray) -> float:
+    """Total arc length of a polyline ``(K, 2)``."""
+    pts = np.asarray(pts, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def resample_polyline(pts: np.ndarray, num_points: int = NUM_POINTS) -> np.ndarray:
+    """Resample a polyline ``(K, D)`` to ``num_points`` points evenly spaced by arc length.
+
+    The first and last points are kept, so a closed ring (first == last) stays closed.
+    Zero-length input (one point, or repeated points) gives ``num_points`` copies of the
+    first point.
+    """
+    pts = np.asarray(pts, dtype=np.float64)
+    if pts.ndim != 2 or len(pts) == 0:
+        msg = f"expected a polyline of shape (K, D) with K >= 1, got {pts.shape}"
+        raise ValueError(msg)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1]
+    if total <= 0.0:
+        return np.repeat(pts[:1], num_points, axis=0)
+    targets = np.linspace(0.0, total, num_points)
+    return np.stack([np.interp(targets, cum, pts[:, d]) for d in range(pts.shape[1])], axis=1)
+
+
+def is_closed(pts: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether a polyline ``(K, 2)`` is a closed ring (first vertex equals last, K >= 4)."""
+    pts = np.asarray(pts)
+    return len(pts) >= 4 and bool(np.all(np.abs(pts[0] - pts[-1]) <= tol))
+
+
+def signed_area(ring: np.ndarray) -> float:
+    """Shoelace area of a ring ``(K, 2)``: positive for counter-clockwise rings."""
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def permutation_group(
+    pts: np.ndarray, closed: bool, group: PermutationGroup | str = PermutationGroup.FULL
+) -> np.ndarray:
+    """All equivalent orders of one resampled element.
+
+    Args:
+        pts: ``(n, 2)`` resampled points; for a closed element ``pts[0] == pts[-1]``.
+        closed: whether the element is a polygon ring.
+        group: which orders to generate (see ``PermutationGroup``).
+
+    Returns:
+        ``(P, n, 2)``: the element's orders (the stored order first, except that V2 may
+        reverse a ring to make it clockwise). ``P`` is 1 (fixed),
+        2 (open polyline), ``n - 1`` (closed, v2) or ``2 * (n - 1)`` (closed, full).
+    """
+    group = PermutationGroup(group)
+    pts = np.asarray(pts, dtype=np.float64)
+    if group is PermutationGroup.FIXED:
+        return pts[None]
+    if not closed:
+        return np.stack([pts, pts[::-1]])
+    ring = pts[:-1]  # (n - 1, 2) distinct points
+    m = len(ring)
+    if group is PermutationGroup.V2 and signed_area(ring) > 0:
+        ring = ring[::-1]  # the reference normalises rings clockwise
+    shifts = (np.arange(m)[:, None] + np.arange(m)[None, :]) % m  # (m, m)
+    orders = [ring[shifts]]
+    if group is PermutationGroup.FULL:
+        orders.append(ring[::-1][shifts])
+    rolled = np.concatenate(orders)  # (P, m, 2)
+    return np.concatenate([rolled, rolled[:, :1]], axis=1)  # re-close every ring
+
+
+def max_permutations(num_points: int = NUM_POINTS, group: PermutationGroup | str = "full") -> int:
+    """The largest group size for elements of ``num_points`` points (the padding size)."""
+    group = PermutationGroup(group)
+    if group is PermutationGroup.FIXED:
+        return 1
+    if group is PermutationGroup.V2:
+        return max(2, num_points - 1)
+    return 2 * (num_points - 1)
+
+
+def padded_permutation_group(
+    pts: np.ndarray, closed: bool, group: PermutationGroup | str = PermutationGroup.FULL
+) -> tuple[np.ndarray, np.ndarray]:
+    """``permutation_group`` padded to ``max_permutations``: ``(P_max, n, 2)`` and a mask.
+
+    Padded orders hold ``PERMUTATION_FILL``; the mask ``(P_max,)`` is True for real orders.
+    """
+    orders = permutation_group(pts, closed, group)
+    p_max = max_permutations(len(pts), group)
+    out = np.full((p_max, *orders.shape[1:]), PERMUTATION_FILL)
+    out[: len(orders)] = orders
+    mask = np.zeros(p_max, dtype=bool)
+    mask[: len(orders)] = True
+    return out, mask
