@@ -1,0 +1,181 @@
+"""The reference implementation's JSON layouts for ground truth and results.
+
+Both files hold map elements per sample in the reference's LiDAR frame, which is this
+project's BEV frame (``maptr_ros.frames``: x right, y forward, metres, origin at the LiDAR).
+
+Ground truth (raw vertices, not resampled)::
+
+    {"GTs": [{"sample_token": str,
+              "vectors": [{"pts": [[x, y], ...], "pts_num": int,
+                           "cls_name": str, "type": int}, ...]}, ...]}
+
+Results (``results`` is a list; the score key is ``confidence_level``)::
+
+    {"meta": {...},
+     "results": [{"sample_token": str,
+                  "vectors": [{"pts": [[x, y], ...], "pts_num": int, "cls_name": str,
+                               "type": int, "confidence_level": float}, ...]}, ...]}
+
+``type`` is the class id (``maptr_ros.classes.MapClass``). In memory both are
+``dict[sample_token, list[MapElement]]``. The reference pairs results with ground truth by
+list position; this project pairs them by ``sample_token`` (see ``maptr_ros.evaluation``).
+Whether an element is closed is not stored: on reading, an element whose first vertex equals
+its last (and has at least 4 vertices) is taken as closed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES, class_id_from_name
+from maptr_ros.elements import MapElement
+from maptr_ros.geometry import is_closed
+
+ElementsByToken = dict[str, list[MapElement]]
+
+
+class EvalFormatError(ValueError):
+    """A ground-truth or results file does not follow the reference layout."""
+
+
+def _vector_to_dict(element: MapElement, with_score: bool) -> dict[str, Any]:
+    pts = np.asarray(element.pts_bev, dtype=np.float64).reshape(-1, 2)
+    out: dict[str, Any] = {
+        "pts": pts.tolist(),
+        "pts_num": len(pts),
+        "cls_name": CLASS_NAMES[int(element.class_id)],
+        "type": int(element.class_id),
+    }
+    if with_score:
+        out["confidence_level"] = float(element.score)
+    return out
+
+
+def _vector_from_dict(vec: Mapping[str, Any], with_score: bool, where: str) -> MapElement:
+    try:
+        pts = np.asarray(vec["pts"], dtype=np.float64)
+        name = vec.get("cls_name")
+        class_id = int(vec["type"]) if "type" in vec else class_id_from_name(str(name))
+        score = float(vec["confidence_level"]) if with_score else 1.0
+    except KeyError as err:
+        msg = f"{where}: vector lacks the key {err.args[0]!r}"
+        raise EvalFormatError(msg) from None
+    except (TypeError, ValueError) as err:
+        msg = f"{where}: malformed vector ({err})"
+        raise EvalFormatError(msg) from None
+    if pts.ndim != 2 or pts.shape[1] < 2 or len(pts) == 0:
+        msg = f"{where}: 'pts' must be a non-empty list of [x, y], got shape {pts.shape}"
+        raise EvalFormatError(msg)
+    if not 0 <= class_id < NUM_CLASSES:
+        msg = f"{where}: class id (type) {class_id} outside 0..{NUM_CLASSES - 1}"
+        raise EvalFormatError(msg)
+    pts = pts[:, :2]
+    return MapElement(class_id=class_id, pts_bev=pts, score=score, closed=is_closed(pts))
+
+
+def gt_to_dict(gt: Mapping[str, Sequence[MapElement]]) -> dict[str, Any]:
+    """Ground truth in the reference layout (a JSON-ready dict); raw vertices kept."""
+    return {
+        "GTs": [
+            {"sample_token": token, "vectors": [_vector_to_dict(e, False) for e in elements]}
+            for token, elements in gt.items()
+        ]
+    }
+
+
+def results_to_dict(
+    preds: Mapping[str, Sequence[MapElement]], meta: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """Predictions in the reference results layout (a JSON-ready dict)."""
+    return {
+        "meta": dict(meta or {}),
+        "results": [
+            {"sample_token": token, "vectors": [_vector_to_dict(e, True) for e in elements]}
+            for token, elements in preds.items()
+        ],
+    }
+
+
+def _samples_from_dict(data: Any, key: str, with_score: bool, source: str) -> ElementsByToken:
+    if not isinstance(data, Mapping) or key not in data:
+        msg = f"{source}: expected a JSON object with the key {key!r}"
+        raise EvalFormatError(msg)
+    samples = data[key]
+    if not isinstance(samples, list):
+        msg = f"{source}: {key!r} must be a list of samples, got {type(samples).__name__}"
+        raise EvalFormatError(msg)
+    out: ElementsByToken = {}
+    for i, sample in enumerate(samples):
+        where = f"{source}: {key}[{i}]"
+        if not isinstance(sample, Mapping) or "sample_token" not in sample:
+            msg = f"{where} lacks 'sample_token'"
+            raise EvalFormatError(msg)
+        token = str(sample["sample_token"])
+        if token in out:
+            msg = f"{where}: sample_token {token!r} appears twice"
+            raise EvalFormatError(msg)
+        vectors = sample.get("vectors", [])
+        out[token] = [
+            _vector_from_dict(v, with_score, f"{where}.vectors[{j}]")
+            for j, v in enumerate(vectors)
+        ]
+    return out
+
+
+def gt_from_dict(data: Mapping[str, Any], source: str = "ground truth") -> ElementsByToken:
+    """Parse the reference ground-truth layout; raises EvalFormatError when malformed."""
+    return _samples_from_dict(data, "GTs", False, source)
+
+
+def results_from_dict(data: Mapping[str, Any], source: str = "results") -> ElementsByToken:
+    """Parse the reference results layout; raises EvalFormatError when malformed."""
+    return _samples_from_dict(data, "results", True, source)
+
+
+def _read_json(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        with path.open(encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        msg = f"no such file: {path}"
+        raise EvalFormatError(msg) from None
+    except json.JSONDecodeError as err:
+        msg = f"{path}: not valid JSON ({err})"
+        raise EvalFormatError(msg) from None
+
+
+def _write_json(path: str | Path, data: Any) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", encoding="utf-8") as f:
+        json.dump(data, f)
+
+
+def save_gt_json(path: str | Path, gt: Mapping[str, Sequence[MapElement]]) -> None:
+    """Write ground truth ``{sample_token: [MapElement]}`` in the reference GT layout."""
+    _write_json(path, gt_to_dict(gt))
+
+
+def load_gt_json(path: str | Path) -> ElementsByToken:
+    """Read a reference-layout ground-truth file into ``{sample_token: [MapElement]}``."""
+    return gt_from_dict(_read_json(path), source=str(path))
+
+
+def save_results_json(
+    path: str | Path,
+    preds: Mapping[str, Sequence[MapElement]],
+    meta: Mapping[str, Any] | None = None,
+) -> None:
+    """Write predictions ``{sample_token: [MapElement]}`` in the reference results layout."""
+    _write_json(path, results_to_dict(preds, meta))
+
+
+def load_results_json(path: str | Path) -> ElementsByToken:
+    """Read a reference-layout results file into ``{sample_token: [MapElement]}``."""
+    return results_from_dict(_read_json(path), source=str(path))
