@@ -1,0 +1,21 @@
+# maptr_ros: the commands a user runs. Each sets up .venv first (a no-op when up to date).
+VENV ?= $(CURDIR)/.venv
+PY := $(VENV)/bin/python
+export AMENT_PREFIX_PATH := $(VENV)
+export MPLBACKEND := Agg
+
+.PHONY: setup test lint format
+
+setup:
+	@bash scripts/setup_env.sh
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+test: lint
+	$(PY) -m pytest test

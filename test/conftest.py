@@ -1,0 +1,37 @@
+"""Shared pytest set-up: an isolated ROS 2 graph for this test session.
+
+Every test session gets its own random ``ROS_DOMAIN_ID`` and discovery limited to this
+machine, set before anything initialises rclpy so that subprocesses (nodes launched
+through their console scripts) join the same isolated graph.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+# Domain ids 1..101 map to free UDP port ranges on Linux; 0 is the default everyone uses.
+os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_LOCALHOST_ONLY", None)
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from ros_harness import RosTestGraph
+
+
+@pytest.fixture(scope="session")
+def ros_graph() -> Iterator[RosTestGraph]:
+    """rclpy initialised once for the session, with a spinning helper node; shut down after."""
+    graph = RosTestGraph.start()
+    try:
+        yield graph
+    finally:
+        graph.stop()
