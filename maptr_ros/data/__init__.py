@@ -1,0 +1,1 @@
+"""Data: reading nuScenes-format datasets, ground truth, synthetic data, training datasets."""
