@@ -1,0 +1,189 @@
+"""Training losses of MapTR: focal classification, point L1 and edge direction (MapTR 3.3).
+
+``SetCriterion`` matches every decoder layer on its own (auxiliary losses) and returns the
+unweighted losses in one dict; ``weighted_total`` applies the loss weights, so every term can
+also be logged unweighted. Keys of the final layer are plain (``loss_cls``), those of the
+earlier layers carry the layer index (``loss_cls_d0``, ``loss_cls_d1``, ...).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.nn import functional
+
+from maptr_ros.frames import PC_RANGE
+from maptr_ros.model.matcher import HungarianMatcher, Match
+
+#: Reference loss weights: classification, point L1, edge direction.
+DEFAULT_LOSS_WEIGHTS: dict[str, float] = {"loss_cls": 2.0, "loss_pts": 5.0, "loss_dir": 0.005}
+
+
+def sigmoid_focal_loss(
+    logits: Tensor, targets: Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> Tensor:
+    """Element-wise sigmoid focal loss; ``targets`` is a 0/1 tensor shaped like ``logits``."""
+    prob = logits.sigmoid()
+    ce = functional.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    p_t = prob * targets + (1 - prob) * (1 - targets)
+    alpha_t = alpha * targets + (1 - alpha) * (1 - targets)
+    return alpha_t * (1 - p_t).pow(gamma) * ce
+
+
+def count_positives(gt_labels: Sequence[Tensor], device: torch.device) -> float:
+    """Number of GT elements, averaged over the ranks of a process group, at least 1.
+
+    Each rank divides its loss sum by this; DDP then averages the gradients over the ranks,
+    so the result equals one process normalising the global batch by its global count.
+    """
+    num = torch.tensor(float(sum(len(lab) for lab in gt_labels)), device=device)
+    if dist.is_available() and dist.is_initialized():
+        dist.all_reduce(num)
+        num = num / dist.get_world_size()
+    return max(float(num), 1.0)
+
+
+class SetCriterion(nn.Module):
+    """Losses of all decoder layers against the matched ground truth.
+
+    Args:
+        matcher: the hierarchical matcher (run once per decoder layer).
+        num_classes: number of map classes.
+        pc_range: BEV range, to measure edge directions in metres.
+        alpha, gamma: focal loss parameters.
+        weights: loss weights by base name (see ``DEFAULT_LOSS_WEIGHTS``); a weight of 0
+            skips that loss (e.g. ``loss_dir`` for the edge-direction ablation).
+    """
+
+    def __init__(
+        self,
+        matcher: HungarianMatcher,
+        num_classes: int,
+        pc_range: Sequence[float] = PC_RANGE,
+        alpha: float = 0.25,
+        gamma: float = 2.0,
+        weights: dict[str, float] | None = None,
+    ) -> None:
+        super().__init__()
+        self.matcher = matcher
+        self.num_classes = num_classes
+        self.pc_range = tuple(float(v) for v in pc_range)
+        self.alpha = alpha
+        self.gamma = gamma
+        self.weights = dict(DEFAULT_LOSS_WEIGHTS if weights is None else weights)
+
+    def loss_cls(
+        self, cls_logits: Tensor, gt_labels: Sequence[Tensor], matches: list[Match], num_pos: float
+    ) -> dict[str, Tensor]:
+        """Focal loss over all queries and classes, summed / positives."""
+        target = torch.zeros_like(cls_logits)  # (B, N, C): unmatched queries are background
+        for b, match in enumerate(matches):
+            target[b, match.pred_idx, gt_labels[b][match.gt_idx]] = 1.0
+        loss = sigmoid_focal_loss(cls_logits, target, self.alpha, self.gamma)
+        return {"loss_cls": loss.sum() / num_pos}
+
+    def loss_pts(self, src_pts: Tensor, tgt_pts: Tensor, num_pos: float) -> dict[str, Tensor]:
+        """L1 between matched points ``(K, P, 2)`` (normalised), summed / positives."""
+        return {"loss_pts": (src_pts - tgt_pts).abs().sum() / num_pos}
+
+    def loss_dir(self, src_pts: Tensor, tgt_pts: Tensor, num_pos: float) -> dict[str, Tensor]:
+        """``1 - cos`` between matched edges ``(K, P - 1)``, in metres, summed / positives."""
+        scale = src_pts.new_tensor(
+            [self.pc_range[3] - self.pc_range[0], self.pc_range[4] - self.pc_range[1]]
+        )
+        src_edges = (src_pts[:, 1:] - src_pts[:, :-1]) * scale  # (K, P-1, 2) metres
+        tgt_edges = (tgt_pts[:, 1:] - tgt_pts[:, :-1]) * scale
+        cos = functional.cosine_similarity(src_edges, tgt_edges, dim=-1, eps=1e-8)
+        return {"loss_dir": (1 - cos).sum() / num_pos}
+
+    def layer_losses(
+        self,
+        cls_logits: Tensor,
+        pts_pred: Tensor,
+        gt_labels: Sequence[Tensor],
+        gt_pts: Sequence[Tensor],
+        gt_perm_mask: Sequence[Tensor],
+        num_pos: float,
+    ) -> dict[str, Tensor]:
+        """Match one layer (``(B, N, C)``, ``(B, N, P, 2)``) and compute its losses."""
+        cls_logits, pts_pred = cls_logits.float(), pts_pred.float()
+        matches = self.matcher(cls_logits, pts_pred, gt_labels, gt_pts, gt_perm_mask)
+        batch_idx = torch.cat(
+            [torch.full_like(m.pred_idx, b) for b, m in enumerate(matches)]
+        )  # (K,)
+        pred_idx = torch.cat([m.pred_idx for m in matches])
+        src_pts = pts_pred[batch_idx, pred_idx]  # (K, P, 2)
+        tgt_pts = torch.cat([gt_pts[b][m.gt_idx, m.perm_idx] for b, m in enumerate(matches)]).to(
+            src_pts
+        )  # (K, P, 2): each GT in the permutation it was matched with
+        losses = self.loss_cls(cls_logits, gt_labels, matches, num_pos)
+        losses.update(self.loss_pts(src_pts, tgt_pts, num_pos))
+        if self.weights.get("loss_dir", 0.0) != 0.0:
+            losses.update(self.loss_dir(src_pts, tgt_pts, num_pos))
+        return losses
+
+    def forward(
+        self,
+        cls_logits: Tensor,
+        pts_pred: Tensor,
+        gt_labels: Sequence[Tensor],
+        gt_pts: Sequence[Tensor],
+        gt_perm_mask: Sequence[Tensor],
+        num_pos: float | None = None,
+    ) -> dict[str, Tensor]:
+        """Unweighted losses of every decoder layer.
+
+        Args:
+            cls_logits: ``(L, B, N, C)`` logits, ``[-1]`` the final layer.
+            pts_pred: ``(L, B, N, P, 2)`` normalised BEV points.
+            gt_labels, gt_pts, gt_perm_mask: per-sample GT as in the dataset contract.
+            num_pos: normaliser; by default the batch's GT count averaged over the ranks
+                (pass it to normalise several accumulated micro-batches as one batch).
+
+        Returns:
+            ``{"loss_cls": ..., "loss_pts": ..., "loss_dir": ..., "loss_cls_d0": ...}``.
+        """
+        if num_pos is None:
+            num_pos = count_positives(gt_labels, cls_logits.device)
+        num_layers = cls_logits.shape[0]
+        losses: dict[str, Tensor] = {}
+        for layer in range(num_layers):
+            layer_out = self.layer_losses(
+                cls_logits[layer], pts_pred[layer], gt_labels, gt_pts, gt_perm_mask, num_pos
+            )
+            suffix = "" if layer == num_layers - 1 else f"_d{layer}"
+            losses.update({f"{key}{suffix}": value for key, value in layer_out.items()})
+        return losses
+
+    def weighted_total(self, losses: dict[str, Tensor]) -> Tensor:
+        """Sum of the losses times their weights (the suffix ``_dK`` is ignored)."""
+        total = None
+        for key, value in losses.items():
+            weight = self.weights.get(_base_name(key), 0.0)
+            term = weight * value
+            total = term if total is None else total + term
+        if total is None:
+            msg = "no losses to sum"
+            raise ValueError(msg)
+        return total
+
+
+def _base_name(key: str) -> str:
+    head, sep, tail = key.rpartition("_d")
+    return head if sep and tail.isdigit() else key
+
+
+def build_criterion(
+    num_classes: int,
+    pc_range: Sequence[float] = PC_RANGE,
+    cls_weight: float = 2.0,
+    pts_weight: float = 5.0,
+    dir_weight: float = 0.005,
+) -> SetCriterion:
+    """The reference criterion: matcher costs and loss weights (2, 5) plus edge weight 0.005."""
+    matcher = HungarianMatcher(cls_weight=cls_weight, pts_weight=pts_weight)
+    weights = {"loss_cls": cls_weight, "loss_pts": pts_weight, "loss_dir": dir_weight}
+    return SetCriterion(matcher, num_classes, pc_range=pc_range, weights=weights)
