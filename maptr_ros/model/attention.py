@@ -1,0 +1,150 @@
+"""Attention blocks shared by the BEV encoder and the map decoder.
+
+``DeformableAttention`` is single-level deformable attention (Deformable DETR) written with
+``grid_sample``: every query samples a few learned offsets around its reference point on a
+feature map, bilinearly, and sums them with learned weights. ``SelfAttention`` is plain
+multi-head attention through ``scaled_dot_product_attention``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional
+
+
+def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """Logit of ``x`` clamped to ``[eps, 1 - eps]``."""
+    x = x.clamp(0.0, 1.0)
+    return torch.log(x.clamp(min=eps) / (1.0 - x).clamp(min=eps))
+
+
+class DeformableAttention(nn.Module):
+    """Deformable attention on one feature map, with residual and dropout.
+
+    Args:
+        embed_dims: channels of queries and values.
+        num_heads: attention heads.
+        num_points: sampled points per head.
+        dropout: dropout on the output before the residual.
+    """
+
+    def __init__(
+        self, embed_dims: int, num_heads: int = 8, num_points: int = 4, dropout: float = 0.1
+    ) -> None:
+        super().__init__()
+        if embed_dims % num_heads:
+            msg = f"embed_dims {embed_dims} is not divisible by num_heads {num_heads}"
+            raise ValueError(msg)
+        self.embed_dims = embed_dims
+        self.num_heads = num_heads
+        self.num_points = num_points
+        self.sampling_offsets = nn.Linear(embed_dims, num_heads * num_points * 2)
+        self.attention_weights = nn.Linear(embed_dims, num_heads * num_points)
+        self.value_proj = nn.Linear(embed_dims, embed_dims)
+        self.output_proj = nn.Linear(embed_dims, embed_dims)
+        self.dropout = nn.Dropout(dropout)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        # Offsets start on a circle, one direction per head, point i at radius i + 1 (in cells).
+        nn.init.zeros_(self.sampling_offsets.weight)
+        theta = torch.arange(self.num_heads, dtype=torch.float32) * (
+            2.0 * math.pi / self.num_heads
+        )
+        grid = torch.stack([theta.cos(), theta.sin()], -1)
+        grid = grid / grid.abs().max(-1, keepdim=True).values
+        grid = grid[:, None, :].repeat(1, self.num_points, 1)
+        grid = grid * torch.arange(1, self.num_points + 1, dtype=torch.float32)[None, :, None]
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(grid.flatten())
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        for lin in (self.value_proj, self.output_proj):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(
+        self,
+        query: torch.Tensor,
+        query_pos: torch.Tensor | None,
+        value: torch.Tensor,
+        reference_points: torch.Tensor,
+    ) -> torch.Tensor:
+        """Attend from queries to a feature map.
+
+        Args:
+            query: ``(B, Q, C)``; also the residual.
+            query_pos: ``(B or 1, Q, C)`` positional encoding added to the query, or None.
+            value: feature map ``(B, C, H, W)``.
+            reference_points: ``(B, Q, 2)`` normalised ``(x, y)`` in [0, 1] of the map
+                (x along W, y along H).
+
+        Returns:
+            ``(B, Q, C)``: query + attention output.
+        """
+        b, q, c = query.shape
+        h, w = value.shape[-2:]
+        heads, points = self.num_heads, self.num_points
+        q_in = query if query_pos is None else query + query_pos
+        v = self.value_proj(value.flatten(2).transpose(1, 2))  # (B, H*W, C)
+        v = v.transpose(1, 2).reshape(b * heads, c // heads, h, w)
+        offsets = self.sampling_offsets(q_in).view(b, q, heads, points, 2).float()
+        weights = self.attention_weights(q_in).view(b, q, heads, points).float().softmax(-1)
+        normaliser = torch.tensor([w, h], dtype=torch.float32, device=query.device)
+        loc = reference_points.float()[:, :, None, None, :] + offsets / normaliser
+        grid = (2.0 * loc - 1.0).permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
+        # grid_sample is faster in float32 than in bfloat16 on CPU: sample in float32.
+        sampled = functional.grid_sample(
+            v.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        )  # (B*heads, C/heads, Q, points)
+        weights = weights.permute(0, 2, 1, 3).reshape(b * heads, 1, q, points)
+        out = (sampled * weights).sum(-1)  # (B*heads, C/heads, Q)
+        out = out.view(b, c, q).transpose(1, 2).to(query.dtype)
+        return query + self.dropout(self.output_proj(out))
+
+
+class SelfAttention(nn.Module):
+    """Multi-head self-attention (post-residual, no norm) with attention dropout.
+
+    Args:
+        embed_dims: channels.
+        num_heads: heads.
+        dropout: dropout on the attention probabilities while training.
+    """
+
+    def __init__(self, embed_dims: int, num_heads: int = 4, dropout: float = 0.1) -> None:
+        super().__init__()
+        if embed_dims % num_heads:
+            msg = f"embed_dims {embed_dims} is not divisible by num_heads {num_heads}"
+            raise ValueError(msg)
+        self.num_heads = num_heads
+        self.dropout = dropout
+        self.q_proj = nn.Linear(embed_dims, embed_dims)
+        self.k_proj = nn.Linear(embed_dims, embed_dims)
+        self.v_proj = nn.Linear(embed_dims, embed_dims)
+        self.out_proj = nn.Linear(embed_dims, embed_dims)
+        for lin in (self.q_proj, self.k_proj, self.v_proj, self.out_proj):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor | None) -> torch.Tensor:
+        """``query (B, Q, C)``, ``query_pos (B or 1, Q, C)`` -> ``(B, Q, C)`` with residual.
+
+        Queries and keys carry the positional encoding, values do not.
+        """
+        b, q, c = query.shape
+        qk = query if query_pos is None else query + query_pos
+
+        def heads(x: torch.Tensor) -> torch.Tensor:
+            return x.view(b, q, self.num_heads, c // self.num_heads).transpose(1, 2)
+
+        out = functional.scaled_dot_product_attention(
+            heads(self.q_proj(qk)),
+            heads(self.k_proj(qk)),
+            heads(self.v_proj(query)),
+            dropout_p=self.dropout if self.training else 0.0,
+        )  # (B, heads, Q, C/heads)
+        return query + self.out_proj(out.transpose(1, 2).reshape(b, q, c))

@@ -1,0 +1,171 @@
+"""Network configurations as frozen dataclasses: ``nano`` (the reference), ``tiny`` and ``small``.
+
+A config holds only what builds the network and prepares its input; it round-trips through
+``dataclasses.asdict`` so that a checkpoint can store it as a plain dict
+(``MapTRConfig.from_dict(d)`` or ``MapTRConfig(**d)``: lists come back as tuples).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from maptr_ros.classes import NUM_CLASSES
+from maptr_ros.frames import PC_RANGE
+from maptr_ros.geometry import NUM_POINTS
+from maptr_ros.rig import CAMERA_NAMES
+
+#: ImageNet statistics on the 0-255 scale, RGB, as the reference normalises its images.
+PIXEL_MEAN: tuple[float, float, float] = (123.675, 116.28, 103.53)
+PIXEL_STD: tuple[float, float, float] = (58.395, 57.12, 57.375)
+
+
+@dataclass(frozen=True)
+class MapTRConfig:
+    """Everything that defines one MapTR network and the images it expects.
+
+    Attributes:
+        name: config name (``nano``, ``tiny``, ``small`` or a user's own).
+        backbone_depth: ResNet depth, 18, 34 or 50 (last stage only, stride 32).
+        image_scale: factor applied to the 1600x900 camera images before padding.
+        input_size: padded network input ``(H, W)`` in pixels, multiples of 32.
+        pixel_mean, pixel_std: RGB normalisation on the 0-255 scale.
+        camera_names: the trained cameras; the network's camera dimension follows this order.
+        pc_range: BEV range ``(x_min, y_min, z_min, x_max, y_max, z_max)`` in metres.
+        bev_h, bev_w: BEV grid cells along y (rows) and x (columns).
+        embed_dims: channels of image features, BEV map and queries.
+        ffn_dims: hidden width of every feed-forward block.
+        num_queries: instance queries N.
+        num_points: point queries per instance Nv.
+        num_decoder_layers: decoder layers; each has its own heads.
+        num_encoder_layers: GKT encoder layers.
+        num_classes: map classes.
+        pillar_z: heights (metres, BEV frame) of the pillar anchors; one GKT head per anchor.
+        gkt_kernel: GKT kernel ``(rows, cols)`` of feature-map pixels around each anchor.
+        bev_sa_heads, bev_sa_points: BEV deformable self-attention heads and points.
+        dec_sa_heads: decoder self-attention heads.
+        dec_ca_heads, dec_ca_points: decoder deformable cross-attention heads and points.
+        dropout: dropout in attention and feed-forward blocks.
+        freeze_backbone_bn: keep backbone BatchNorm statistics and affine fixed (pretrained use).
+    """
+
+    name: str = "nano"
+    backbone_depth: int = 18
+    image_scale: float = 0.2
+    input_size: tuple[int, int] = (192, 320)
+    pixel_mean: tuple[float, float, float] = PIXEL_MEAN
+    pixel_std: tuple[float, float, float] = PIXEL_STD
+    camera_names: tuple[str, ...] = CAMERA_NAMES
+    pc_range: tuple[float, float, float, float, float, float] = PC_RANGE
+    bev_h: int = 80
+    bev_w: int = 40
+    embed_dims: int = 256
+    ffn_dims: int = 512
+    num_queries: int = 100
+    num_points: int = NUM_POINTS
+    num_decoder_layers: int = 2
+    num_encoder_layers: int = 1
+    num_classes: int = NUM_CLASSES
+    pillar_z: tuple[float, ...] = (-1.5, -0.5, 0.5, 1.5)
+    gkt_kernel: tuple[int, int] = (3, 5)
+    bev_sa_heads: int = 8
+    bev_sa_points: int = 4
+    dec_sa_heads: int = 4
+    dec_ca_heads: int = 8
+    dec_ca_points: int = 4
+    dropout: float = 0.1
+    freeze_backbone_bn: bool = False
+
+    def __post_init__(self) -> None:
+        # Checkpoints store the config as a plain dict; sequences may come back as lists.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, list):
+                object.__setattr__(self, f.name, tuple(value))
+        h, w = self.input_size
+        if h % 32 or w % 32:
+            msg = f"input_size {self.input_size} must be multiples of 32 (the backbone stride)"
+            raise ValueError(msg)
+        if self.embed_dims % len(self.pillar_z):
+            msg = f"embed_dims {self.embed_dims} must split into {len(self.pillar_z)} GKT heads"
+            raise ValueError(msg)
+        if self.embed_dims % 2:
+            msg = f"embed_dims {self.embed_dims} must be even (row/column BEV encoding)"
+            raise ValueError(msg)
+        if self.backbone_depth not in (18, 34, 50):
+            msg = f"backbone_depth must be 18, 34 or 50, got {self.backbone_depth}"
+            raise ValueError(msg)
+
+    @property
+    def num_cameras(self) -> int:
+        """Number of trained cameras."""
+        return len(self.camera_names)
+
+    @property
+    def feature_size(self) -> tuple[int, int]:
+        """Stride-32 image feature map ``(H, W)``."""
+        return self.input_size[0] // 32, self.input_size[1] // 32
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MapTRConfig:
+        """Rebuild a config from ``dataclasses.asdict`` output; unknown keys raise ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            msg = f"unknown MapTRConfig fields: {', '.join(unknown)}"
+            raise ValueError(msg)
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> MapTRConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+#: MapTR-nano as the reference config ``maptr_nano_r18_110e``.
+NANO = MapTRConfig()
+
+#: MapTR-tiny: R50, 0.5-scale images (800x450 padded to 800x480), BEV 200x100, 6 layers.
+TINY = MapTRConfig(
+    name="tiny",
+    backbone_depth=50,
+    image_scale=0.5,
+    input_size=(480, 800),
+    bev_h=200,
+    bev_w=100,
+    num_queries=50,
+    num_decoder_layers=6,
+)
+
+#: A config that trains on a couple of CPU cores: R18 on 0.16-scale images (256x144 padded
+#: to 256x160), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries, 2 decoder layers.
+SMALL = MapTRConfig(
+    name="small",
+    backbone_depth=18,
+    image_scale=0.16,
+    input_size=(160, 256),
+    bev_h=40,
+    bev_w=20,
+    embed_dims=128,
+    ffn_dims=256,
+    num_queries=50,
+    num_decoder_layers=2,
+    bev_sa_heads=4,
+    dec_ca_heads=4,
+)
+
+CONFIGS: dict[str, MapTRConfig] = {c.name: c for c in (NANO, TINY, SMALL)}
+
+
+def get_config(name: str | MapTRConfig | dict[str, Any]) -> MapTRConfig:
+    """Return a config by name (``nano``, ``tiny``, ``small``), pass one through, or rebuild one
+    from a dict; raises ValueError for an unknown name."""
+    if isinstance(name, MapTRConfig):
+        return name
+    if isinstance(name, dict):
+        return MapTRConfig.from_dict(name)
+    try:
+        return CONFIGS[name]
+    except KeyError:
+        msg = f"unknown model config {name!r}; expected one of {', '.join(CONFIGS)}"
+        raise ValueError(msg) from None

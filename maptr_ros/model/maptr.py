@@ -1,0 +1,117 @@
+"""The MapTR network: backbone, neck, GKT BEV encoder and map decoder; ``build_model``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from maptr_ros.model.backbone import ResNet
+from maptr_ros.model.bev_encoder import BEVEncoder
+from maptr_ros.model.config import MapTRConfig, get_config
+from maptr_ros.model.decoder import MapDecoder
+from maptr_ros.model.neck import FPN
+
+
+class MapTR(nn.Module):
+    """Online vectorized HD map network (MapTR with a GKT encoder).
+
+    The camera dimension follows ``config.camera_names``; any subset of those cameras can be
+    used through ``camera_mask``: a masked camera's image never reaches the output (it is
+    zeroed before the backbone and its features get no attention weight).
+
+    Args:
+        config: the network config.
+    """
+
+    def __init__(self, config: MapTRConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config.embed_dims
+        self.backbone = ResNet(config.backbone_depth, freeze_bn=config.freeze_backbone_bn)
+        self.neck = FPN(self.backbone.out_channels, c)
+        self.encoder = BEVEncoder(
+            c,
+            config.ffn_dims,
+            config.num_cameras,
+            config.pc_range,
+            config.bev_h,
+            config.bev_w,
+            num_layers=config.num_encoder_layers,
+            pillar_z=config.pillar_z,
+            kernel=config.gkt_kernel,
+            sa_heads=config.bev_sa_heads,
+            sa_points=config.bev_sa_points,
+            dropout=config.dropout,
+        )
+        self.decoder = MapDecoder(
+            c,
+            config.ffn_dims,
+            config.num_queries,
+            config.num_points,
+            config.num_decoder_layers,
+            config.num_classes,
+            sa_heads=config.dec_sa_heads,
+            ca_heads=config.dec_ca_heads,
+            ca_points=config.dec_ca_points,
+            dropout=config.dropout,
+        )
+
+    def extract_features(self, images: torch.Tensor) -> torch.Tensor:
+        """Images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, H / 32, W / 32)``."""
+        b, n_cam = images.shape[:2]
+        x = images.flatten(0, 1)
+        if images.is_contiguous(memory_format=torch.channels_last) or _channels_last(self):
+            x = x.contiguous(memory_format=torch.channels_last)
+        feats = self.neck(self.backbone(x))
+        return feats.reshape(b, n_cam, *feats.shape[1:])
+
+    def bev_features(
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """BEV map ``(B, C, bev_h, bev_w)`` (rows along y, columns along x)."""
+        n_cam = images.shape[1]
+        if n_cam > self.config.num_cameras:
+            msg = f"got {n_cam} cameras, the config has {self.config.num_cameras}"
+            raise ValueError(msg)
+        if camera_mask is not None:
+            keep = camera_mask.bool()[:, :, None, None, None]
+            images = torch.where(keep, images, torch.zeros_like(images))
+        feats = self.extract_features(images)
+        image_size = (images.shape[-2], images.shape[-1])
+        return self.encoder(feats, lidar2img, image_size, camera_mask)
+
+    def forward(
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predict map elements.
+
+        Args:
+            images: ``(B, N_cam, 3, H, W)`` normalised RGB, padded to multiples of 32.
+            lidar2img: ``(B, N_cam, 4, 4)`` BEV frame to padded-image pixels.
+            camera_mask: ``(B, N_cam)`` bool, True where the camera is present; None = all.
+
+        Returns:
+            ``cls_logits (L, B, N, num_classes)`` and ``pts_norm (L, B, N, Nv, 2)``, one entry
+            per decoder layer (``[-1]`` is the final one); points are sigmoid outputs in
+            normalised BEV coordinates ``(x, y)``.
+        """
+        bev = self.bev_features(images, lidar2img, camera_mask)
+        return self.decoder(bev)
+
+
+def _channels_last(module: nn.Module) -> bool:
+    weight = module.backbone.conv1.weight  # type: ignore[union-attr]
+    return weight.is_contiguous(memory_format=torch.channels_last) and weight.shape[-1] > 1
+
+
+def build_model(config: str | MapTRConfig | dict[str, Any]) -> MapTR:
+    """Build a randomly initialised MapTR from a config name, object or ``asdict`` dict."""
+    return MapTR(get_config(config))
