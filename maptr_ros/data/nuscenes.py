@@ -1,0 +1,222 @@
+"""Reading datasets in the nuScenes layout (v1.0-mini, v1.0-trainval or any in that layout).
+
+``NuScenesReader`` turns every key-frame sample of a split into a ``SampleRecord``: the six
+camera images, their intrinsics, the camera-from-BEV transforms (each camera at its own
+timestamp, through the global frame, as the reference does), and the LiDAR and ego poses.
+``NuScenesReader.map_elements`` extracts a sample's ground truth (``maptr_ros.data.map_gt``).
+
+Splits: for the official versions (``v1.0-*``) the devkit's splits (``train``, ``val``,
+``test``, ``mini_train``, ``mini_val``; on ``v1.0-mini`` ``train`` and ``val`` mean the mini
+ones); for other datasets a file ``<dataroot>/<version>/splits.json`` mapping split names to
+scene names (the devkit's custom-split file). ``all`` is every scene of the version.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from maptr_ros.data.map_gt import MapLayers, extract_map_elements
+from maptr_ros.elements import MapElement
+from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
+from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
+
+ALL_SPLIT = "all"
+
+
+class DatasetError(ValueError):
+    """A dataset is missing, incomplete, or a split is unknown."""
+
+
+@dataclass(frozen=True, eq=False)
+class SampleRecord:
+    """One key-frame sample, everything the dataset and the ground truth need.
+
+    Attributes:
+        sample_token: the nuScenes sample token.
+        scene_name: name of the sample's scene.
+        location: map location (the map expansion file's name).
+        timestamp: LiDAR key-frame timestamp, microseconds.
+        camera_names: the cameras, in ``maptr_ros.rig.CAMERA_NAMES`` order.
+        image_paths: absolute image paths, one per camera.
+        image_sizes: ``(width, height)`` per camera, pixels.
+        intrinsics: ``(N_cam, 3, 3)`` camera matrices of the full-resolution images.
+        T_camera_from_bev: ``(N_cam, 4, 4)`` BEV (LiDAR) frame to each camera's optical frame.
+        T_global_from_bev: ``(4, 4)`` LiDAR pose in the global map frame.
+        T_global_from_ego: ``(4, 4)`` ego (``base_link``) pose at the LiDAR timestamp.
+        T_ego_from_bev: ``(4, 4)`` LiDAR mounting on the ego vehicle (``T_base_from_bev``).
+    """
+
+    sample_token: str
+    scene_name: str
+    location: str
+    timestamp: int
+    camera_names: tuple[str, ...]
+    image_paths: tuple[str, ...]
+    image_sizes: tuple[tuple[int, int], ...]
+    intrinsics: np.ndarray
+    T_camera_from_bev: np.ndarray
+    T_global_from_bev: np.ndarray
+    T_global_from_ego: np.ndarray
+    T_ego_from_bev: np.ndarray
+
+
+def _official_split_scenes(version: str, split: str) -> list[str]:
+    from nuscenes.utils.splits import create_splits_scenes
+
+    splits = create_splits_scenes()
+    if version == "v1.0-mini" and split in ("train", "val"):
+        split = f"mini_{split}"
+    if split not in splits:
+        msg = f"unknown split {split!r} for {version}; expected one of {', '.join(splits)}, all"
+        raise DatasetError(msg)
+    return list(splits[split])
+
+
+def split_scene_names(dataroot: str | Path, version: str, split: str) -> list[str] | None:
+    """Scene names of a split, or None for ``all``.
+
+    Reads ``<dataroot>/<version>/splits.json`` when it exists, else the devkit's official
+    splits for ``v1.0-*`` versions.
+    """
+    if split == ALL_SPLIT:
+        return None
+    path = Path(dataroot) / version / "splits.json"
+    if path.is_file():
+        with path.open() as f:
+            splits = json.load(f)
+        if split not in splits:
+            msg = f"unknown split {split!r} in {path}; expected one of {', '.join(splits)}, all"
+            raise DatasetError(msg)
+        return [str(s) for s in splits[split]]
+    if version.startswith("v1.0-"):
+        return _official_split_scenes(version, split)
+    msg = f"no split file {path}: only split 'all' is available for {version}"
+    raise DatasetError(msg)
+
+
+def _pose(record: dict) -> np.ndarray:
+    return transform_from_pose(record["translation"], record["rotation"])
+
+
+class NuScenesReader:
+    """The key-frame samples of one split of a nuScenes-format dataset.
+
+    The tables are loaded with ``nuscenes-devkit`` once, when the reader is built; the
+    ``NuScenes`` object is then dropped (it is large), keeping only the records. Maps are
+    loaded on first use, one per location.
+
+    Args:
+        dataroot: folder holding ``<version>/`` (the tables), ``samples/`` and ``maps/``.
+        version: the table folder's name, e.g. ``v1.0-mini``.
+        split: a split name (see module docstring) or ``all``.
+        camera_names: which cameras to read, a subset of ``CAMERA_NAMES`` in any order.
+        verbose: print the devkit's loading messages and a progress bar.
+    """
+
+    def __init__(
+        self,
+        dataroot: str | Path,
+        version: str,
+        split: str = ALL_SPLIT,
+        camera_names: Sequence[str] = CAMERA_NAMES,
+        verbose: bool = False,
+    ) -> None:
+        self.dataroot = Path(dataroot)
+        self.version = version
+        self.split = split
+        self.camera_names = tuple(camera_names)
+        unknown = set(self.camera_names) - set(CAMERA_NAMES)
+        if unknown:
+            msg = f"unknown cameras {sorted(unknown)}; expected names from {CAMERA_NAMES}"
+            raise DatasetError(msg)
+        if not (self.dataroot / version).is_dir():
+            msg = f"no table folder {self.dataroot / version}"
+            raise DatasetError(msg)
+        self._maps: dict[str, MapLayers] = {}
+        self.records = self._load_records(verbose)
+
+    def _load_records(self, verbose: bool) -> list[SampleRecord]:
+        from nuscenes.nuscenes import NuScenes
+
+        nusc = NuScenes(version=self.version, dataroot=str(self.dataroot), verbose=verbose)
+        wanted = split_scene_names(self.dataroot, self.version, self.split)
+        scenes = sorted(nusc.scene, key=lambda s: s["name"])
+        if wanted is not None:
+            names = set(wanted)
+            scenes = [s for s in scenes if s["name"] in names]
+            if not scenes:
+                msg = f"split {self.split!r} has no scene in {self.dataroot / self.version}"
+                raise DatasetError(msg)
+        total = sum(s["nbr_samples"] for s in scenes)
+        records: list[SampleRecord] = []
+        with tqdm(total=total, desc="reading samples", disable=not verbose) as bar:
+            for scene in scenes:
+                location = nusc.get("log", scene["log_token"])["location"]
+                token = scene["first_sample_token"]
+                while token:
+                    sample = nusc.get("sample", token)
+                    records.append(self._record(nusc, sample, scene["name"], location))
+                    token = sample["next"]
+                    bar.update()
+        return records
+
+    def _record(self, nusc: object, sample: dict, scene_name: str, location: str) -> SampleRecord:
+        lidar_sd = nusc.get("sample_data", sample["data"][LIDAR_NAME])
+        T_ego_from_bev = _pose(nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
+        T_global_from_ego = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"]))
+        T_global_from_bev = T_global_from_ego @ T_ego_from_bev
+        paths, sizes, ks, ts = [], [], [], []
+        for cam in self.camera_names:
+            if cam not in sample["data"]:
+                msg = f"sample {sample['token']} has no key frame of {cam}"
+                raise DatasetError(msg)
+            sd = nusc.get("sample_data", sample["data"][cam])
+            calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+            T_global_from_cam = _pose(nusc.get("ego_pose", sd["ego_pose_token"])) @ _pose(calib)
+            ts.append(invert_transform(T_global_from_cam) @ T_global_from_bev)
+            ks.append(np.asarray(calib["camera_intrinsic"], dtype=np.float64))
+            paths.append(str(self.dataroot / sd["filename"]))
+            sizes.append((int(sd["width"]), int(sd["height"])))
+        return SampleRecord(
+            sample_token=sample["token"],
+            scene_name=scene_name,
+            location=location,
+            timestamp=int(lidar_sd["timestamp"]),
+            camera_names=self.camera_names,
+            image_paths=tuple(paths),
+            image_sizes=tuple(sizes),
+            intrinsics=np.stack(ks),
+            T_camera_from_bev=np.stack(ts),
+            T_global_from_bev=T_global_from_bev,
+            T_global_from_ego=T_global_from_ego,
+            T_ego_from_bev=T_ego_from_bev,
+        )
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, index: int) -> SampleRecord:
+        return self.records[index]
+
+    def __iter__(self) -> Iterator[SampleRecord]:
+        return iter(self.records)
+
+    def map_layers(self, location: str) -> MapLayers:
+        """The map of a location, loaded on first use."""
+        if location not in self._maps:
+            self._maps[location] = MapLayers.load(self.dataroot, location)
+        return self._maps[location]
+
+    def map_elements(
+        self, record: SampleRecord, pc_range: Sequence[float] = PC_RANGE
+    ) -> list[MapElement]:
+        """A sample's ground-truth map elements (raw vertices, metres, BEV frame)."""
+        return extract_map_elements(
+            self.map_layers(record.location), record.T_global_from_bev, pc_range
+        )
