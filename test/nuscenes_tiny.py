@@ -188,7 +188,9 @@ def write_dataset(
             filename = f"samples/{n}/tiny_{n}_{i}.{'jpg' if is_cam else 'pcd.bin'}"
             (dataroot / filename).parent.mkdir(parents=True, exist_ok=True)
             if is_cam:
-                img = rng.integers(0, 255, (image_size[1] // 20, image_size[0] // 20, 3))
+                img = rng.integers(
+                    0, 255, (max(1, image_size[1] // 20), max(1, image_size[0] // 20), 3)
+                )
                 img = cv2.resize(img.astype(np.uint8), image_size, interpolation=cv2.INTER_NEAREST)
                 cv2.imwrite(str(dataroot / filename), img)
             else:

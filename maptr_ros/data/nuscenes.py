@@ -5,7 +5,7 @@ camera images, their intrinsics, the camera-from-BEV transforms (each camera at 
 timestamp, through the global frame, as the reference does), and the LiDAR and ego poses.
 ``NuScenesReader.map_elements`` extracts a sample's ground truth (``maptr_ros.data.map_gt``).
 
-Splits: for the official versions (``v1.0-*``) the devkit's splits (``train``, ``val``,
+Splits: for the official versions (``OFFICIAL_VERSIONS``) the devkit's splits (``train``, ``val``,
 ``test``, ``mini_train``, ``mini_val``; on ``v1.0-mini`` ``train`` and ``val`` mean the mini
 ones); for other datasets a file ``<dataroot>/<version>/splits.json`` mapping split names to
 scene names (the devkit's custom-split file). ``all`` is every scene of the version.
@@ -27,6 +27,7 @@ from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
 from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
 
 ALL_SPLIT = "all"
+OFFICIAL_VERSIONS: tuple[str, ...] = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 
 
 class DatasetError(ValueError):
@@ -82,7 +83,7 @@ def split_scene_names(dataroot: str | Path, version: str, split: str) -> list[st
     """Scene names of a split, or None for ``all``.
 
     Reads ``<dataroot>/<version>/splits.json`` when it exists, else the devkit's official
-    splits for ``v1.0-*`` versions.
+    splits for the official versions.
     """
     if split == ALL_SPLIT:
         return None
@@ -94,7 +95,7 @@ def split_scene_names(dataroot: str | Path, version: str, split: str) -> list[st
             msg = f"unknown split {split!r} in {path}; expected one of {', '.join(splits)}, all"
             raise DatasetError(msg)
         return [str(s) for s in splits[split]]
-    if version.startswith("v1.0-"):
+    if version in OFFICIAL_VERSIONS:
         return _official_split_scenes(version, split)
     msg = f"no split file {path}: only split 'all' is available for {version}"
     raise DatasetError(msg)

@@ -1,0 +1,162 @@
+"""Ground truth from a map expansion: the reader and the reference-style extraction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nuscenes_tiny import ISLAND_BOX, LOCATION, PED_BOX, ROAD_HALF_WIDTH, VERSION, write_dataset
+
+from maptr_ros.classes import MapClass
+from maptr_ros.data.map_gt import CLIP_MARGIN, MapLayers, extract_map_elements
+from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
+from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
+from maptr_ros.geometry import signed_area
+from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+
+
+def _flat_pose(x: float, y: float, yaw: float) -> np.ndarray:
+    """A BEV pose in the global frame: BEV x axis at ``yaw`` from the global x axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), [x, y, 0.0])
+
+
+def _to_bev(T_global_from_bev: np.ndarray, pts_global: np.ndarray) -> np.ndarray:
+    return apply_transform(invert_transform(T_global_from_bev), pts_global)[:, :2]
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory: pytest.TempPathFactory):
+    return write_dataset(tmp_path_factory.mktemp("tiny"), num_samples=3, image_size=(160, 90))
+
+
+@pytest.fixture(scope="module")
+def layers(tiny_root) -> MapLayers:
+    return MapLayers.load(tiny_root, LOCATION)
+
+
+def test_reader_records_match_the_rig(tiny_root):
+    reader = NuScenesReader(tiny_root, VERSION, "all")
+    assert len(reader) == 3
+    rec = reader[0]
+    assert rec.camera_names == CAMERA_NAMES
+    assert rec.intrinsics.shape == (6, 3, 3) and rec.T_camera_from_bev.shape == (6, 4, 4)
+    for i, cam in enumerate(CAMERA_NAMES):
+        expected = T_camera_from_bev(NUSCENES_CAMERAS[cam], NUSCENES_LIDAR)
+        np.testing.assert_allclose(rec.T_camera_from_bev[i], expected, atol=1e-9)
+        np.testing.assert_allclose(rec.intrinsics[i], NUSCENES_CAMERAS[cam].camera_matrix)
+    np.testing.assert_allclose(rec.T_ego_from_bev, NUSCENES_LIDAR.T_base_from_sensor, atol=1e-9)
+    # The ego moves 5 m east per key frame; the LiDAR moves with it.
+    step = reader[1].T_global_from_bev[:3, 3] - reader[0].T_global_from_bev[:3, 3]
+    np.testing.assert_allclose(step, [5.0, 0.0, 0.0], atol=1e-9)
+    assert [r.timestamp for r in reader] == sorted(r.timestamp for r in reader)
+
+
+def test_reader_splits(tiny_root, tmp_path):
+    with pytest.raises(DatasetError, match="only split 'all'"):
+        NuScenesReader(tiny_root, VERSION, "train")
+    root = write_dataset(
+        tmp_path, num_samples=1, image_size=(16, 9), splits={"train": [], "val": ["scene-tiny-0"]}
+    )
+    assert len(NuScenesReader(root, VERSION, "val")) == 1
+    with pytest.raises(DatasetError, match="has no scene"):
+        NuScenesReader(root, VERSION, "train")
+    with pytest.raises(DatasetError, match="unknown split"):
+        NuScenesReader(root, VERSION, "test")
+    subset = NuScenesReader(root, VERSION, "val", camera_names=("CAM_BACK", "CAM_FRONT"))
+    assert subset[0].T_camera_from_bev.shape == (2, 4, 4)
+    assert subset[0].image_paths[0].endswith("tiny_CAM_BACK_0.jpg")
+
+
+def test_dividers_ped_crossing_and_boundaries(layers):
+    pose = _flat_pose(3.0, 0.5, -np.pi / 2)  # heading east: BEV y (forward) = global x
+    elements = extract_map_elements(layers, pose)
+    by_class = {c: [e for e in elements if e.class_id == c] for c in MapClass}
+
+    # Dividers along global y = 9, 0, -9: BEV x = 0.5 - y, lines across the whole range.
+    xs = sorted(float(np.mean(e.pts_bev[:, 0])) for e in by_class[MapClass.DIVIDER])
+    np.testing.assert_allclose(xs, [-8.5, 0.5, 9.5], atol=1e-9)
+    for e in by_class[MapClass.DIVIDER]:
+        assert not e.closed
+        np.testing.assert_allclose(e.pts_bev[:, 0], e.pts_bev[0, 0], atol=1e-9)
+        np.testing.assert_allclose(sorted(e.pts_bev[[0, -1], 1]), [-30.0, 30.0], atol=1e-9)
+
+    # The ped crossing: one closed clockwise ring with the crossing's corners.
+    (ped,) = by_class[MapClass.PED_CROSSING]
+    assert ped.closed and signed_area(ped.pts_bev[:-1]) < 0
+    x0, y0, x1, y1 = PED_BOX
+    corners = _to_bev(pose, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+    np.testing.assert_allclose(
+        np.sort(ped.pts_bev[:-1], axis=0), np.sort(corners, axis=0), atol=1e-9
+    )
+
+    # Boundaries: the two road edges, open and cut 0.2 m inside the range; the island closed.
+    bounds = by_class[MapClass.BOUNDARY]
+    open_bounds = sorted((e for e in bounds if not e.closed), key=lambda e: e.pts_bev[0, 0])
+    assert len(open_bounds) == 2
+    w = ROAD_HALF_WIDTH
+    for e, x in zip(open_bounds, [-w + 0.5, w + 0.5], strict=True):
+        np.testing.assert_allclose(e.pts_bev[:, 0], x, atol=1e-9)
+        lim = PC_RANGE[4] - CLIP_MARGIN
+        np.testing.assert_allclose(sorted(e.pts_bev[[0, -1], 1]), [-lim, lim], atol=1e-9)
+    (island,) = [e for e in bounds if e.closed]
+    assert signed_area(island.pts_bev[:-1]) > 0  # a hole: counter-clockwise
+    x0, y0, x1, y1 = ISLAND_BOX
+    corners = _to_bev(pose, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+    np.testing.assert_allclose(
+        np.sort(island.pts_bev[:-1], axis=0), np.sort(corners, axis=0), atol=1e-9
+    )
+
+
+def test_patch_turns_with_the_yaw(layers):
+    yaw = -np.pi / 2 + 0.3
+    elements = extract_map_elements(layers, _flat_pose(0.0, 0.0, yaw))
+    (lane_div,) = [
+        e for e in elements if e.class_id == MapClass.DIVIDER and abs(e.pts_bev[:, 0].mean()) < 3
+    ]
+    # The east-west divider crosses the turned patch at an angle of 0.3 rad off the y axis.
+    d = lane_div.pts_bev[-1] - lane_div.pts_bev[0]
+    assert np.isclose(abs(np.arctan2(d[0], d[1])) % np.pi, 0.3, atol=1e-9) or np.isclose(
+        abs(np.arctan2(d[0], d[1])) % np.pi, np.pi - 0.3, atol=1e-9
+    )
+    for e in elements:
+        assert np.all(np.abs(e.pts_bev[:, 0]) <= PC_RANGE[3] + CLIP_MARGIN + 1e-9)
+        assert np.all(np.abs(e.pts_bev[:, 1]) <= PC_RANGE[4] + CLIP_MARGIN + 1e-9)
+
+
+def test_ped_crossing_on_the_range_edge_stays_closed(layers):
+    # The crossing spans global x 20..24; put the range's far edge (y = 30) at x = 22.
+    elements = extract_map_elements(layers, _flat_pose(-8.0, 0.0, -np.pi / 2))
+    (ped,) = [e for e in elements if e.class_id == MapClass.PED_CROSSING]
+    assert ped.closed
+    np.testing.assert_allclose(ped.pts_bev[:, 1].max(), 30.0, atol=1e-9)
+    np.testing.assert_allclose(ped.pts_bev[:, 1].min(), 28.0, atol=1e-9)
+
+
+def test_nothing_off_the_map(layers):
+    assert extract_map_elements(layers, _flat_pose(0.0, 500.0, 0.3)) == []
+
+
+def test_devkit_and_plain_json_readers_agree(tiny_root, tmp_path):
+    from nuscenes_tiny import write_map
+
+    write_map(tmp_path, location="tiny-town")  # a name the devkit refuses
+    plain = MapLayers.load(tmp_path, "tiny-town")
+    devkit = MapLayers.load(tiny_root, LOCATION)
+    pose = _flat_pose(1.0, -2.0, 1.2)
+    a, b = extract_map_elements(plain, pose), extract_map_elements(devkit, pose)
+    assert len(a) == len(b) > 0
+    for ea, eb in zip(a, b, strict=True):
+        assert ea.class_id == eb.class_id and ea.closed == eb.closed
+        np.testing.assert_allclose(ea.pts_bev, eb.pts_bev)
+
+
+def test_reader_ground_truth_uses_the_lidar_pose(tiny_root, layers):
+    reader = NuScenesReader(tiny_root, VERSION, "all")
+    rec = reader[2]
+    via_reader = reader.map_elements(rec)
+    direct = extract_map_elements(layers, rec.T_global_from_bev)
+    assert len(via_reader) == len(direct)
+    # The LiDAR (0.94 m ahead of the ego origin, which is 10 m east) sees the crossing ahead.
+    (ped,) = [e for e in via_reader if e.class_id == MapClass.PED_CROSSING]
+    lidar_x = 10.0 + NUSCENES_LIDAR.translation[0]
+    np.testing.assert_allclose(ped.pts_bev[:, 1].min(), PED_BOX[0] - lidar_x, atol=0.05)
