@@ -1,0 +1,162 @@
+"""Camera rig calibration files: camera extrinsics and the BEV frame, relative to base_link.
+
+A calibration file is YAML (read with ``yaml.safe_load``)::
+
+    frame_id: base_link            # the frame every pose below is expressed in
+    bev_frame:                     # where the network's BEV frame sits (nuScenes LIDAR_TOP)
+      translation: [0.94, 0.0, 1.84]
+      rotation: [w, x, y, z]
+    cameras:
+      CAM_FRONT:
+        translation: [1.70, 0.016, 1.51]   # camera optical frame to frame_id, metres
+        rotation: [w, x, y, z]             # quaternion, camera optical frame to frame_id
+        intrinsics: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]   # optional, pixels
+        width: 1600                        # optional, with intrinsics
+        height: 900
+
+The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
+not sent one. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
+``maptr_ros.rig``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from maptr_ros.frames import invert_transform
+from maptr_ros.rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
+
+
+class CalibrationError(ValueError):
+    """A calibration file is missing, unreadable or inconsistent."""
+
+
+@dataclass(frozen=True)
+class RigCalibration:
+    """Extrinsics of a camera rig and of the BEV frame, all relative to ``frame_id``."""
+
+    frame_id: str
+    bev: SensorCalibration
+    cameras: dict[str, SensorCalibration]
+
+    @property
+    def T_base_from_bev(self) -> np.ndarray:
+        """4x4 transform from the BEV frame to ``frame_id``."""
+        return self.bev.T_base_from_sensor
+
+    def T_camera_from_bev(self, camera: str) -> np.ndarray:
+        """4x4 transform from the BEV frame to a camera's optical frame."""
+        try:
+            cam = self.cameras[camera]
+        except KeyError:
+            msg = f"camera {camera!r} is not in the calibration ({', '.join(self.cameras)})"
+            raise CalibrationError(msg) from None
+        return invert_transform(cam.T_base_from_sensor) @ self.T_base_from_bev
+
+
+def nuscenes_rig() -> RigCalibration:
+    """The nuScenes rig of ``maptr_ros.rig`` (the node's default calibration)."""
+    return RigCalibration("base_link", NUSCENES_LIDAR, dict(NUSCENES_CAMERAS))
+
+
+def _vector(value: object, size: int, where: str) -> tuple[float, ...]:
+    arr = np.asarray(value, dtype=np.float64) if isinstance(value, list) else None
+    if arr is None or arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        msg = f"{where}: expected a list of {size} finite numbers, got {value!r}"
+        raise CalibrationError(msg)
+    return tuple(float(v) for v in arr)
+
+
+def _pose(name: str, entry: object, where: str) -> SensorCalibration:
+    if not isinstance(entry, dict):
+        msg = f"{where}: expected a mapping with translation and rotation"
+        raise CalibrationError(msg)
+    translation = _vector(entry.get("translation"), 3, f"{where}.translation")
+    rotation = _vector(entry.get("rotation"), 4, f"{where}.rotation")
+    if abs(np.linalg.norm(rotation) - 1.0) > 1e-3:
+        msg = f"{where}.rotation: quaternion (w, x, y, z) must have unit norm, got {rotation}"
+        raise CalibrationError(msg)
+    intrinsics = None
+    if entry.get("intrinsics") is not None:
+        k = np.asarray(entry["intrinsics"], dtype=np.float64)
+        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+            msg = f"{where}.intrinsics: expected a 3x3 camera matrix with positive focal lengths"
+            raise CalibrationError(msg)
+        intrinsics = tuple(tuple(float(v) for v in row) for row in k)
+    width = int(entry.get("width", 1600))
+    height = int(entry.get("height", 900))
+    return SensorCalibration(name, translation, rotation, intrinsics, width, height)  # type: ignore[arg-type]
+
+
+def load_calibration(path: str | Path) -> RigCalibration:
+    """Read a calibration YAML file; raises CalibrationError naming the file and the problem."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        msg = f"calibration file {path} does not exist"
+        raise CalibrationError(msg) from None
+    except (OSError, yaml.YAMLError) as exc:
+        msg = f"calibration file {path} cannot be read: {exc}"
+        raise CalibrationError(msg) from None
+    if not isinstance(data, dict) or not isinstance(data.get("cameras"), dict):
+        msg = f"calibration file {path}: expected a mapping with a 'cameras' section"
+        raise CalibrationError(msg)
+    try:
+        bev_entry = data.get("bev_frame")
+        bev = NUSCENES_LIDAR if bev_entry is None else _pose("bev", bev_entry, "bev_frame")
+        cameras = {
+            str(name): _pose(str(name), entry, f"cameras.{name}")
+            for name, entry in data["cameras"].items()
+        }
+    except CalibrationError as exc:
+        msg = f"calibration file {path}: {exc}"
+        raise CalibrationError(msg) from None
+    if not cameras:
+        msg = f"calibration file {path}: no cameras"
+        raise CalibrationError(msg)
+    return RigCalibration(str(data.get("frame_id", "base_link")), bev, cameras)
+
+
+def save_calibration(path: str | Path, rig: RigCalibration) -> None:
+    """Write a calibration YAML file that ``load_calibration`` reads back unchanged."""
+
+    def entry(sensor: SensorCalibration) -> dict:
+        out: dict = {
+            "translation": list(sensor.translation),
+            "rotation": list(sensor.rotation_wxyz),
+        }
+        if sensor.intrinsics is not None:
+            out["intrinsics"] = [list(row) for row in sensor.intrinsics]
+            out["width"] = sensor.width
+            out["height"] = sensor.height
+        return out
+
+    data = {
+        "frame_id": rig.frame_id,
+        "bev_frame": entry(rig.bev),
+        "cameras": {name: entry(cam) for name, cam in rig.cameras.items()},
+    }
+    header = "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/calibration.py)\n"
+    Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+
+
+def default_calibration_path() -> Path:
+    """The shipped nuScenes rig file (in the source tree or the installed share folder)."""
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / "config" / "nuscenes_rig.yaml"]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("maptr_ros"))
+        candidates.append(share / "config" / "nuscenes_rig.yaml")
+    except Exception:  # no ROS install here: the source tree is the only place
+        pass
+    for candidate in candidates:
+        if candidate.exists():
+            return candidate
+    return candidates[0]

@@ -1,0 +1,136 @@
+"""Grouping camera frames into synchronized sets (the project's own; no message_filters).
+
+The latest frame of every *active* camera is kept. A set is complete when those frames'
+stamps all lie within the slop; it is emitted once, with the newest stamp among them. A
+camera is active while its latest frame arrived less than ``timeout_s`` ago (wall clock);
+a silent camera drops out and the set forms from the others, and it rejoins with its next
+frame. Frames whose stamp is not newer than the camera's previous frame, or lies more than
+``max_skew_s`` away from the other active cameras, are rejected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera's preprocessed image, ready for the network.
+
+    Attributes:
+        camera: camera name.
+        stamp_ns: the image header stamp, nanoseconds.
+        image: ``(H, W, 3)`` uint8 RGB at the network's input scale.
+        intrinsics: ``(3, 3)`` camera matrix of ``image`` (already scaled).
+        received_ns: monotonic clock when it arrived, nanoseconds.
+    """
+
+    camera: str
+    stamp_ns: int
+    image: Any
+    intrinsics: Any
+    received_ns: int
+
+
+@dataclass(frozen=True)
+class CameraSet:
+    """A synchronized set: one frame per contributing camera, in the configured order."""
+
+    stamp_ns: int
+    frames: tuple[CameraFrame, ...]
+    missing: tuple[str, ...]
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Names of the contributing cameras."""
+        return tuple(f.camera for f in self.frames)
+
+
+class FrameRejected(Exception):  # noqa: N818 - a verdict, not a failure of the synchroniser
+    """A frame the synchroniser will not use; ``kind`` names the reason for diagnostics."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass
+class CameraSynchronizer:
+    """Builds synchronized camera sets from frames arriving in any order.
+
+    Args:
+        cameras: all camera names, in the network's camera order.
+        slop_s: largest stamp spread within a set, seconds.
+        timeout_s: a camera silent for longer is left out of sets, seconds.
+        max_skew_s: a frame further than this from the other cameras is rejected, seconds.
+        min_cameras: the fewest cameras a set may have.
+    """
+
+    cameras: Sequence[str]
+    slop_s: float = 0.06
+    timeout_s: float = 0.5
+    max_skew_s: float = 2.0
+    min_cameras: int = 1
+    _latest: dict[str, CameraFrame] = field(default_factory=dict)
+    _last_set_stamp_ns: int = -1
+
+    def add(self, frame: CameraFrame) -> CameraSet | None:
+        """Take a frame; returns the set it completes, if any. Raises FrameRejected."""
+        if frame.camera not in self.cameras:
+            msg = f"frame from unknown camera {frame.camera!r}"
+            raise FrameRejected("unknown_camera", msg)
+        timeout_ns = int(self.timeout_s * 1e9)
+        previous = self._latest.get(frame.camera)
+        if (
+            previous is not None
+            and frame.stamp_ns <= previous.stamp_ns
+            and frame.received_ns - previous.received_ns <= timeout_ns
+        ):
+            msg = (
+                f"{frame.camera}: stamp {frame.stamp_ns * 1e-9:.3f} s is not newer than the "
+                f"previous frame's {previous.stamp_ns * 1e-9:.3f} s"
+            )
+            raise FrameRejected("stamp_backwards", msg)
+        others = [
+            f.stamp_ns
+            for name, f in self._latest.items()
+            if name != frame.camera and frame.received_ns - f.received_ns <= timeout_ns
+        ]
+        if others:
+            reference = sorted(others)[len(others) // 2]
+            skew = abs(frame.stamp_ns - reference) * 1e-9
+            if skew > self.max_skew_s:
+                msg = (
+                    f"{frame.camera}: stamp {frame.stamp_ns * 1e-9:.3f} s is {skew:.2f} s away "
+                    f"from the other cameras (more than {self.max_skew_s:.2f} s)"
+                )
+                raise FrameRejected("stamp_skew", msg)
+        self._latest[frame.camera] = frame
+        return self._try_complete(frame.received_ns)
+
+    def active_cameras(self, now_ns: int) -> list[str]:
+        """Cameras whose latest frame arrived within the timeout, in camera order."""
+        timeout_ns = int(self.timeout_s * 1e9)
+        return [
+            c
+            for c in self.cameras
+            if c in self._latest and now_ns - self._latest[c].received_ns <= timeout_ns
+        ]
+
+    def _try_complete(self, now_ns: int) -> CameraSet | None:
+        active = self.active_cameras(now_ns)
+        if len(active) < self.min_cameras:
+            return None
+        frames = tuple(self._latest[c] for c in active)
+        stamps = [f.stamp_ns for f in frames]
+        if max(stamps) - min(stamps) > int(self.slop_s * 1e9):
+            return None
+        stamp = max(stamps)
+        jumped_back = self._last_set_stamp_ns - stamp > int(self.max_skew_s * 1e9)
+        if stamp <= self._last_set_stamp_ns and not jumped_back:  # a jump back: a new timeline
+            return None
+        self._last_set_stamp_ns = stamp
+        missing = tuple(c for c in self.cameras if c not in active)
+        return CameraSet(stamp, frames, missing)

@@ -1,0 +1,101 @@
+"""Decoding and validating camera messages with numpy and OpenCV (no cv_bridge).
+
+Functions take message objects (``sensor_msgs/Image``, ``CompressedImage``, ``CameraInfo``)
+by their fields only, so they serve the node and the bag tools alike. Every failure raises
+``InvalidMessageError`` with a ``kind`` used as the diagnostics counter name.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+#: Raw encodings the node accepts, with their channel counts.
+RAW_ENCODINGS: dict[str, int] = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
+
+
+class InvalidMessageError(ValueError):
+    """A camera message that cannot be used; ``kind`` names the reason."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def raw_image_to_rgb(msg: Any) -> np.ndarray:
+    """A ``sensor_msgs/Image`` as ``(H, W, 3)`` uint8 RGB; honours ``step`` padding."""
+    encoding = str(msg.encoding).lower()
+    channels = RAW_ENCODINGS.get(encoding)
+    if channels is None:
+        msg_ = f"unsupported encoding {msg.encoding!r} (expected {', '.join(RAW_ENCODINGS)})"
+        raise InvalidMessageError("bad_encoding", msg_)
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    data = msg.data
+    size = len(data)
+    if height <= 0 or width <= 0:
+        msg_ = f"image size {width}x{height} is empty"
+        raise InvalidMessageError("bad_size", msg_)
+    if step < width * channels:
+        msg_ = f"step {step} is shorter than a row of {width} {encoding} pixels"
+        raise InvalidMessageError("bad_size", msg_)
+    if size != step * height:
+        msg_ = f"data has {size} bytes, but height {height} x step {step} = {step * height}"
+        raise InvalidMessageError("bad_size", msg_)
+    buffer = np.frombuffer(
+        bytes(data) if not isinstance(data, bytes | bytearray) else data, np.uint8
+    )
+    rows = buffer.reshape(height, step)[:, : width * channels]
+    pixels = rows.reshape(height, width, channels)
+    if encoding == "rgb8":
+        return np.ascontiguousarray(pixels)
+    if encoding == "bgr8":
+        return np.ascontiguousarray(pixels[..., ::-1])
+    if encoding == "mono8":
+        return np.repeat(pixels, 3, axis=2)
+    if encoding == "rgba8":
+        return np.ascontiguousarray(pixels[..., :3])
+    return np.ascontiguousarray(pixels[..., 2::-1])  # bgra8
+
+
+_REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                  8: cv2.IMREAD_REDUCED_COLOR_8}  # fmt: skip
+
+
+def compressed_image_to_rgb(msg: Any, reduction: int = 1) -> np.ndarray:
+    """A ``sensor_msgs/CompressedImage`` (JPEG or PNG) as ``(H, W, 3)`` uint8 RGB.
+
+    ``reduction`` of 2, 4 or 8 decodes a JPEG directly at 1/2, 1/4 or 1/8 size (the DCT
+    scaling of libjpeg), several times faster than a full decode followed by a resize.
+    """
+    fmt = str(msg.format).lower()
+    if fmt and not any(k in fmt for k in ("jpeg", "jpg", "png")):
+        msg_ = f"unsupported compressed format {msg.format!r} (expected jpeg or png)"
+        raise InvalidMessageError("bad_encoding", msg_)
+    data = np.frombuffer(msg.data, np.uint8)
+    if data.size == 0:
+        raise InvalidMessageError("corrupt_image", "compressed image has no data")
+    flag = _REDUCED_FLAGS.get(reduction, cv2.IMREAD_COLOR)
+    image = cv2.imdecode(data, flag)
+    if image is None or image.ndim != 3:
+        msg_ = f"compressed image ({data.size} bytes, format {msg.format!r}) does not decode"
+        raise InvalidMessageError("corrupt_image", msg_)
+    return np.ascontiguousarray(image[..., ::-1])
+
+
+def intrinsics_from_camera_info(msg: Any) -> tuple[np.ndarray, int, int]:
+    """The ``(3, 3)`` camera matrix and the image width, height of a ``CameraInfo``."""
+    k = np.asarray(msg.k, dtype=np.float64)
+    width, height = int(msg.width), int(msg.height)
+    if k.shape != (9,) or not np.all(np.isfinite(k)):
+        raise InvalidMessageError(
+            "bad_camera_info", f"CameraInfo.k is not 9 finite numbers: {list(k)}"
+        )
+    k = k.reshape(3, 3)
+    if k[0, 0] <= 0 or k[1, 1] <= 0 or k[2, 2] != 1.0:
+        msg_ = f"CameraInfo.k is not a camera matrix (fx {k[0, 0]}, fy {k[1, 1]}, k22 {k[2, 2]})"
+        raise InvalidMessageError("bad_camera_info", msg_)
+    if width <= 0 or height <= 0:
+        raise InvalidMessageError("bad_camera_info", f"CameraInfo size {width}x{height} is empty")
+    return k, width, height
