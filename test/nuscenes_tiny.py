@@ -144,7 +144,9 @@ def write_dataset(
     table_dir = dataroot / VERSION
     table_dir.mkdir(parents=True, exist_ok=True)
     write_map(dataroot)
-    (dataroot / "maps" / "basemap.png").write_bytes(cv2.imencode(".png", np.zeros((4, 4)))[1])
+    (dataroot / "maps" / "basemap.png").write_bytes(
+        cv2.imencode(".png", np.zeros((4, 4), np.uint8))[1]
+    )
     sensors = [*CAMERA_NAMES, NUSCENES_LIDAR.name]
     sensor_tab = [
         {

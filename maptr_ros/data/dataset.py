@@ -1,0 +1,216 @@
+"""The PyTorch dataset of MapTR training and evaluation on nuScenes-format data.
+
+A sample (contract 1) is a dict:
+
+* ``images``: float32 ``(N_cam, 3, H, W)``, normalised RGB, scaled by ``image_scale`` and
+  zero-padded (bottom, right) to multiples of ``pad_divisor`` (192x320 by default).
+* ``lidar2img``: float32 ``(N_cam, 4, 4)``, BEV frame to pixels of the padded images.
+* ``camera_mask``: bool ``(N_cam,)``, False for dropped cameras (their image is zero).
+* ``gt_labels``: int64 ``(M,)`` class ids.
+* ``gt_pts``: float32 ``(M, P_max, 20, 2)``, every equivalent order of each element,
+  normalised BEV coordinates (resampled, clamped to the range); padded orders hold
+  ``PERMUTATION_FILL``.
+* ``gt_perm_mask``: bool ``(M, P_max)``, True for real orders.
+* ``gt_elements``: list of ``MapElement``, raw vertices in metres (for evaluation).
+* ``sample_token``: str.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from maptr_ros.data.image_cache import ImageCache
+from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader, SampleRecord
+from maptr_ros.data.transforms import (
+    PIXEL_MEAN,
+    PIXEL_STD,
+    AugmentConfig,
+    grid_mask,
+    normalize_image,
+    pad_images,
+    perturb_extrinsics,
+    photometric_distortion,
+    scaled_projection,
+)
+from maptr_ros.elements import MapElement
+from maptr_ros.frames import PC_RANGE, normalize_bev
+from maptr_ros.geometry import (
+    NUM_POINTS,
+    PermutationGroup,
+    max_permutations,
+    padded_permutation_group,
+    resample_polyline,
+)
+from maptr_ros.rig import CAMERA_NAMES
+
+
+def element_targets(
+    elements: Sequence[MapElement],
+    group: PermutationGroup | str = PermutationGroup.FULL,
+    num_points: int = NUM_POINTS,
+    pc_range: Sequence[float] = PC_RANGE,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training targets of a sample's elements.
+
+    Each element is resampled to ``num_points`` points by arc length, clamped to the range,
+    normalised, and expanded to its permutation group.
+
+    Returns:
+        labels ``(M,)`` int64, pts ``(M, P_max, num_points, 2)`` float32 normalised, and
+        perm_mask ``(M, P_max)`` bool.
+    """
+    p_max = max_permutations(num_points, group)
+    labels = np.array([e.class_id for e in elements], dtype=np.int64)
+    pts = np.zeros((len(elements), p_max, num_points, 2), dtype=np.float32)
+    mask = np.zeros((len(elements), p_max), dtype=bool)
+    lo, hi = np.array(pc_range[:2]), np.array(pc_range[3:5])
+    for i, e in enumerate(elements):
+        res = np.clip(resample_polyline(e.pts_bev[:, :2], num_points), lo, hi)
+        pts[i], mask[i] = padded_permutation_group(normalize_bev(res, pc_range), e.closed, group)
+    return labels, pts, mask
+
+
+class MapDataset(Dataset):
+    """Key-frame samples of a nuScenes-format dataset as network inputs and targets.
+
+    Args:
+        dataroot: the dataset folder.
+        version: the table folder's name (``v1.0-mini``, ...).
+        split: a split name (``maptr_ros.data.nuscenes``) or ``all``.
+        image_scale: image scale factor (0.2: 1600x900 -> 320x180).
+        pad_divisor: images are padded to multiples of this.
+        pixel_mean: normalisation mean, RGB, 0-255.
+        pixel_std: normalisation std, RGB, 0-255.
+        camera_names: which cameras, in which order (a subset of ``CAMERA_NAMES``).
+        permutation_group: ``full`` (paper), ``v2`` (reference) or ``fixed``.
+        train: training sample: random augmentations (``AugmentConfig()``) unless
+            ``augment`` says otherwise.
+        augment: the augmentations to apply, train or not (None: defaults when ``train``,
+            none otherwise). Pass e.g. extrinsic noise alone for a robustness evaluation.
+        cache_dir: image cache folder (None: ``maptr_ros.data.image_cache.default_cache_dir``).
+        use_cache: False decodes and scales every image each time.
+        pc_range: the perception range.
+        verbose: progress bars while reading the tables.
+    """
+
+    def __init__(
+        self,
+        dataroot: str | Path,
+        version: str,
+        split: str = ALL_SPLIT,
+        image_scale: float = 0.2,
+        pad_divisor: int = 32,
+        pixel_mean: Sequence[float] = PIXEL_MEAN,
+        pixel_std: Sequence[float] = PIXEL_STD,
+        camera_names: Sequence[str] = CAMERA_NAMES,
+        permutation_group: PermutationGroup | str = PermutationGroup.FULL,
+        train: bool = False,
+        augment: AugmentConfig | None = None,
+        cache_dir: str | Path | None = None,
+        use_cache: bool = True,
+        pc_range: Sequence[float] = PC_RANGE,
+        verbose: bool = False,
+    ) -> None:
+        self.reader = NuScenesReader(dataroot, version, split, camera_names, verbose=verbose)
+        self.image_scale = float(image_scale)
+        self.pad_divisor = int(pad_divisor)
+        self.pixel_mean = tuple(float(v) for v in pixel_mean)
+        self.pixel_std = tuple(float(v) for v in pixel_std)
+        self.permutation_group = PermutationGroup(permutation_group)
+        self.train = train
+        self.augment = augment if augment is not None else (AugmentConfig() if train else None)
+        self.cache = ImageCache(cache_dir, enabled=use_cache)
+        self.pc_range = tuple(pc_range)
+        self._gt: dict[int, list[MapElement]] = {}
+        self._rng: tuple[int, np.random.Generator] | None = None
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras of every sample, in order."""
+        return self.reader.camera_names
+
+    @property
+    def records(self) -> list[SampleRecord]:
+        """The samples' records, in dataset order."""
+        return self.reader.records
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def ground_truth(self, index: int) -> list[MapElement]:
+        """Raw ground-truth elements of a sample (extracted once, then kept in memory)."""
+        if index not in self._gt:
+            self._gt[index] = self.reader.map_elements(self.reader[index], self.pc_range)
+        return self._gt[index]
+
+    def _generator(self) -> np.random.Generator:
+        # One generator per process, seeded from torch so that workers differ and
+        # torch.manual_seed makes runs repeatable.
+        if self._rng is None or self._rng[0] != os.getpid():
+            self._rng = (os.getpid(), np.random.default_rng(torch.initial_seed() % 2**63))
+        return self._rng[1]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        rec = self.reader[index]
+        aug = self.augment
+        rng = self._generator() if aug is not None else None
+        T_cam = rec.T_camera_from_bev
+        if aug is not None and (aug.extrinsic_noise_translation or aug.extrinsic_noise_rotation):
+            T_cam = perturb_extrinsics(
+                T_cam, rng, aug.extrinsic_noise_translation, aug.extrinsic_noise_rotation
+            )
+        images, lidar2img = [], []
+        for i, path in enumerate(rec.image_paths):
+            img = self.cache.load(path, self.image_scale)
+            h, w = img.shape[:2]
+            lidar2img.append(
+                scaled_projection(rec.intrinsics[i], T_cam[i], rec.image_sizes[i], (w, h))
+            )
+            pixels = img.astype(np.float32)
+            if aug is not None and aug.photometric:
+                pixels = photometric_distortion(pixels, rng)
+            images.append(normalize_image(pixels, self.pixel_mean, self.pixel_std))
+        batch = pad_images(images, self.pad_divisor)
+        if aug is not None and aug.gridmask:
+            batch = grid_mask(batch, rng, prob=aug.gridmask_prob)
+        camera_mask = np.ones(len(images), dtype=bool)
+        if aug is not None and aug.camera_dropout > 0:
+            camera_mask = rng.uniform(size=len(images)) >= aug.camera_dropout
+            if not camera_mask.any():
+                camera_mask[rng.integers(len(images))] = True
+            batch[~camera_mask] = 0.0
+        elements = self.ground_truth(index)
+        labels, pts, perm_mask = element_targets(
+            elements, self.permutation_group, pc_range=self.pc_range
+        )
+        return {
+            "images": torch.from_numpy(batch),
+            "lidar2img": torch.from_numpy(np.stack(lidar2img).astype(np.float32)),
+            "camera_mask": torch.from_numpy(camera_mask),
+            "gt_labels": torch.from_numpy(labels),
+            "gt_pts": torch.from_numpy(pts),
+            "gt_perm_mask": torch.from_numpy(perm_mask),
+            "gt_elements": list(elements),
+            "sample_token": rec.sample_token,
+        }
+
+
+def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Batch samples: images ``(B, N_cam, 3, H, W)``, lidar2img ``(B, N_cam, 4, 4)``,
+    camera_mask ``(B, N_cam)`` stacked; gt_labels, gt_pts, gt_perm_mask, gt_elements and
+    sample_token as lists of length B.
+    """
+    out: dict[str, Any] = {
+        key: torch.stack([s[key] for s in samples])
+        for key in ("images", "lidar2img", "camera_mask")
+    }
+    for key in ("gt_labels", "gt_pts", "gt_perm_mask", "gt_elements", "sample_token"):
+        out[key] = [s[key] for s in samples]
+    return out
