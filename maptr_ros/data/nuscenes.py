@@ -116,7 +116,8 @@ class NuScenesReader:
         dataroot: folder holding ``<version>/`` (the tables), ``samples/`` and ``maps/``.
         version: the table folder's name, e.g. ``v1.0-mini``.
         split: a split name (see module docstring) or ``all``.
-        camera_names: which cameras to read, a subset of ``CAMERA_NAMES`` in any order.
+        camera_names: which cameras to read, a subset of ``CAMERA_NAMES`` in any order
+            (empty for ground truth only).
         verbose: print the devkit's loading messages and a progress bar.
     """
 
@@ -192,8 +193,8 @@ class NuScenesReader:
             camera_names=self.camera_names,
             image_paths=tuple(paths),
             image_sizes=tuple(sizes),
-            intrinsics=np.stack(ks),
-            T_camera_from_bev=np.stack(ts),
+            intrinsics=np.asarray(ks, dtype=np.float64).reshape(-1, 3, 3),
+            T_camera_from_bev=np.asarray(ts, dtype=np.float64).reshape(-1, 4, 4),
             T_global_from_bev=T_global_from_bev,
             T_global_from_ego=T_global_from_ego,
             T_ego_from_bev=T_ego_from_bev,
@@ -221,3 +222,12 @@ class NuScenesReader:
         return extract_map_elements(
             self.map_layers(record.location), record.T_global_from_bev, pc_range
         )
+
+    def ground_truth(
+        self, pc_range: Sequence[float] = PC_RANGE, progress: bool = False
+    ) -> dict[str, list[MapElement]]:
+        """Every sample's ground-truth elements, by sample token, in reader order."""
+        return {
+            rec.sample_token: self.map_elements(rec, pc_range)
+            for rec in tqdm(self.records, desc="extracting ground truth", disable=not progress)
+        }
