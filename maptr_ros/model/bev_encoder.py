@@ -95,22 +95,19 @@ class GKTCrossAttention(nn.Module):
         self.level_embeds = nn.Parameter(torch.empty(1, embed_dims))
         self.dropout = nn.Dropout(dropout)
         xy, _ = bev_cell_centres(bev_h, bev_w, pc_range)
+        cells = xy.shape[0]
         z = torch.tensor(pillar_z, dtype=torch.float32)
-        # Anchors (cells, heads, 4) in homogeneous BEV coordinates.
+        # Anchors (heads, cells, 4) in homogeneous BEV coordinates; head h uses height h.
         anchors = torch.cat(
             [
-                xy[:, None, :].expand(-1, len(pillar_z), -1),
-                z[None, :, None].expand(xy.shape[0], -1, -1),
-                torch.ones(xy.shape[0], len(pillar_z), 1),
+                xy[None].expand(self.num_heads, -1, -1),
+                z[:, None, None].expand(-1, cells, -1),
+                torch.ones(self.num_heads, cells, 1),
             ],
             -1,
         )
         self.register_buffer("anchors", anchors, persistent=False)
-        dy, dx = torch.meshgrid(
-            torch.arange(kr) - kr // 2, torch.arange(kc) - kc // 2, indexing="ij"
-        )
-        self.register_buffer("tap_dy", dy.flatten(), persistent=False)
-        self.register_buffer("tap_dx", dx.flatten(), persistent=False)
+        self.kernel = (kr, kc)
         nn.init.normal_(self.cams_embeds)
         nn.init.normal_(self.level_embeds)
         nn.init.zeros_(self.attention_weights.weight)
@@ -118,6 +115,17 @@ class GKTCrossAttention(nn.Module):
         for lin in (self.value_proj, self.output_proj):
             nn.init.xavier_uniform_(lin.weight)
             nn.init.zeros_(lin.bias)
+
+    def _neighbours(self, feat_h: int, feat_w: int, device: torch.device) -> torch.Tensor:
+        """Kernel taps of every feature pixel: flat pixel index ``(Hf * Wf, taps)``, -1 outside."""
+        kr, kc = self.kernel
+        y = torch.arange(feat_h, device=device)[:, None, None, None]
+        x = torch.arange(feat_w, device=device)[None, :, None, None]
+        ty = y + (torch.arange(kr, device=device) - kr // 2)[:, None]  # (Hf, 1, kr, 1)
+        tx = x + (torch.arange(kc, device=device) - kc // 2)[None, :]  # (1, Wf, 1, kc)
+        inside = (ty >= 0) & (ty < feat_h) & (tx >= 0) & (tx < feat_w)
+        index = torch.where(inside, ty * feat_w + tx, torch.full_like(ty * tx, -1))
+        return index.reshape(feat_h * feat_w, kr * kc)
 
     def kernel_taps(
         self,
@@ -135,31 +143,31 @@ class GKTCrossAttention(nn.Module):
             camera_mask: ``(B, N_cam)`` bool or None (all cameras).
 
         Returns:
-            ``(index, valid)``, both ``(B, N_cam, cells, heads, taps)``: the flat index into
-            ``N_cam * Hf * Wf`` feature pixels (0 where invalid), and whether the tap exists.
+            ``(index, valid)``, both ``(B, heads, cells, N_cam, taps)``: the flat index into
+            the ``N_cam * Hf * Wf`` feature pixels (arbitrary where invalid), and whether the
+            tap exists (camera present, anchor in front and inside the image, tap inside the
+            feature map).
         """
         n_cam = lidar2img.shape[1]
         img_h, img_w = image_size
         feat_h, feat_w = feature_size
         # Elementwise projection keeps float32 under autocast (pixels need the precision).
-        l2i = lidar2img.float()[:, :, None, None, :3, :]  # (B, N, 1, 1, 3, 4)
-        p = (l2i * self.anchors[None, None, :, :, None, :]).sum(-1)  # (B, N, cells, heads, 3)
+        l2i = lidar2img.float()[:, None, None, :, :3, :]  # (B, 1, 1, N, 3, 4)
+        p = (l2i * self.anchors[None, :, :, None, None, :]).sum(-1)  # (B, heads, cells, N, 3)
         depth = p[..., 2]
-        in_front = depth > 1e-5
         uv = p[..., :2] / depth.clamp(min=1e-5)[..., None]
         u, v = uv[..., 0], uv[..., 1]
-        seen = in_front & (u >= 0) & (u < img_w) & (v >= 0) & (v < img_h)
+        seen = (depth > 1e-5) & (u >= 0) & (u < img_w) & (v >= 0) & (v < img_h)
         if camera_mask is not None:
-            seen = seen & camera_mask.bool()[:, :, None, None]
+            seen = seen & camera_mask.bool()[:, None, None, :]
         # Nearest feature pixel: pixel k of the stride-s map covers image pixels [k*s, (k+1)*s).
         fx = (u * (feat_w / img_w)).floor().clamp(0, feat_w - 1).long()
         fy = (v * (feat_h / img_h)).floor().clamp(0, feat_h - 1).long()
-        tx = fx[..., None] + self.tap_dx  # (B, N, cells, heads, taps)
-        ty = fy[..., None] + self.tap_dy
-        valid = seen[..., None] & (tx >= 0) & (tx < feat_w) & (ty >= 0) & (ty < feat_h)
-        cam = torch.arange(n_cam, device=lidar2img.device)[None, :, None, None, None]
-        index = (cam * feat_h + ty) * feat_w + tx
-        index = torch.where(valid, index, torch.zeros_like(index))
+        cam_offset = torch.arange(n_cam, device=lidar2img.device) * (feat_h * feat_w)
+        centre = fy * feat_w + fx  # (B, heads, cells, N)
+        taps = self._neighbours(feat_h, feat_w, lidar2img.device)[centre]  # (..., N, taps)
+        valid = (taps >= 0) & seen[..., None]
+        index = taps.clamp(min=0) + cam_offset[:, None]
         return index, valid
 
     def forward(
@@ -189,26 +197,29 @@ class GKTCrossAttention(nn.Module):
         heads, taps = self.num_heads, self.num_taps
         index, valid = self.kernel_taps(lidar2img, image_size, (feat_h, feat_w), camera_mask)
 
-        logits = self.attention_weights(query + query_pos).view(b, 1, cells, heads, taps)
-        # A finite fill keeps rows of unseen anchors finite (uniform), then zeroed by `valid`.
-        logits = logits.float().masked_fill(~valid, -1e9)
-        weights = logits.softmax(-1) * valid
-        count = valid.any(-1).sum(1).clamp(min=1)  # (B, cells, heads): cameras seeing anchor
-        weights = weights / count[:, None, :, :, None]
+        # Softmax over each camera's valid taps: exp once per (cell, head), masked per camera.
+        logits = self.attention_weights(query + query_pos).float()
+        logits = logits.view(b, cells, heads, taps).transpose(1, 2)  # (B, heads, cells, taps)
+        exp = (logits - logits.amax(-1, keepdim=True)).exp()[:, :, :, None, :]
+        exp = exp * valid  # (B, heads, cells, N, taps)
+        total = exp.sum(-1)  # (B, heads, cells, N)
+        count = (total > 0).sum(-1).clamp(min=1)  # cameras seeing the anchor
+        scale = 1.0 / (total.clamp(min=1e-30) * count[..., None])
+        weights = exp * scale[..., None]
 
         # Dense attention matrix (B, heads, cells, N_cam * Hf * Wf) filled by a scatter.
-        index = index.permute(0, 3, 2, 1, 4).reshape(b, heads, cells, n_cam * taps)
-        weights = weights.permute(0, 3, 2, 1, 4).reshape(b, heads, cells, n_cam * taps)
         attn = weights.new_zeros(b, heads, cells, n_cam * feat_h * feat_w)
-        attn = attn.scatter_add(-1, index, weights)
-
+        attn = attn.scatter_add(
+            -1, index.view(b, heads, cells, n_cam * taps), weights.view(b, heads, cells, -1)
+        )
         feats = features.flatten(3).transpose(2, 3)  # (B, N_cam, Hf*Wf, C)
         feats = feats + self.cams_embeds[:n_cam, None, :].to(feats.dtype)
         feats = feats + self.level_embeds.to(feats.dtype)
         value = self.value_proj(feats).reshape(b, n_cam * feat_h * feat_w, heads, c // heads)
         value = value.permute(0, 2, 1, 3)  # (B, heads, N_cam*Hf*Wf, C/heads)
+        # Under bf16 autocast this matmul runs in bf16 (AMX); the weights are built in float32.
         out = torch.matmul(attn.to(value.dtype), value)  # (B, heads, cells, C/heads)
-        out = out.permute(0, 2, 1, 3).reshape(b, cells, c)
+        out = out.permute(0, 2, 1, 3).reshape(b, cells, c).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
 
 
