@@ -39,7 +39,9 @@ def gt_main(argv: Sequence[str] | None = None) -> int:
     args = _gt_parser().parse_args(argv)
     verbose = not args.quiet
     try:
-        reader = NuScenesReader(args.dataroot, args.version, args.split, camera_names=())
+        reader = NuScenesReader(
+            args.dataroot, args.version, args.split, camera_names=(), verbose=verbose
+        )
         gt = reader.ground_truth(progress=verbose)
         save_gt_json(args.out, gt)
     except (DatasetError, FileNotFoundError, OSError) as err:

@@ -1,0 +1,184 @@
+"""The training/evaluation dataset (contract 1), its transforms and the image cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from nuscenes_tiny import VERSION, write_dataset
+
+from maptr_ros.classes import MapClass
+from maptr_ros.data.dataset import MapDataset, collate, element_targets
+from maptr_ros.data.image_cache import ImageCache, read_rgb
+from maptr_ros.data.transforms import (
+    AugmentConfig,
+    grid_mask,
+    pad_images,
+    perturb_extrinsics,
+    photometric_distortion,
+    scale_image,
+    scaled_projection,
+)
+from maptr_ros.elements import MapElement
+from maptr_ros.frames import PC_RANGE, denormalize_bev
+from maptr_ros.geometry import PERMUTATION_FILL, max_permutations
+
+NO_AUG = AugmentConfig(photometric=False, gridmask=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory: pytest.TempPathFactory):
+    return write_dataset(tmp_path_factory.mktemp("tiny"), num_samples=2)
+
+
+def test_sample_follows_the_contract(tiny_root, tmp_path):
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path / "cache")
+    assert len(ds) == 2
+    s = ds[0]
+    assert s["images"].shape == (6, 3, 192, 320) and s["images"].dtype == torch.float32
+    assert s["lidar2img"].shape == (6, 4, 4) and s["lidar2img"].dtype == torch.float32
+    assert s["camera_mask"].dtype == torch.bool and bool(s["camera_mask"].all())
+    m = len(s["gt_elements"])
+    assert m > 0 and s["gt_labels"].shape == (m,) and s["gt_labels"].dtype == torch.int64
+    p_max = max_permutations(20, "full")
+    assert s["gt_pts"].shape == (m, p_max, 20, 2) and s["gt_pts"].dtype == torch.float32
+    assert s["gt_perm_mask"].shape == (m, p_max)
+    assert s["sample_token"] == ds.records[0].sample_token
+    # The padding rows (180..191) are zero; the normalised image is not.
+    assert float(s["images"][:, :, 180:].abs().max()) == 0.0
+    assert float(s["images"][:, :, :180].abs().mean()) > 0.1
+
+
+def test_projection_matches_the_scaled_image(tiny_root, tmp_path):
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path / "cache")
+    rec = ds.records[0]
+    lidar2img = ds[0]["lidar2img"].double().numpy()
+    # A point 10 m ahead on the ground projects into CAM_FRONT at 0.2 x its full-size pixel.
+    p = np.array([0.0, 10.0, -1.8, 1.0])
+    cam = rec.T_camera_from_bev[0] @ p
+    full = rec.intrinsics[0] @ cam[:3]
+    q = lidar2img[0] @ p
+    np.testing.assert_allclose(q[:2] / q[2], 0.2 * full[:2] / full[2], rtol=1e-6)
+
+
+def test_targets_are_resampled_clamped_and_permuted():
+    ring = np.array([[-1.0, 0.0], [1.0, 0.0], [1.0, 40.0], [-1.0, 40.0], [-1.0, 0.0]])
+    line = np.array([[0.0, -50.0], [0.0, 10.0]])
+    elements = [
+        MapElement(int(MapClass.PED_CROSSING), ring, closed=True),
+        MapElement(int(MapClass.DIVIDER), line),
+    ]
+    labels, pts, mask = element_targets(elements, "full")
+    assert labels.tolist() == [1, 0]
+    assert mask.sum(axis=1).tolist() == [38, 2]
+    real = pts[mask]
+    assert real.min() >= 0.0 and real.max() <= 1.0
+    assert np.all(pts[~mask] == PERMUTATION_FILL)
+    metres = denormalize_bev(pts[1, 0].astype(np.float64))
+    assert np.isclose(metres[0, 1], PC_RANGE[1])  # clamped at the range edge
+    np.testing.assert_allclose(np.diff(metres[:, 1])[7:], 60 / 19, rtol=1e-4)  # past the clamp
+    _, pts_v2, mask_v2 = element_targets(elements, "v2")
+    assert pts_v2.shape[1] == 19 and mask_v2.sum(axis=1).tolist() == [19, 2]
+    assert element_targets([], "full")[1].shape == (0, 38, 20, 2)
+
+
+def test_image_cache_hits_the_second_time(tiny_root, tmp_path):
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path / "cache")
+    first = ds[1]["images"]
+    assert (ds.cache.hits, ds.cache.misses) == (0, 6)
+    again = MapDataset(tiny_root, VERSION, cache_dir=tmp_path / "cache")
+    second = again[1]["images"]
+    assert (again.cache.hits, again.cache.misses) == (6, 0)
+    torch.testing.assert_close(first, second)  # PNG is lossless
+    uncached = MapDataset(tiny_root, VERSION, use_cache=False)[1]["images"]
+    torch.testing.assert_close(first, uncached)
+
+
+def test_npy_cache_format(tiny_root, tmp_path):
+    path = MapDataset(tiny_root, VERSION, cache_dir=tmp_path).records[0].image_paths[0]
+    cache = ImageCache(tmp_path / "npy", fmt="npy")
+    a, b = cache.load(path, 0.2), cache.load(path, 0.2)
+    assert (cache.hits, cache.misses) == (1, 1)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, scale_image(read_rgb(path), 0.2))
+    assert a.shape == (180, 320, 3) and a.dtype == np.uint8
+
+
+def test_augmentations_keep_shapes_and_change_pixels(tiny_root, tmp_path):
+    plain = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, augment=NO_AUG)[0]
+    torch.manual_seed(0)
+    aug = AugmentConfig(gridmask_prob=1.0, extrinsic_noise_rotation=0.02)
+    train = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, train=True, augment=aug)[0]
+    for key in ("images", "lidar2img", "camera_mask", "gt_pts", "gt_perm_mask"):
+        assert train[key].shape == plain[key].shape, key
+    assert not torch.allclose(train["images"], plain["images"])
+    assert not torch.allclose(train["lidar2img"], plain["lidar2img"])
+    torch.testing.assert_close(train["gt_pts"], plain["gt_pts"])
+
+
+def test_camera_dropout_zeroes_images_and_keeps_one(tiny_root, tmp_path):
+    torch.manual_seed(1)
+    ds = MapDataset(
+        tiny_root,
+        VERSION,
+        cache_dir=tmp_path,
+        augment=AugmentConfig(False, False, camera_dropout=1.0),
+    )
+    s = ds[0]
+    assert int(s["camera_mask"].sum()) == 1
+    dropped = ~s["camera_mask"]
+    assert float(s["images"][dropped].abs().max()) == 0.0
+    assert float(s["images"][~dropped].abs().max()) > 0.0
+
+
+def test_camera_subset_and_collate(tiny_root, tmp_path):
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, camera_names=("CAM_FRONT",))
+    batch = collate([ds[0], ds[1]])
+    assert batch["images"].shape == (2, 1, 3, 192, 320)
+    assert batch["lidar2img"].shape == (2, 1, 4, 4) and batch["camera_mask"].shape == (2, 1)
+    assert len(batch["gt_pts"]) == 2 and len(batch["gt_elements"]) == 2
+    assert batch["sample_token"] == [r.sample_token for r in ds.records]
+
+
+def test_photometric_distortion_keeps_shape_and_varies():
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0, 255, (18, 32, 3)).astype(np.float32)
+    outs = [photometric_distortion(img, rng) for _ in range(8)]
+    assert all(o.shape == img.shape and o.dtype == np.float32 for o in outs)
+    assert sum(not np.allclose(o, img, atol=1e-3) for o in outs) >= 4
+
+
+def test_grid_mask_keeps_stripes():
+    rng = np.random.default_rng(0)
+    imgs = np.ones((2, 3, 64, 96), dtype=np.float32)
+    out = grid_mask(imgs, rng, prob=1.0)
+    assert out.shape == imgs.shape
+    kept = out[0, 0] > 0
+    assert 0.0 < kept.mean() < 1.0
+    # One mask for all images and channels; kept pixels form full rows or full columns.
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0, 0], out[0, 2])
+    full_rows, full_cols = kept.all(axis=1), kept.all(axis=0)
+    assert np.array_equal(kept, full_rows[:, None] | full_cols[None, :])
+    assert grid_mask(imgs, rng, prob=0.0) is imgs
+
+
+def test_pad_and_projection_helpers():
+    imgs = [np.ones((3, 180, 320), np.float32), np.ones((3, 100, 330), np.float32)]
+    out = pad_images(imgs, 32)
+    assert out.shape == (2, 3, 192, 352)
+    assert out[1, :, 100:].sum() == 0 and out[1, :, :100, :330].min() == 1
+    k = np.array([[1000.0, 0, 800], [0, 1000.0, 450], [0, 0, 1]])
+    p = scaled_projection(k, np.eye(4), (1600, 900), (320, 180))
+    np.testing.assert_allclose(p[:2, :3], 0.2 * k[:2])
+
+
+def test_perturb_extrinsics_is_rigid_and_sized():
+    rng = np.random.default_rng(0)
+    t = np.stack([np.eye(4)] * 6)
+    noisy = perturb_extrinsics(t, rng, 0.1, 0.01)
+    rot = noisy[:, :3, :3]
+    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.stack([np.eye(3)] * 6), atol=1e-12)
+    assert 0.0 < np.abs(noisy[:, :3, 3]).mean() < 0.5
+    angles = np.arccos(np.clip((np.trace(rot, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    assert np.all(angles < 0.1)
+    np.testing.assert_array_equal(perturb_extrinsics(t, rng, 0.0, 0.0), t)
