@@ -27,7 +27,7 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "mapper = maptr_ros.node:main",
+            "mapper = maptr_ros.ros.node:main",
             "maptr-gt = maptr_ros.data.cli:gt_main",
             "maptr-synth = maptr_ros.data.cli:synth_main",
             "maptr-train = maptr_ros.training.cli:main",

@@ -1,0 +1,38 @@
+# Parameters of the mapper node (ros2 run maptr_ros mapper --ros-args --params-file ...).
+# Descriptions: `ros2 param describe /mapper <name>` or maptr_ros/ros/node.py (PARAMETERS).
+mapper:
+  ros__parameters:
+    # camera names, a subset of the model's cameras
+    cameras: [CAM_FRONT, CAM_FRONT_RIGHT, CAM_FRONT_LEFT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]
+    # sensor_msgs/Image topic pattern
+    image_topic: '/{camera}/image_raw'
+    # CompressedImage topic
+    compressed_topic: '/{camera}/image_raw/compressed'
+    # CameraInfo topic pattern
+    camera_info_topic: '/{camera}/camera_info'
+    # 'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)
+    input_type: raw
+    # model checkpoint; empty: the model shipped in models/
+    checkpoint: ''
+    # 'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'
+    device: auto
+    # 'auto', 'fp32', 'bf16' or 'fp16'
+    precision: auto
+    # elements scoring below this are not published [0.0, 1.0]
+    score_threshold: 0.3
+    # largest stamp spread within a camera set, s [0.0, 1.0]
+    sync_slop: 0.06
+    # a camera silent for this long is left out, s [0.01, 60.0]
+    camera_timeout: 0.5
+    # frames this far from the other cameras are rejected, s [0.01, 3600.0]
+    max_stamp_skew: 2.0
+    # the fewest cameras a set may have
+    min_cameras: 1
+    # frame_id of the output: the calibration's frame
+    output_frame: base_link
+    # rig calibration YAML; empty: the shipped nuScenes rig
+    calibration_file: ''
+    # seconds between /diagnostics messages [0.05, 60.0]
+    diagnostics_period: 1.0
+    # shift every output point forward by this (tests only) [-100.0, 100.0]
+    debug_offset_m: 0.0

@@ -1,0 +1,71 @@
+"""Thread-safe counters, rates and latency percentiles for the node's diagnostics."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Sequence
+
+import numpy as np
+
+#: How many recent results the latency percentiles are computed over.
+LATENCY_WINDOW = 200
+
+
+class NodeStats:
+    """Counts events (bad messages by kind, sets formed, dropped, processed) and latencies."""
+
+    def __init__(self, cameras: Sequence[str]) -> None:
+        self._lock = threading.Lock()
+        self._counts: Counter[str] = Counter()
+        self._images: Counter[str] = Counter({c: 0 for c in cameras})
+        self._inference_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._end_to_end_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._image_times: deque[float] = deque(maxlen=LATENCY_WINDOW * 6)
+        self._result_times: deque[float] = deque(maxlen=LATENCY_WINDOW)
+
+    def count(self, kind: str, n: int = 1) -> None:
+        """Add ``n`` to the counter ``kind``."""
+        with self._lock:
+            self._counts[kind] += n
+
+    def count_image(self, camera: str) -> None:
+        """One image message arrived from ``camera``."""
+        with self._lock:
+            self._images[camera] += 1
+            self._image_times.append(time.monotonic())
+
+    def record_result(self, inference_ms: float, end_to_end_ms: float) -> None:
+        """One camera set was processed and published."""
+        with self._lock:
+            self._counts["sets_processed"] += 1
+            self._inference_ms.append(inference_ms)
+            self._end_to_end_ms.append(end_to_end_ms)
+            self._result_times.append(time.monotonic())
+
+    def snapshot(self) -> dict[str, object]:
+        """All counters, per-camera image counts, rates (Hz) and latency p50/p99 (ms)."""
+        with self._lock:
+            values: dict[str, object] = dict(sorted(self._counts.items()))
+            for camera, n in self._images.items():
+                values[f"images_{camera}"] = n
+            values["rate_in_hz"] = round(_rate(self._image_times), 2)
+            values["rate_out_hz"] = round(_rate(self._result_times), 2)
+            for name, samples in (
+                ("inference_ms", self._inference_ms),
+                ("end_to_end_ms", self._end_to_end_ms),
+            ):
+                if samples:
+                    p50, p99 = np.percentile(np.asarray(samples), [50, 99])
+                    values[f"{name}_p50"] = round(float(p50), 2)
+                    values[f"{name}_p99"] = round(float(p99), 2)
+        return values
+
+
+def _rate(times: deque[float], window_s: float = 5.0) -> float:
+    now = time.monotonic()
+    recent = [t for t in times if now - t <= window_s]
+    if len(recent) < 2:
+        return 0.0
+    return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
