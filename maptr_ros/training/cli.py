@@ -1,0 +1,119 @@
+"""``maptr-train``: train MapTR on a dataset in the nuScenes layout (real or synthetic).
+
+Examples::
+
+    maptr-train --config nano --dataroot data/nuscenes --out runs/nano
+    maptr-train --out runs/nano --resume            # continue exactly where it stopped
+    torchrun --nproc-per-node 4 -m maptr_ros.training.cli --config nano ...   # multi-GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
+from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
+
+#: CLI flag destinations that map onto ``TrainConfig`` fields of another name.
+_RENAMED = {"config": "model"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (flags left out keep the config's or the checkpoint's value)."""
+    p = argparse.ArgumentParser(
+        prog="maptr-train",
+        description="Train MapTR. Run under torchrun for several processes (DDP).",
+        argument_default=argparse.SUPPRESS,
+    )
+    run = p.add_argument_group("run")
+    run.add_argument("--config", help="model config: nano, tiny or small (default nano)")
+    run.add_argument("--dataroot", help="dataset root in the nuScenes layout")
+    run.add_argument("--out", required=True, help="run directory (checkpoints, metrics, plot)")
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        default=False,
+        help="continue from OUT/last.pt; unset flags keep the checkpoint's values",
+    )
+    run.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
+    run.add_argument("--seed", type=int, help="seed of weights, data order, dropout (0)")
+
+    data = p.add_argument_group("data")
+    data.add_argument("--version", help="dataset version folder (default v1.0-trainval)")
+    data.add_argument("--train-split", help="training split (default train)")
+    data.add_argument("--val-split", help="validation split (default val; '' disables)")
+    data.add_argument("--workers", dest="num_workers", type=int, help="loader workers (2)")
+    data.add_argument(
+        "--permutation-group",
+        choices=PERMUTATION_GROUPS,
+        help="GT orders of polygons: full (paper, default), v2 (reference), fixed (ablation)",
+    )
+
+    opt = p.add_argument_group("optimisation")
+    opt.add_argument("--epochs", type=int, help="epochs (default 24)")
+    opt.add_argument("--batch-size", type=int, help="samples per process and micro-batch (2)")
+    opt.add_argument("--accum", type=int, help="micro-batches per optimiser step (1)")
+    opt.add_argument("--lr", type=float, help="base lr (default: 4e-3 nano/small, 6e-4 tiny)")
+    opt.add_argument("--weight-decay", type=float, help="AdamW weight decay (0.01)")
+    opt.add_argument("--backbone-lr-mult", type=float, help="backbone lr factor (0.1)")
+    opt.add_argument("--grad-clip", type=float, help="max gradient norm, 0 = off (50)")
+    opt.add_argument("--warmup-steps", type=int, help="linear warm-up steps (500)")
+    opt.add_argument("--precision", choices=PRECISIONS, help="mixed precision (auto)")
+    opt.add_argument("--dropout", type=float, help="override the model's dropout")
+
+    loss = p.add_argument_group("losses")
+    loss.add_argument("--cls-weight", type=float, help="focal class weight (2)")
+    loss.add_argument("--pts-weight", type=float, help="point L1 weight (5)")
+    loss.add_argument("--dir-weight", type=float, help="edge direction weight (0.005)")
+
+    out = p.add_argument_group("logging and checkpoints")
+    out.add_argument("--log-every", type=int, help="steps per metrics line (10)")
+    out.add_argument("--ckpt-every", type=int, help="steps between last.pt saves (500)")
+    out.add_argument("--keep-every", type=int, help="epochs between kept copies (0: none)")
+    out.add_argument("--val-every", type=int, help="epochs between validations (1)")
+    out.add_argument("--stop-after", type=int, help="stop after this many steps in total")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
+    """The run's ``TrainConfig`` and whether to resume; raises ValueError on bad input."""
+    given: dict[str, Any] = {_RENAMED.get(k, k): v for k, v in vars(args).items() if k != "resume"}
+    resume = bool(args.resume)
+    if resume:
+        ckpt = load_checkpoint(Path(args.out) / "last.pt")
+        stored = TrainConfig.from_dict(ckpt.get("train_config", {}))
+        return dataclasses.replace(stored, **given), True
+    if "dataroot" not in given:
+        msg = "--dataroot is required for a new run"
+        raise TrainConfigError(msg)
+    return TrainConfig(**given), False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``maptr-train``."""
+    args = build_parser().parse_args(argv)
+    try:
+        cfg, resume = config_from_args(args)
+        if not resume and (Path(cfg.out) / "last.pt").exists():
+            msg = f"{cfg.out} already holds a run; pass --resume or choose another --out"
+            raise TrainConfigError(msg)
+        if not Path(cfg.dataroot).is_dir():
+            msg = f"dataset root not found: {cfg.dataroot}"
+            raise TrainConfigError(msg)
+        from maptr_ros.training.trainer import fit
+
+        run_dir = fit(cfg, resume=resume)
+    except (TrainConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
+        print(f"maptr-train: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"run saved in {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

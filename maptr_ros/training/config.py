@@ -1,0 +1,119 @@
+"""The training configuration: one frozen dataclass, stored in every checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+#: Reference AdamW learning rates per model config (total batch 192 in the reference).
+DEFAULT_LR: dict[str, float] = {"nano": 4e-3, "tiny": 6e-4, "small": 4e-3}
+#: For configs not listed above.
+FALLBACK_LR: float = 6e-4
+
+PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "fp16")
+PERMUTATION_GROUPS: tuple[str, ...] = ("full", "v2", "fixed")
+
+
+class TrainConfigError(ValueError):
+    """An invalid combination of training settings."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run depends on.
+
+    Attributes:
+        model: model config name (``maptr_ros.model.config``).
+        dataroot: dataset root (nuScenes layout, real or synthetic).
+        out: run directory (checkpoints, metrics, plots).
+        version: dataset version folder under ``dataroot``.
+        train_split, val_split: split names; an empty ``val_split`` disables validation.
+        epochs: passes over the training split; the schedule spans them all.
+        batch_size: samples per process and micro-batch.
+        accum: micro-batches accumulated per optimiser step (global batch =
+            ``batch_size * accum * world_size``).
+        lr: base learning rate; ``None`` picks ``DEFAULT_LR`` for the model.
+        weight_decay, backbone_lr_mult, grad_clip: AdamW decay, backbone lr factor, max
+            gradient norm (0 disables clipping).
+        warmup_steps, warmup_ratio, min_lr_ratio: the cosine schedule with linear warm-up.
+        precision: ``auto`` (bf16 on CPU, bf16 on CUDA if supported else fp16), ``fp32``,
+            ``bf16`` or ``fp16`` (CUDA only, with loss scaling).
+        cls_weight, pts_weight, dir_weight: loss (and matching) weights.
+        permutation_group: GT orders of closed elements (``fixed`` is the ablation).
+        dropout: overrides the model config's dropout when set.
+        num_workers: DataLoader worker processes per rank.
+        seed: seeds model init, data order and dropout.
+        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+        log_every: optimiser steps between metrics-log lines.
+        ckpt_every: optimiser steps between ``last.pt`` saves (0: only at epoch ends).
+        keep_every: epochs between kept ``epoch_NNN.pt`` copies (0: none).
+        val_every: epochs between validations.
+        stop_after: stop (and save) after this many optimiser steps in total, for
+            time-boxed runs; the schedule still follows ``epochs``.
+    """
+
+    model: str = "nano"
+    dataroot: str = ""
+    out: str = ""
+    version: str = "v1.0-trainval"
+    train_split: str = "train"
+    val_split: str = "val"
+    epochs: int = 24
+    batch_size: int = 2
+    accum: int = 1
+    lr: float | None = None
+    weight_decay: float = 0.01
+    backbone_lr_mult: float = 0.1
+    grad_clip: float = 50.0
+    warmup_steps: int = 500
+    warmup_ratio: float = 1.0 / 3.0
+    min_lr_ratio: float = 1e-3
+    precision: str = "auto"
+    cls_weight: float = 2.0
+    pts_weight: float = 5.0
+    dir_weight: float = 0.005
+    permutation_group: str = "full"
+    dropout: float | None = None
+    num_workers: int = 2
+    seed: int = 0
+    device: str = "auto"
+    log_every: int = 10
+    ckpt_every: int = 500
+    keep_every: int = 0
+    val_every: int = 1
+    stop_after: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            msg = f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            raise TrainConfigError(msg)
+        if self.permutation_group not in PERMUTATION_GROUPS:
+            msg = (
+                f"permutation_group must be one of {', '.join(PERMUTATION_GROUPS)}, "
+                f"got {self.permutation_group!r}"
+            )
+            raise TrainConfigError(msg)
+        for name in ("epochs", "batch_size", "accum", "log_every"):
+            if getattr(self, name) < 1:
+                msg = f"{name} must be at least 1, got {getattr(self, name)}"
+                raise TrainConfigError(msg)
+
+    @property
+    def base_lr(self) -> float:
+        """The learning rate, with the per-model default filled in."""
+        return self.lr if self.lr is not None else DEFAULT_LR.get(self.model, FALLBACK_LR)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict for checkpoints."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Rebuild from ``to_dict`` output, ignoring fields this version does not know."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)

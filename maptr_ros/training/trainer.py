@@ -1,0 +1,385 @@
+"""``fit``: a whole training run (set-up, resume, epochs, validation, checkpoints, logs).
+
+Exact resume: the data order is a function of (seed, epoch) (``ResumableBatchSampler``),
+every sample's augmentation randomness a function of (seed, epoch, index)
+(``SeededDataset``), the schedule a function of the step, and checkpoints hold the model,
+optimiser, loss scaler, the position in the epoch and every rank's random generator
+states (dropout). A run interrupted by SIGINT or SIGTERM saves ``last.pt`` at the next step
+boundary; ``--resume`` continues from there as if never stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import random
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from maptr_ros.model import MapTRConfig, build_model, get_config
+from maptr_ros.model.losses import build_criterion
+from maptr_ros.training.checkpoint import (
+    CheckpointError,
+    capture_rng_state,
+    load_checkpoint,
+    model_payload,
+    restore_rng_state,
+    save_checkpoint,
+)
+from maptr_ros.training.config import TrainConfig
+from maptr_ros.training.distributed import (
+    DistInfo,
+    all_gather_objects,
+    all_reduce_sum,
+    barrier,
+    cleanup_distributed,
+    init_distributed,
+    local_rank_from_env,
+    resolve_device,
+)
+from maptr_ros.training.engine import (
+    StepSettings,
+    TrainState,
+    evaluate_map,
+    predict_loader,
+    resolve_amp,
+    train_one_epoch,
+)
+from maptr_ros.training.metrics import MetricsLog, plot_loss_curve
+from maptr_ros.training.optim import build_optimizer
+from maptr_ros.training.sampler import ResumableBatchSampler
+
+LAST = "last.pt"
+BEST = "best.pt"
+
+
+class SeededDataset(Dataset):
+    """Runs every ``dataset[index]`` under generators seeded by (seed, epoch, index).
+
+    Random augmentation then no longer depends on worker count, worker assignment or where
+    a resumed epoch starts; the caller's generator states are restored afterwards. A dataset
+    with its own generator exposes ``reseed(seed)``, which is called with the sample's seed.
+    """
+
+    def __init__(self, dataset: Dataset, seed: int) -> None:
+        self.dataset = dataset
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> Any:
+        sample_seed = (self.seed * 1_000_003 + self.epoch * 10_007 + index) % (2**31)
+        saved = capture_rng_state()
+        try:
+            torch.manual_seed(sample_seed)
+            np.random.seed(sample_seed)
+            random.seed(sample_seed)
+            if hasattr(self.dataset, "reseed"):
+                self.dataset.reseed(sample_seed)
+            return self.dataset[index]
+        finally:
+            restore_rng_state(saved)
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; checked at step boundaries (a second SIGINT aborts)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):  # not the main thread
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nstop requested: saving at the end of this step", file=sys.stderr)
+
+
+def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
+    """The training (augmented) and validation ``MapDataset`` of a run."""
+    from maptr_ros.data.dataset import MapDataset
+
+    def make(split: str, train: bool) -> Dataset:
+        return MapDataset(
+            cfg.dataroot,
+            cfg.version,
+            split,
+            image_scale=model_config.image_scale,
+            pixel_mean=model_config.pixel_mean,
+            pixel_std=model_config.pixel_std,
+            camera_names=model_config.camera_names,
+            permutation_group=cfg.permutation_group,
+            train=train,
+            pc_range=model_config.pc_range,
+        )
+
+    train_set = make(cfg.train_split, True)
+    val_set = make(cfg.val_split, False) if cfg.val_split else None
+    return train_set, val_set
+
+
+def _collate() -> Callable[[list[dict]], dict]:
+    from maptr_ros.data.dataset import collate
+
+    return collate
+
+
+def _resolve_model_config(
+    cfg: TrainConfig, model_config: MapTRConfig | None, ckpt: dict[str, Any] | None
+) -> MapTRConfig:
+    if ckpt is not None:
+        stored = MapTRConfig.from_dict(ckpt["config"])
+        if stored.name != cfg.model:
+            msg = (
+                f"the checkpoint in {cfg.out} was trained with config {stored.name!r}, "
+                f"not {cfg.model!r}"
+            )
+            raise CheckpointError(msg)
+        return stored
+    mcfg = model_config if model_config is not None else get_config(cfg.model)
+    if cfg.dropout is not None:
+        mcfg = mcfg.replace(dropout=cfg.dropout)
+    return mcfg
+
+
+def _loader(
+    dataset: Dataset, sampler: ResumableBatchSampler, cfg: TrainConfig, collate: Callable
+) -> DataLoader:
+    return DataLoader(
+        dataset,
+        batch_sampler=sampler,
+        num_workers=cfg.num_workers,
+        collate_fn=collate,
+        pin_memory=torch.cuda.is_available(),
+        generator=torch.Generator().manual_seed(cfg.seed + sampler.epoch),
+    )
+
+
+def fit(
+    cfg: TrainConfig,
+    resume: bool = False,
+    train_set: Dataset | None = None,
+    val_set: Dataset | None = None,
+    model_config: MapTRConfig | None = None,
+    collate: Callable[[list[dict]], dict] | None = None,
+) -> Path:
+    """Train (or resume) a run; returns the run directory.
+
+    Args:
+        cfg: the training settings.
+        resume: continue from ``<cfg.out>/last.pt``.
+        train_set, val_set: datasets following the dataset contract; by default the
+            ``MapDataset`` splits of ``cfg`` (``val_set`` None disables validation then).
+        model_config: the network config; by default ``get_config(cfg.model)``.
+        collate: the batch collate function; by default ``maptr_ros.data.dataset.collate``.
+    """
+    device = resolve_device(cfg.device, local_rank_from_env())
+    info = init_distributed(device)
+    try:
+        return _fit(cfg, resume, train_set, val_set, model_config, collate, device, info)
+    finally:
+        cleanup_distributed()
+
+
+def _fit(
+    cfg: TrainConfig,
+    resume: bool,
+    train_set: Dataset | None,
+    val_set: Dataset | None,
+    model_config: MapTRConfig | None,
+    collate: Callable[[list[dict]], dict] | None,
+    device: torch.device,
+    info: DistInfo,
+) -> Path:
+    run_dir = Path(cfg.out)
+    ckpt = load_checkpoint(run_dir / LAST) if resume else None
+    mcfg = _resolve_model_config(cfg, model_config, ckpt)
+    if train_set is None:
+        train_set, val_set = build_datasets(cfg, mcfg)
+    collate = collate or _collate()
+    amp = resolve_amp(cfg.precision, device)
+
+    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+    model = build_model(mcfg).to(device)
+    criterion = build_criterion(
+        mcfg.num_classes, mcfg.pc_range, cfg.cls_weight, cfg.pts_weight, cfg.dir_weight
+    )
+    optimizer = build_optimizer(model, cfg.base_lr, cfg.weight_decay, cfg.backbone_lr_mult)
+    scaler = torch.amp.GradScaler(device.type) if amp.use_scaler else None
+    state = TrainState()
+
+    seeded_train = SeededDataset(train_set, cfg.seed)
+    sampler = ResumableBatchSampler(
+        len(seeded_train), cfg.batch_size, info.rank, info.world_size, cfg.seed
+    )
+    steps_per_epoch = sampler.num_batches() // cfg.accum
+    if steps_per_epoch < 1:
+        msg = (
+            f"{len(seeded_train)} training samples cannot fill one step of "
+            f"{cfg.batch_size} x {cfg.accum} x {info.world_size} processes"
+        )
+        raise ValueError(msg)
+    total_steps = steps_per_epoch * cfg.epochs
+
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        if scaler is not None and ckpt.get("scaler"):
+            scaler.load_state_dict(ckpt["scaler"])
+        state = TrainState(**ckpt["state"])
+        rng = ckpt.get("rng", [])
+        if len(rng) == info.world_size:
+            restore_rng_state(rng[info.rank])
+        else:
+            torch.manual_seed(cfg.seed + 1 + info.rank + state.step)
+    else:
+        torch.manual_seed(cfg.seed + 1 + info.rank)  # dropout stream of this rank
+
+    ddp_model: torch.nn.Module = model
+    if info.distributed:
+        ddp_model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+
+    log = MetricsLog(run_dir)
+    if info.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if ckpt is None and log.path.exists():
+            log.path.unlink()
+        log.truncate_after(state.step)
+        log.write("config", step=state.step, train=cfg.to_dict(), model=dataclasses.asdict(mcfg))
+    barrier()
+
+    def save(path_name: str, rng_states: list[dict[str, Any]]) -> None:
+        if not info.is_main:
+            return
+        payload = model_payload(model, mcfg)
+        payload.update(
+            train_config=cfg.to_dict(),
+            optimizer=optimizer.state_dict(),
+            scaler=scaler.state_dict() if scaler is not None else None,
+            state=dataclasses.asdict(state),
+            rng=rng_states,
+        )
+        save_checkpoint(run_dir / path_name, payload)
+
+    settings = StepSettings(
+        base_lr=cfg.base_lr,
+        total_steps=total_steps,
+        warmup_steps=cfg.warmup_steps,
+        warmup_ratio=cfg.warmup_ratio,
+        min_lr_ratio=cfg.min_lr_ratio,
+        grad_clip=cfg.grad_clip,
+        accum=cfg.accum,
+        amp=amp,
+        device=device,
+        distributed=info.distributed,
+        show_progress=info.is_main,
+    )
+    window: dict[str, list[float]] = {}
+    stopped = False
+    tic = time.perf_counter()
+
+    with _StopFlag() as stop_flag:
+
+        def after_step(metrics: dict[str, float]) -> bool:
+            nonlocal tic
+            for key, value in metrics.items():
+                window.setdefault(key, []).append(value)
+            if state.step % cfg.log_every == 0:
+                keys = sorted(window)
+                means = torch.tensor([float(np.mean(window[k])) for k in keys], device=device)
+                means = all_reduce_sum(means) / info.world_size
+                now = time.perf_counter()
+                if info.is_main:
+                    record = dict(zip(keys, means.tolist(), strict=True))
+                    record["lr"] = metrics["lr"]
+                    record["sec_per_step"] = (now - tic) / len(window["loss"])
+                    log.write("train", step=state.step, epoch=state.epoch, **record)
+                window.clear()
+                tic = now
+            want_stop = stop_flag.requested or (
+                cfg.stop_after is not None and state.step >= cfg.stop_after
+            )
+            flag = all_reduce_sum(torch.tensor(float(want_stop), device=device))
+            periodic = cfg.ckpt_every > 0 and state.step % cfg.ckpt_every == 0
+            if flag.item() > 0 or periodic:
+                save(LAST, all_gather_objects(capture_rng_state()))
+            return flag.item() > 0
+
+        while state.epoch < cfg.epochs and not stopped:
+            seeded_train.epoch = state.epoch
+            sampler.set_epoch(state.epoch, state.batch_in_epoch)
+            loader = _loader(seeded_train, sampler, cfg, collate)
+            stopped = train_one_epoch(
+                ddp_model, criterion, loader, optimizer, scaler, state, settings, after_step
+            )
+            if stopped:
+                break
+            state.epoch += 1
+            state.batch_in_epoch = 0
+            if val_set is not None and (
+                state.epoch % cfg.val_every == 0 or state.epoch == cfg.epochs
+            ):
+                _validate(model, val_set, cfg, mcfg, collate, state, info, device, amp, log, save)
+            rng_states = all_gather_objects(capture_rng_state())
+            save(LAST, rng_states)
+            if cfg.keep_every > 0 and state.epoch % cfg.keep_every == 0:
+                save(f"epoch_{state.epoch:03d}.pt", rng_states)
+            if info.is_main:
+                plot_loss_curve(run_dir)
+    if info.is_main:
+        plot_loss_curve(run_dir)
+    barrier()
+    return run_dir
+
+
+def _validate(
+    model: torch.nn.Module,
+    val_set: Dataset,
+    cfg: TrainConfig,
+    mcfg: MapTRConfig,
+    collate: Callable,
+    state: TrainState,
+    info: DistInfo,
+    device: torch.device,
+    amp: Any,
+    log: MetricsLog,
+    save: Callable[[str, list[dict[str, Any]]], None],
+) -> None:
+    sampler = ResumableBatchSampler(
+        len(val_set), cfg.batch_size, info.rank, info.world_size, shuffle=False, drop_last=False
+    )
+    loader = DataLoader(
+        val_set, batch_sampler=sampler, num_workers=cfg.num_workers, collate_fn=collate
+    )
+    preds, gts = predict_loader(model, loader, device, amp, mcfg.pc_range, info.is_main)
+    if not info.is_main:
+        return
+    m_ap, per_class = evaluate_map(preds, gts)
+    log.write("val", step=state.step, epoch=state.epoch, mAP=m_ap, **per_class)
+    if m_ap is not None:
+        print(f"epoch {state.epoch}: val mAP {m_ap:.2f}", file=sys.stderr)
+        if state.best_map is None or m_ap > state.best_map:
+            state.best_map = m_ap
+            save(BEST, [])
