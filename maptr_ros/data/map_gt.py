@@ -183,7 +183,8 @@ def _oriented_rings(union: shapely.Geometry) -> list[LinearRing]:
     return rings
 
 
-def _contours(polys: list[Polygon], clip: Polygon) -> list[LineString]:
+def contours(polys: Sequence[Polygon], clip: Polygon) -> list[LineString]:
+    """Oriented rings of the union of ``polys``, clipped by ``clip``, merged into lines."""
     if not polys:
         return []
     union = shapely.union_all(np.asarray(polys, dtype=object))
@@ -232,10 +233,10 @@ def extract_map_elements(
             elements.extend(_element(MapClass.DIVIDER, ln) for ln in _lines(geom))
 
     peds = _polygons(np.concatenate([local(n) for n in PED_CROSSING_LAYERS]))
-    for ln in _contours(peds, _clip_box(pc_range, CLIP_MARGIN)):
+    for ln in contours(peds, _clip_box(pc_range, CLIP_MARGIN)):
         elements.append(_element(MapClass.PED_CROSSING, ln))
 
     roads = _polygons(np.concatenate([local(n) for n in BOUNDARY_LAYERS]))
-    for ln in _contours(roads, _clip_box(pc_range, -CLIP_MARGIN)):
+    for ln in contours(roads, _clip_box(pc_range, -CLIP_MARGIN)):
         elements.append(_element(MapClass.BOUNDARY, ln))
     return elements
