@@ -182,3 +182,11 @@ def test_perturb_extrinsics_is_rigid_and_sized():
     angles = np.arccos(np.clip((np.trace(rot, axis1=1, axis2=2) - 1) / 2, -1, 1))
     assert np.all(angles < 0.1)
     np.testing.assert_array_equal(perturb_extrinsics(t, rng, 0.0, 0.0), t)
+
+
+def test_data_loader_with_a_worker(tiny_root, tmp_path):
+    from torch.utils.data import DataLoader
+
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, train=True)
+    (batch,) = list(DataLoader(ds, batch_size=2, collate_fn=collate, num_workers=1))
+    assert batch["images"].shape == (2, 6, 3, 192, 320)

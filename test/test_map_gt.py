@@ -160,3 +160,23 @@ def test_reader_ground_truth_uses_the_lidar_pose(tiny_root, layers):
     (ped,) = [e for e in via_reader if e.class_id == MapClass.PED_CROSSING]
     lidar_x = 10.0 + NUSCENES_LIDAR.translation[0]
     np.testing.assert_allclose(ped.pts_bev[:, 1].min(), PED_BOX[0] - lidar_x, atol=0.05)
+
+
+def test_maptr_gt_writes_the_reference_layout(tiny_root, tmp_path, capsys):
+    from maptr_ros.data.cli import gt_main
+    from maptr_ros.evaluation.io import load_gt_json
+
+    out = tmp_path / "gt.json"
+    assert gt_main(["--dataroot", str(tiny_root), "--version", VERSION, "--out", str(out)]) == 0
+    gt = load_gt_json(out)
+    reader = NuScenesReader(tiny_root, VERSION)
+    assert list(gt) == [r.sample_token for r in reader]
+    for rec in reader:
+        expected = reader.map_elements(rec)
+        assert [e.class_id for e in gt[rec.sample_token]] == [e.class_id for e in expected]
+        for got, want in zip(gt[rec.sample_token], expected, strict=True):
+            np.testing.assert_allclose(got.pts_bev, want.pts_bev)
+            assert got.closed == want.closed
+    bad = ["--dataroot", str(tiny_root), "--version", "v0-nope", "--out", str(out)]
+    assert gt_main(bad) == 2
+    assert "maptr-gt: error:" in capsys.readouterr().err
