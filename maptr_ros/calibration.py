@@ -21,7 +21,7 @@ not sent one. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +60,7 @@ class RigCalibration:
 
 def nuscenes_rig() -> RigCalibration:
     """The nuScenes rig of ``maptr_ros.rig`` (the node's default calibration)."""
-    return RigCalibration("base_link", NUSCENES_LIDAR, dict(NUSCENES_CAMERAS))
+    return RigCalibration("base_link", replace(NUSCENES_LIDAR, name="bev"), dict(NUSCENES_CAMERAS))
 
 
 def _vector(value: object, size: int, where: str) -> tuple[float, ...]:
@@ -108,7 +108,10 @@ def load_calibration(path: str | Path) -> RigCalibration:
         raise CalibrationError(msg)
     try:
         bev_entry = data.get("bev_frame")
-        bev = NUSCENES_LIDAR if bev_entry is None else _pose("bev", bev_entry, "bev_frame")
+        if bev_entry is None:
+            bev = replace(NUSCENES_LIDAR, name="bev")
+        else:
+            bev = _pose("bev", bev_entry, "bev_frame")
         cameras = {
             str(name): _pose(str(name), entry, f"cameras.{name}")
             for name, entry in data["cameras"].items()

@@ -2,10 +2,11 @@
 
 The latest frame of every *active* camera is kept. A set is complete when those frames'
 stamps all lie within the slop; it is emitted once, with the newest stamp among them. A
-camera is active while its latest frame arrived less than ``timeout_s`` ago (wall clock);
-a silent camera drops out and the set forms from the others, and it rejoins with its next
-frame. Frames whose stamp is not newer than the camera's previous frame, or lies more than
-``max_skew_s`` away from the other active cameras, are rejected.
+camera is active while its latest frame arrived less than ``timeout_s`` ago (wall clock).
+At start-up, and after every camera fell silent, each camera gets one timeout to send its
+first frame. A silent camera drops out and the set forms from the others; it rejoins with
+its next frame. Frames whose stamp is not newer than the camera's previous frame, or lies
+more than ``max_skew_s`` away from the other active cameras, are rejected.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ class CameraSynchronizer:
     min_cameras: int = 1
     _latest: dict[str, CameraFrame] = field(default_factory=dict)
     _last_set_stamp_ns: int = -1
+    _first_received_ns: int | None = None
 
     def add(self, frame: CameraFrame) -> CameraSet | None:
         """Take a frame; returns the set it completes, if any. Raises FrameRejected."""
@@ -107,6 +109,9 @@ class CameraSynchronizer:
                     f"from the other cameras (more than {self.max_skew_s:.2f} s)"
                 )
                 raise FrameRejected("stamp_skew", msg)
+        if not others:  # start-up, or every camera fell silent: start over
+            self._latest.clear()
+            self._first_received_ns = frame.received_ns
         self._latest[frame.camera] = frame
         return self._try_complete(frame.received_ns)
 
@@ -120,6 +125,10 @@ class CameraSynchronizer:
         ]
 
     def _try_complete(self, now_ns: int) -> CameraSet | None:
+        assert self._first_received_ns is not None
+        starting = now_ns - self._first_received_ns <= int(self.timeout_s * 1e9)
+        if starting and len(self._latest) < len(self.cameras):
+            return None  # at start-up, give every camera one timeout to speak first
         active = self.active_cameras(now_ns)
         if len(active) < self.min_cameras:
             return None
