@@ -93,9 +93,10 @@ class DeformableAttention(nn.Module):
         v = v.transpose(1, 2).reshape(b * heads, c // heads, h, w)
         offsets = self.sampling_offsets(q_in).view(b, q, heads, points, 2).float()
         weights = self.attention_weights(q_in).view(b, q, heads, points).float().softmax(-1)
-        normaliser = torch.tensor([w, h], dtype=torch.float32, device=query.device)
-        loc = reference_points.float()[:, :, None, None, :] + offsets / normaliser
-        grid = (2.0 * loc - 1.0).permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
+        # Offsets are in map cells; the grid spans [-1, 1] over the map.
+        grid = 2.0 * reference_points.float()[:, :, None, None, :] - 1.0
+        grid = grid + torch.stack([offsets[..., 0] * (2.0 / w), offsets[..., 1] * (2.0 / h)], -1)
+        grid = grid.permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
         # grid_sample is faster in float32 than in bfloat16 on CPU: sample in float32.
         sampled = functional.grid_sample(
             v.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False

@@ -101,7 +101,7 @@ class MapDecoder(nn.Module):
         n, nv = self.num_queries, self.num_points
         queries = self.instance_embedding.weight[:, None, :] + self.point_embedding.weight[None]
         queries = queries.flatten(0, 1)[None].expand(b, -1, -1).to(bev.dtype)  # (B, N*Nv, 2C)
-        query_pos, query = queries.split(c, dim=-1)
+        query_pos, query = queries.split(self.embed_dims, dim=-1)
         reference = self.reference_points(query_pos).float().sigmoid()  # (B, N*Nv, 2)
         all_cls, all_pts = [], []
         for layer, cls_head, pts_head in zip(

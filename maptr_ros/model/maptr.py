@@ -75,7 +75,7 @@ class MapTR(nn.Module):
     ) -> torch.Tensor:
         """BEV map ``(B, C, bev_h, bev_w)`` (rows along y, columns along x)."""
         n_cam = images.shape[1]
-        if n_cam > self.config.num_cameras:
+        if not torch.jit.is_tracing() and n_cam > self.config.num_cameras:
             msg = f"got {n_cam} cameras, the config has {self.config.num_cameras}"
             raise ValueError(msg)
         if camera_mask is not None:

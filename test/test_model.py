@@ -1,0 +1,291 @@
+"""Tests of the MapTR network: shapes, camera masking, GKT against a direct gather, export."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from maptr_ros.frames import projection_matrix
+from maptr_ros.model import MapTRConfig, build_model, get_config
+from maptr_ros.model.backbone import ResNet, load_torchvision_resnet
+from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+
+
+def nuscenes_lidar2img(image_scale: float, batch: int = 1) -> torch.Tensor:
+    """``(B, 6, 4, 4)`` projections of the nuScenes rig for images scaled by ``image_scale``."""
+    mats = [
+        projection_matrix(
+            NUSCENES_CAMERAS[n].camera_matrix,
+            T_camera_from_bev(NUSCENES_CAMERAS[n], NUSCENES_LIDAR),
+            image_scale,
+        )
+        for n in CAMERA_NAMES
+    ]
+    return torch.tensor(np.stack(mats), dtype=torch.float32)[None].repeat(batch, 1, 1, 1)
+
+
+def random_inputs(config: MapTRConfig, batch: int = 1, seed: int = 0) -> tuple[torch.Tensor, ...]:
+    gen = torch.Generator().manual_seed(seed)
+    images = torch.randn(batch, config.num_cameras, 3, *config.input_size, generator=gen)
+    return images, nuscenes_lidar2img(config.image_scale, batch)
+
+
+@pytest.fixture(scope="module")
+def nano() -> torch.nn.Module:
+    torch.manual_seed(0)
+    return build_model("nano").eval()
+
+
+@pytest.fixture(scope="module")
+def small() -> torch.nn.Module:
+    torch.manual_seed(0)
+    model = build_model("small").eval()
+    # Non-zero GKT and decoder attention weights, so that the tests see their effect.
+    for module in model.modules():
+        if hasattr(module, "attention_weights"):
+            torch.nn.init.normal_(module.attention_weights.weight, std=0.05)
+    return model
+
+
+def test_nano_forward_shapes(nano: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(nano.config)
+    assert images.shape == (1, 6, 3, 192, 320)
+    with torch.no_grad():
+        cls_logits, pts = nano(images, lidar2img)
+    assert cls_logits.shape == (2, 1, 100, 3)
+    assert pts.shape == (2, 1, 100, 20, 2)
+    assert torch.isfinite(cls_logits).all() and torch.isfinite(pts).all()
+    assert (pts > 0).all() and (pts < 1).all()
+    params = sum(p.numel() for p in nano.parameters())
+    print(f"nano parameters: {params}")
+    assert params > 1_000_000
+
+
+def test_masked_camera_image_does_not_matter(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config)
+    mask = torch.tensor([[True, False, True, False, True, False]])
+    with torch.no_grad():
+        ref = small(images, lidar2img, mask)
+        changed = images.clone()
+        changed[:, 1] = 100.0 * torch.randn_like(changed[:, 1])
+        changed[:, 3] = float("nan")
+        out = small(changed, lidar2img, mask)
+        visible = images.clone()
+        visible[:, 0] = torch.randn_like(visible[:, 0])
+        out_visible = small(visible, lidar2img, mask)
+    for a, b in zip(ref, out, strict=True):
+        assert torch.equal(a, b)
+    assert torch.isfinite(ref[0]).all()
+    assert not torch.allclose(ref[1], out_visible[1])
+
+
+def test_camera_subset_runs(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config)
+    with torch.no_grad():
+        # Only the front three cameras given, as a shorter camera dimension.
+        cls_logits, pts = small(images[:, :3], lidar2img[:, :3])
+        cls_none, _ = small(images, lidar2img, torch.zeros(1, 6, dtype=torch.bool))
+    assert cls_logits.shape == (2, 1, 50, 3)
+    assert torch.isfinite(pts).all() and torch.isfinite(cls_none).all()
+
+
+def gkt_by_gather(
+    attn: torch.nn.Module,
+    query: torch.Tensor,
+    query_pos: torch.Tensor,
+    features: torch.Tensor,
+    lidar2img: torch.Tensor,
+    image_size: tuple[int, int],
+    pillar_z: tuple[float, ...],
+    xy: torch.Tensor,
+) -> torch.Tensor:
+    """GKT written directly: a loop over heads and cameras, gathering the kernel taps."""
+    b, cells, c = query.shape
+    n_cam, _, feat_h, feat_w = features.shape[1:]
+    heads = len(pillar_z)
+    logits = attn.attention_weights(query + query_pos).view(b, cells, heads, 15)
+    feats = features.flatten(3).transpose(2, 3) + attn.cams_embeds[:n_cam, None]
+    value = attn.value_proj(feats + attn.level_embeds)  # (B, N, Hf*Wf, C)
+    out = torch.zeros(b, cells, heads, c // heads)
+    count = torch.zeros(b, cells, heads, 1)
+    dy, dx = torch.meshgrid(torch.arange(-1, 2), torch.arange(-2, 3), indexing="ij")
+    dy, dx = dy.flatten(), dx.flatten()
+    for h, z in enumerate(pillar_z):
+        pts = torch.cat([xy, torch.full((cells, 1), z), torch.ones(cells, 1)], 1).double()
+        for cam in range(n_cam):
+            p = pts @ lidar2img[:, cam].double().transpose(1, 2)  # (B, cells, 4)
+            u, v = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
+            seen = (p[..., 2] > 1e-5) & (u >= 0) & (u < image_size[1]) & (v >= 0)
+            seen &= v < image_size[0]
+            fx = (u / 32).floor().clamp(0, feat_w - 1).long()
+            fy = (v / 32).floor().clamp(0, feat_h - 1).long()
+            tx, ty = fx[..., None] + dx, fy[..., None] + dy
+            ok = seen[..., None] & (tx >= 0) & (tx < feat_w) & (ty >= 0) & (ty < feat_h)
+            w = logits[:, :, h].masked_fill(~ok, float("-inf")).softmax(-1).nan_to_num(0.0)
+            idx = (ty.clamp(0, feat_h - 1) * feat_w + tx.clamp(0, feat_w - 1)).flatten(1)
+            v_h = value[:, cam, :, h * (c // heads) : (h + 1) * (c // heads)]
+            taps = torch.stack([v_h[i, idx[i]] for i in range(b)]).view(b, cells, 15, -1)
+            out[:, :, h] += (w[..., None] * taps).sum(2)
+            count[:, :, h] += seen[..., None].float()
+    out = (out / count.clamp(min=1)).reshape(b, cells, c)
+    return query + attn.output_proj(out)
+
+
+def test_gkt_matches_direct_gather(small: torch.nn.Module) -> None:
+    config = small.config
+    attn = small.encoder.layers[0].cross_attn
+    gen = torch.Generator().manual_seed(1)
+    cells = config.bev_h * config.bev_w
+    query = torch.randn(2, cells, config.embed_dims, generator=gen)
+    query_pos = torch.randn(1, cells, config.embed_dims, generator=gen)
+    feat_h, feat_w = config.feature_size
+    features = torch.randn(2, 6, config.embed_dims, feat_h, feat_w, generator=gen)
+    lidar2img = nuscenes_lidar2img(config.image_scale, 2)
+    from maptr_ros.model.bev_encoder import bev_cell_centres
+
+    xy, _ = bev_cell_centres(config.bev_h, config.bev_w, config.pc_range)
+    with torch.no_grad():
+        fast = attn(query, query_pos, features, lidar2img, config.input_size)
+        direct = gkt_by_gather(
+            attn, query, query_pos, features, lidar2img, config.input_size, config.pillar_z, xy
+        )
+    torch.testing.assert_close(fast, direct, atol=1e-4, rtol=1e-4)
+    _, valid = attn.kernel_taps(lidar2img, config.input_size, config.feature_size, None)
+    # The nuScenes rig sees nearly every cell, each camera only part of them.
+    seen = valid.any(-1)  # (B, heads, cells, N)
+    assert seen.any(-1).float().mean() > 0.9
+    assert (seen.float().mean((0, 1, 2)) < 0.5).all()
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_trace_follows_lidar2img(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config)
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    with torch.no_grad():
+        traced = torch.jit.trace(small, (images, lidar2img, mask), check_trace=False)
+        moved = lidar2img.clone()
+        moved[..., :3, 3] += torch.tensor([20.0, 5.0, 0.3])  # other extrinsics
+        mask2 = torch.tensor([[True, True, False, True, False, True]])
+        for a, b in zip(traced(images, moved, mask2), small(images, moved, mask2), strict=True):
+            torch.testing.assert_close(a, b)
+
+
+def test_bf16_autocast_close_to_fp32(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config)
+    model = small.to(memory_format=torch.channels_last)
+    try:
+        with torch.no_grad():
+            _, pts32 = model(images, lidar2img)
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                cls16, pts16 = model(images, lidar2img)
+    finally:
+        small.to(memory_format=torch.contiguous_format)
+    assert cls16.dtype == torch.float32 and pts16.dtype == torch.float32
+    assert torch.isfinite(cls16).all()
+    assert (pts16 - pts32).abs().max() < 0.1
+
+
+def test_training_mode_backward(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config, batch=2)
+    model = small.train()
+    try:
+        cls_logits, pts = model(images, lidar2img)
+        (cls_logits.sum() + pts.sum()).backward()
+        grads = {n: p.grad for n, p in model.named_parameters() if p.requires_grad}
+        for name in (
+            "backbone.conv1.weight",
+            "encoder.layers.0.cross_attn.value_proj.weight",
+            "encoder.layers.0.cross_attn.cams_embeds",
+            "decoder.instance_embedding.weight",
+            "decoder.reference_points.weight",
+        ):
+            assert grads[name] is not None and grads[name].abs().sum() > 0, name
+    finally:
+        model.zero_grad(set_to_none=True)
+        model.eval()
+
+
+def test_tiny_config_builds_and_decodes() -> None:
+    model = build_model("tiny").eval()
+    config = model.config
+    assert config.backbone_depth == 50 and config.num_decoder_layers == 6
+    assert model.backbone.out_channels == 2048
+    params = sum(p.numel() for p in model.parameters())
+    print(f"tiny parameters: {params}")
+    lidar2img = nuscenes_lidar2img(config.image_scale)
+    index, valid = model.encoder.layers[0].cross_attn.kernel_taps(
+        lidar2img, config.input_size, config.feature_size, None
+    )
+    assert index.shape == (1, 4, 200 * 100, 6, 15)
+    assert int(index.max()) < 6 * 15 * 25
+    assert valid.any(-1).any(-1).float().mean() > 0.9
+    with torch.no_grad():
+        cls_logits, pts = model.decoder(torch.randn(1, 256, 200, 100))
+    assert cls_logits.shape == (6, 1, 50, 3) and pts.shape == (6, 1, 50, 20, 2)
+
+
+def test_backbone_torchvision_names() -> None:
+    r18 = ResNet(18).state_dict()
+    for key in (
+        "conv1.weight",
+        "bn1.running_mean",
+        "layer1.0.conv1.weight",
+        "layer1.1.bn2.weight",
+        "layer2.0.downsample.0.weight",
+        "layer2.0.downsample.1.running_var",
+        "layer4.1.conv2.weight",
+    ):
+        assert key in r18, key
+    assert not any(k.startswith("fc.") for k in r18)
+    assert r18["layer4.1.conv2.weight"].shape == (512, 512, 3, 3)
+    r50 = ResNet(50).state_dict()
+    assert r50["layer1.0.conv3.weight"].shape == (256, 64, 1, 1)
+    assert r50["layer4.2.conv2.weight"].shape == (512, 512, 3, 3)
+    assert r50["layer3.0.downsample.0.weight"].shape == (1024, 512, 1, 1)
+
+
+def test_load_torchvision_resnet_ignores_fc() -> None:
+    source = ResNet(18)
+    with torch.no_grad():
+        source.layer1[0].conv1.weight.fill_(0.5)
+    state = {f"module.{k}": v for k, v in source.state_dict().items()}
+    state["module.fc.weight"] = torch.zeros(1000, 512)
+    state["module.fc.bias"] = torch.zeros(1000)
+    target = ResNet(18)
+    missing, unexpected = load_torchvision_resnet(target, state, prefix="module.")
+    assert missing == [] and unexpected == []
+    assert torch.equal(target.layer1[0].conv1.weight, source.layer1[0].conv1.weight)
+    with pytest.raises(ValueError, match="no key"):
+        load_torchvision_resnet(target, state)
+
+
+def test_config_round_trip() -> None:
+    for name in ("nano", "tiny", "small"):
+        config = get_config(name)
+        plain = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples become lists
+        assert MapTRConfig(**plain) == config
+        assert MapTRConfig.from_dict(plain) == config
+    nano = get_config("nano")
+    assert (nano.bev_h, nano.bev_w, nano.num_queries, nano.num_points) == (80, 40, 100, 20)
+    assert nano.input_size == (192, 320) and nano.backbone_depth == 18
+    with pytest.raises(ValueError, match="unknown model config"):
+        get_config("huge")
+    with pytest.raises(ValueError, match="multiples of 32"):
+        MapTRConfig(input_size=(180, 320))
+
+
+def test_torch_export(small: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(small.config)
+    mask = torch.tensor([[True, True, True, False, True, True]])
+    with torch.no_grad():
+        program = torch.export.export(small, (images, lidar2img, mask))
+        moved = lidar2img.clone()
+        moved[..., :3, 3] -= torch.tensor([3.0, 1.0, 0.2])
+        for a, b in zip(
+            program.module()(images, moved, mask), small(images, moved, mask), strict=True
+        ):
+            torch.testing.assert_close(a, b)
