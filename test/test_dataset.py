@@ -190,3 +190,21 @@ def test_data_loader_with_a_worker(tiny_root, tmp_path):
     ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, train=True)
     (batch,) = list(DataLoader(ds, batch_size=2, collate_fn=collate, num_workers=1))
     assert batch["images"].shape == (2, 6, 3, 192, 320)
+
+
+def test_prepare_inputs_matches_the_dataset(tiny_root, tmp_path):
+    from maptr_ros.data.transforms import prepare_inputs
+
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, augment=NO_AUG, preload_gt=False)
+    rec = ds.records[0]
+    raw = [read_rgb(p) for p in rec.image_paths]
+    images, lidar2img, mask = prepare_inputs(raw, rec.intrinsics, rec.T_camera_from_bev)
+    s = ds[0]
+    np.testing.assert_allclose(images, s["images"].numpy(), atol=1e-6)
+    np.testing.assert_allclose(lidar2img, s["lidar2img"].numpy(), rtol=1e-6)
+    assert mask.all()
+    raw[3] = None
+    images, lidar2img, mask = prepare_inputs(raw, rec.intrinsics, rec.T_camera_from_bev)
+    assert mask.tolist() == [True, True, True, False, True, True]
+    assert float(np.abs(images[3]).max()) == 0.0
+    np.testing.assert_allclose(lidar2img[3], s["lidar2img"][3].numpy(), rtol=1e-6)

@@ -97,7 +97,9 @@ class MapDataset(Dataset):
         cache_dir: image cache folder (None: ``maptr_ros.data.image_cache.default_cache_dir``).
         use_cache: False decodes and scales every image each time.
         pc_range: the perception range.
-        verbose: progress bars while reading the tables.
+        preload_gt: extract every sample's ground truth when the dataset is built (once, in
+            the main process, so that data-loader workers need no map); else on first use.
+        verbose: progress bars while reading the tables and the ground truth.
     """
 
     def __init__(
@@ -116,6 +118,7 @@ class MapDataset(Dataset):
         cache_dir: str | Path | None = None,
         use_cache: bool = True,
         pc_range: Sequence[float] = PC_RANGE,
+        preload_gt: bool = True,
         verbose: bool = False,
     ) -> None:
         self.reader = NuScenesReader(dataroot, version, split, camera_names, verbose=verbose)
@@ -130,6 +133,9 @@ class MapDataset(Dataset):
         self.pc_range = tuple(pc_range)
         self._gt: dict[int, list[MapElement]] = {}
         self._rng: tuple[int, np.random.Generator] | None = None
+        if preload_gt:
+            gt = self.reader.ground_truth(self.pc_range, progress=verbose)
+            self._gt = {i: gt[rec.sample_token] for i, rec in enumerate(self.reader)}
 
     @property
     def camera_names(self) -> tuple[str, ...]:

@@ -104,6 +104,52 @@ def pad_images(images: Sequence[np.ndarray], divisor: int = 32) -> np.ndarray:
     return out
 
 
+def prepare_inputs(
+    images: Sequence[np.ndarray | None],
+    intrinsics: Sequence[np.ndarray],
+    T_camera_from_bev: Sequence[np.ndarray],
+    image_scale: float = 0.2,
+    pad_divisor: int = 32,
+    mean: Sequence[float] = PIXEL_MEAN,
+    std: Sequence[float] = PIXEL_STD,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Network inputs of one camera set, prepared exactly as ``MapDataset`` prepares them.
+
+    Args:
+        images: per camera an RGB uint8 image ``(H, W, 3)`` at the resolution ``intrinsics``
+            refer to, or None for a missing camera (its input is zero, its mask False).
+        intrinsics: ``(3, 3)`` per camera.
+        T_camera_from_bev: ``(4, 4)`` per camera.
+        image_scale, pad_divisor, mean, std: as the dataset's.
+
+    Returns:
+        images ``(N, 3, H, W)`` float32, lidar2img ``(N, 4, 4)`` float32 and camera_mask
+        ``(N,)`` bool. A missing camera's lidar2img uses ``image_scale`` as its factor.
+    """
+    present = [im for im in images if im is not None]
+    if not present:
+        msg = "prepare_inputs needs at least one camera image"
+        raise ValueError(msg)
+    prepared, lidar2img = [], []
+    for img, k, t in zip(images, intrinsics, T_camera_from_bev, strict=True):
+        if img is None:
+            prepared.append(None)
+            k4 = np.eye(4)
+            k4[:3, :3] = k
+            scale = np.diag([image_scale, image_scale, 1.0, 1.0])
+            lidar2img.append(scale @ k4 @ np.asarray(t, dtype=np.float64))
+            continue
+        h, w = img.shape[:2]
+        small = scale_image(img, image_scale)
+        prepared.append(normalize_image(small, mean, std))
+        size = (small.shape[1], small.shape[0])
+        lidar2img.append(scaled_projection(k, np.asarray(t, dtype=np.float64), (w, h), size))
+    shape = next(p for p in prepared if p is not None).shape
+    filled = [p if p is not None else np.zeros(shape, np.float32) for p in prepared]
+    mask = np.array([p is not None for p in prepared])
+    return pad_images(filled, pad_divisor), np.stack(lidar2img).astype(np.float32), mask
+
+
 def photometric_distortion(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """mmdet's ``PhotoMetricDistortion`` on an RGB float32 image ``(H, W, 3)``, 0-255.
 
