@@ -136,6 +136,7 @@ class MapDataset(Dataset):
         if preload_gt:
             gt = self.reader.ground_truth(self.pc_range, progress=verbose)
             self._gt = {i: gt[rec.sample_token] for i, rec in enumerate(self.reader)}
+            self.reader.clear_maps()  # workers then need no copy of the maps
 
     @property
     def camera_names(self) -> tuple[str, ...]:

@@ -215,6 +215,10 @@ class NuScenesReader:
             self._maps[location] = MapLayers.load(self.dataroot, location)
         return self._maps[location]
 
+    def clear_maps(self) -> None:
+        """Forget the loaded maps (they are large); they reload on the next use."""
+        self._maps.clear()
+
     def map_elements(
         self, record: SampleRecord, pc_range: Sequence[float] = PC_RANGE
     ) -> list[MapElement]:
