@@ -6,7 +6,7 @@ mapper:
     cameras: [CAM_FRONT, CAM_FRONT_RIGHT, CAM_FRONT_LEFT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]
     # sensor_msgs/Image topic pattern
     image_topic: '/{camera}/image_raw'
-    # CompressedImage topic
+    # CompressedImage topic pattern
     compressed_topic: '/{camera}/image_raw/compressed'
     # CameraInfo topic pattern
     camera_info_topic: '/{camera}/camera_info'

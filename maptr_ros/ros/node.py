@@ -46,20 +46,25 @@ from maptr_ros.ros.messages import (
     stamp_to_ns,
 )
 from maptr_ros.ros.stats import NodeStats
+from maptr_ros.ros.topics import (
+    CAMERA_INFO_TOPIC,
+    COMPRESSED_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    ELEMENTS_TOPIC,
+    IMAGE_TOPIC,
+    MARKERS_TOPIC,
+)
 
 NODE_NAME = "mapper"
-ELEMENTS_TOPIC = "/hd_map/elements"
-MARKERS_TOPIC = "/hd_map/markers"
-DIAGNOSTICS_TOPIC = "/diagnostics"
 
 
 #: The node's parameters: name, default, description, (low, high) for floating point ones.
 #: Defaults are repeated in config/mapper.yaml for users; a test keeps the two in step.
 PARAMETERS: tuple[tuple[str, object, str, tuple[float, float] | None], ...] = (
     ("cameras", list(CAMERA_NAMES), "camera names, a subset of the model's cameras", None),
-    ("image_topic", "/{camera}/image_raw", "sensor_msgs/Image topic pattern", None),
-    ("compressed_topic", "/{camera}/image_raw/compressed", "CompressedImage topic", None),
-    ("camera_info_topic", "/{camera}/camera_info", "CameraInfo topic pattern", None),
+    ("image_topic", IMAGE_TOPIC, "sensor_msgs/Image topic pattern", None),
+    ("compressed_topic", COMPRESSED_TOPIC, "CompressedImage topic pattern", None),
+    ("camera_info_topic", CAMERA_INFO_TOPIC, "CameraInfo topic pattern", None),
     ("input_type", "raw", "'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)", None),
     ("checkpoint", "", "model checkpoint; empty: the model shipped in models/", None),
     ("device", "auto", "'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'", None),

@@ -1,0 +1,19 @@
+"""Topic names and patterns shared by the node and the bag tools (one place for each)."""
+
+from __future__ import annotations
+
+#: Per-camera input topics; ``{camera}`` is the camera name, e.g. ``/CAM_FRONT/image_raw``.
+IMAGE_TOPIC = "/{camera}/image_raw"
+COMPRESSED_TOPIC = "/{camera}/image_raw/compressed"
+CAMERA_INFO_TOPIC = "/{camera}/camera_info"
+
+#: The node's outputs.
+ELEMENTS_TOPIC = "/hd_map/elements"
+MARKERS_TOPIC = "/hd_map/markers"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+#: Ground truth in bags made by ``maptr-bag convert``.
+GT_TOPIC = "/hd_map/gt"
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+CLOCK_TOPIC = "/clock"
