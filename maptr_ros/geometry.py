@@ -10,6 +10,7 @@ with its first vertex repeated as its last, so a resampled ring of ``n`` points 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import Enum
 
 import numpy as np
@@ -133,3 +134,85 @@ def padded_permutation_group(
     mask = np.zeros(p_max, dtype=bool)
     mask[: len(orders)] = True
     return out, mask
+
+
+def resample_polylines_batch(polylines: Sequence[np.ndarray], num_points: int) -> np.ndarray:
+    """``resample_polyline`` for many polylines at once: ``(N, num_points, 2)``.
+
+    Gives bit-for-bit the values of calling ``resample_polyline`` on each ``(K_i, 2)``
+    polyline (the same ``linspace`` targets and ``np.interp`` arithmetic), vectorised over
+    the polylines that share a vertex count.
+    """
+    out = np.empty((len(polylines), num_points, 2), dtype=np.float64)
+    if len(polylines) == 0:
+        return out
+    arrays = [np.asarray(p, dtype=np.float64) for p in polylines]
+    counts = np.array([a.shape[0] if a.ndim == 2 and a.shape[1] == 2 else -1 for a in arrays])
+    if np.any(counts < 1):
+        bad = int(np.flatnonzero(counts < 1)[0])
+        msg = f"polyline {bad}: expected shape (K, 2) with K >= 1, got {arrays[bad].shape}"
+        raise ValueError(msg)
+    for k in np.unique(counts):
+        idx = np.flatnonzero(counts == k)
+        pts = np.stack([arrays[i] for i in idx])  # (B, k, 2)
+        out[idx] = _resample_same_count(pts, num_points)
+    return out
+
+
+def _resample_same_count(pts: np.ndarray, num_points: int, chunk: int = 4096) -> np.ndarray:
+    """Resample ``(B, K, 2)`` polylines of one vertex count K to ``(B, num_points, 2)``."""
+    if len(pts) > chunk:  # row blocks keep the temporaries in cache
+        return np.concatenate(
+            [
+                _resample_same_count(pts[s : s + chunk], num_points)
+                for s in range(0, len(pts), chunk)
+            ]
+        )
+    b, k = pts.shape[:2]
+    n = num_points
+    if k == 1:
+        return np.repeat(pts, n, axis=1)
+    seg = np.linalg.norm(np.diff(pts, axis=1), axis=2)  # (B, K - 1)
+    cum = np.concatenate([np.zeros((b, 1)), np.cumsum(seg, axis=1)], axis=1)  # (B, K)
+    total = cum[:, -1]
+    # np.linspace(0, total, n) row by row (its scalar path: i * step, exact end point).
+    step = total / max(n - 1, 1)
+    targets = np.arange(n, dtype=np.float64)[None, :] * step[:, None]  # (B, n)
+    targets[:, -1] = total
+    # np.interp's segment j(i) = (number of vertices with cum <= target i) - 1. Count it
+    # through first(v) = number of targets below vertex v, guessed from cum / step and
+    # corrected with exact comparisons against the targets themselves.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        guess = np.ceil(cum / step[:, None])
+    first = np.clip(np.nan_to_num(guess, nan=0.0, posinf=n), 0, n).astype(np.int64)  # (B, K)
+    t_flat = targets.ravel()
+    row_t = (np.arange(b) * n)[:, None]
+    for _ in range(n + 1):
+        down = (first > 0) & (t_flat[row_t + np.maximum(first - 1, 0)] >= cum)
+        up = (first < n) & (t_flat[row_t + np.minimum(first, n - 1)] < cum)
+        if not (down.any() or up.any()):
+            break
+        first += up.astype(np.int64) - down.astype(np.int64)
+    rows = np.arange(b)[:, None]
+    hist = np.bincount((rows * (n + 1) + first).ravel(), minlength=b * (n + 1))
+    j = np.cumsum(hist.reshape(b, n + 1)[:, :n], axis=1) - 1  # (B, n)
+    idx = rows * k + j  # flat vertex index of the segment start
+    idx_next = rows * k + np.minimum(j + 1, k - 1)
+    cum_flat = cum.ravel()
+    x0 = cum_flat[idx]
+    at_vertex = (j == k - 1) | (x0 == targets)
+    dx = cum_flat[idx_next] - x0
+    out = np.empty((b, n, 2))
+    for d in range(2):
+        coord = np.ascontiguousarray(pts[:, :, d]).ravel()
+        y0 = coord[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            val = (coord[idx_next] - y0) / dx * (targets - x0) + y0
+        out[:, :, d] = np.where(at_vertex, y0, val)
+    zero = total <= 0.0
+    if np.any(zero):
+        out[zero] = pts[zero, :1, :]
+    tiny = (step == 0.0) & ~zero  # denormal lengths: linspace takes another path
+    for i in np.flatnonzero(tiny):
+        out[i] = resample_polyline(pts[i], n)
+    return out

@@ -1,7 +1,39 @@
-"""Chamfer-AP evaluation of vectorized maps (the reference protocol) and its JSON files."""
+"""Chamfer-AP evaluation of vectorized maps (the reference protocol) and its JSON files.
+
+Protocol (MapTR's reference evaluator, reproduced number for number):
+
+- Per class and sample, every prediction and GT element is resampled to 100 points evenly
+  spaced by arc length (``maptr_ros.geometry.resample_polylines_batch``). As in the
+  reference, a prediction that already has exactly 100 points is used as it is, and a
+  prediction with fewer than 2 points is dropped (it is not counted as a detection).
+  A GT element with a single point counts as GT but can never be matched (the reference
+  fails on it).
+- Chamfer distance of a pair: the mean over the prediction's points of the distance to the
+  nearest GT point, plus the same the other way round, halved (point sets, as ``cdist``).
+- The 2 m buffer pre-filter is implemented, not skipped: a pair is scored only if the
+  flat-capped, mitre-joined 2 m buffers of the two resampled lines intersect; otherwise it is
+  unmatched. A Chamfer distance under 1.5 m does NOT imply that the buffers meet (two short
+  collinear segments end to end, 1.2 m apart, have a Chamfer distance of 0.7 m and disjoint
+  flat-capped buffers), and a zero-length line has an empty buffer, so the filter can change
+  results. Most pairs are settled by an exact geometric sufficient condition; the rest are
+  buffered with shapely 2 (``maptr_ros.evaluation.chamfer.buffers_intersect``).
+- Matching per sample and class, at thresholds 0.5 / 1.0 / 1.5 m: predictions by descending
+  score (numpy's default sort of ``-score`` per sample, so tied scores fall as in the
+  reference); each takes its nearest GT (smallest distance, first GT on ties) if within the
+  threshold (``<=``) and not yet taken, else it is a false positive (no fall-back).
+- AP over all samples: all detections of a class sorted by score (again numpy's default
+  sort), cumulative TP/FP in float32 like the reference (perfect predictions give
+  0.99999994, not 1), VOC area AP. AP of a class = mean over thresholds; mAP = mean over
+  classes, where a class without GT counts as AP 0 (as the reference's final figure).
+  All APs in ``EvalResult`` are percentages.
+- Pairing: the reference pairs results with ground truth by list position; here they are
+  paired by ``sample_token``. Samples are taken in the ground truth's order; a GT sample
+  without results has no predictions; results for a token absent from the GT are an error.
+"""
 
 from __future__ import annotations
 
+from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
 from maptr_ros.evaluation.io import (
     EvalFormatError,
     load_gt_json,
@@ -11,7 +43,11 @@ from maptr_ros.evaluation.io import (
 )
 
 __all__ = [
+    "THRESHOLDS",
+    "EvalError",
     "EvalFormatError",
+    "EvalResult",
+    "evaluate",
     "load_gt_json",
     "load_results_json",
     "save_gt_json",

@@ -1,0 +1,251 @@
+"""The Chamfer-AP evaluator: ``evaluate(preds, gts) -> EvalResult``.
+
+See ``maptr_ros.evaluation`` for the protocol and where it follows or departs from the
+reference implementation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES
+from maptr_ros.elements import MapElement
+from maptr_ros.evaluation.ap import average_precision, pr_curve
+from maptr_ros.evaluation.chamfer import (
+    all_pairs,
+    buffers_intersect,
+    candidate_pairs,
+    chamfer_pairs,
+)
+from maptr_ros.evaluation.matching import nearest_gt, sample_ranks, tp_fp
+from maptr_ros.geometry import resample_polylines_batch
+
+#: Chamfer thresholds of the reference protocol, metres.
+THRESHOLDS: tuple[float, ...] = (0.5, 1.0, 1.5)
+#: Points both sides are resampled to before the Chamfer distance.
+EVAL_POINTS: int = 100
+
+
+class EvalError(ValueError):
+    """Predictions and ground truth cannot be evaluated together."""
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Chamfer AP of a set of predictions. All APs are percentages (0-100).
+
+    Attributes:
+        thresholds: the Chamfer thresholds, metres.
+        class_names: class names in class-id order.
+        ap_pct: ``(num_classes, num_thresholds)`` AP per class and threshold.
+        class_ap_pct: ``(num_classes,)`` AP per class (mean over thresholds).
+        map_pct: the mean of ``class_ap_pct`` (classes without GT count as 0).
+        num_gt: ``(num_classes,)`` GT elements per class.
+        num_pred: ``(num_classes,)`` predictions per class (those with >= 2 points).
+        num_samples: samples evaluated.
+        curves: ``{(class_id, threshold): (recall, precision)}`` float32 arrays in
+            descending score order, for precision-recall plots.
+    """
+
+    thresholds: tuple[float, ...]
+    class_names: tuple[str, ...]
+    ap_pct: np.ndarray
+    class_ap_pct: np.ndarray
+    map_pct: float
+    num_gt: np.ndarray
+    num_pred: np.ndarray
+    num_samples: int
+    curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = field(repr=False)
+
+    def format_table(self) -> str:
+        """A plain-text table: AP per class at each threshold, AP per class, mAP."""
+        thr_cols = [f"AP@{t:g}m" for t in self.thresholds]
+        header = ["class", "GT", "pred", *thr_cols, "AP"]
+        rows = [
+            [
+                name,
+                str(int(self.num_gt[c])),
+                str(int(self.num_pred[c])),
+                *(f"{v:.2f}" for v in self.ap_pct[c]),
+                f"{self.class_ap_pct[c]:.2f}",
+            ]
+            for c, name in enumerate(self.class_names)
+        ]
+        map_row = [
+            "mAP",
+            "",
+            "",
+            *(f"{v:.2f}" for v in self.ap_pct.mean(axis=0)),
+            f"{self.map_pct:.2f}",
+        ]
+        table = [header, *rows, map_row]
+        widths = [max(len(r[i]) for r in table) for i in range(len(header))]
+
+        def line(r: list[str]) -> str:
+            return "  ".join(
+                v.ljust(w) if i == 0 else v.rjust(w)
+                for i, (v, w) in enumerate(zip(r, widths, strict=True))
+            )
+
+        rule = "-" * len(line(header))
+        return "\n".join([line(header), rule, *map(line, rows), rule, line(map_row)])
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready summary (percentages), without the curves."""
+        return {
+            "unit": "percent",
+            "thresholds_m": list(self.thresholds),
+            "num_samples": self.num_samples,
+            "mAP": self.map_pct,
+            "classes": {
+                name: {
+                    "AP": float(self.class_ap_pct[c]),
+                    "AP_per_threshold": {
+                        f"{t:g}": float(self.ap_pct[c, k]) for k, t in enumerate(self.thresholds)
+                    },
+                    "num_gt": int(self.num_gt[c]),
+                    "num_pred": int(self.num_pred[c]),
+                }
+                for c, name in enumerate(self.class_names)
+            },
+            "mAP_per_threshold": {
+                f"{t:g}": float(self.ap_pct[:, k].mean()) for k, t in enumerate(self.thresholds)
+            },
+        }
+
+
+@dataclass(frozen=True)
+class _ClassData:
+    """One class over all samples: resampled lines, sample ids (ascending), scores."""
+
+    pred_lines: np.ndarray  # (Np, 100, 2) metres
+    pred_sample: np.ndarray  # (Np,) int64
+    pred_scores: np.ndarray  # (Np,) float64
+    gt_lines: np.ndarray  # (Ng, 100, 2) metres
+    gt_sample: np.ndarray  # (Ng,) int64
+
+
+def _check_tokens(
+    preds: Mapping[str, Sequence[MapElement]], gts: Mapping[str, Sequence[MapElement]]
+) -> None:
+    extra = [t for t in preds if t not in gts]
+    if extra:
+        msg = (
+            f"predictions for {len(extra)} sample(s) without ground truth "
+            f"(first: {extra[0]!r}); results pair with ground truth by sample_token"
+        )
+        raise EvalError(msg)
+
+
+def _gather(
+    preds: Mapping[str, Sequence[MapElement]],
+    gts: Mapping[str, Sequence[MapElement]],
+    num_points: int,
+) -> list[_ClassData]:
+    """Resample every element once and split by class, samples in ground-truth order."""
+    pred_pts: list[np.ndarray] = []
+    pred_meta: list[tuple[int, int, float]] = []  # (class, sample, score)
+    gt_pts: list[np.ndarray] = []
+    gt_meta: list[tuple[int, int]] = []
+    for s, (token, gt_elements) in enumerate(gts.items()):
+        for e in gt_elements:
+            gt_pts.append(np.asarray(e.pts_bev, dtype=np.float64).reshape(-1, 2))
+            gt_meta.append((int(e.class_id), s))
+        for e in preds.get(token, ()):
+            pts = np.asarray(e.pts_bev, dtype=np.float64).reshape(-1, 2)
+            if len(pts) < 2:  # the reference skips these predictions
+                continue
+            pred_pts.append(pts)
+            pred_meta.append((int(e.class_id), s, float(e.score)))
+    # The reference resamples every GT, but uses a prediction that already has
+    # num_points points as it is.
+    as_is = np.array([len(p) == num_points for p in pred_pts], dtype=bool)
+    pred_lines = np.empty((len(pred_pts), num_points, 2))
+    if as_is.any():
+        pred_lines[as_is] = np.stack([p for p, a in zip(pred_pts, as_is, strict=True) if a])
+    if (~as_is).any():
+        pred_lines[~as_is] = resample_polylines_batch(
+            [p for p, a in zip(pred_pts, as_is, strict=True) if not a], num_points
+        )
+    gt_lines = resample_polylines_batch(gt_pts, num_points)
+    p_meta = np.array(pred_meta, dtype=np.float64).reshape(-1, 3)
+    g_meta = np.array(gt_meta, dtype=np.int64).reshape(-1, 2)
+    out = []
+    for c in range(NUM_CLASSES):
+        pm = np.flatnonzero(p_meta[:, 0] == c)
+        gm = np.flatnonzero(g_meta[:, 0] == c)
+        out.append(
+            _ClassData(
+                pred_lines=pred_lines[pm],
+                pred_sample=p_meta[pm, 1].astype(np.int64),
+                pred_scores=p_meta[pm, 2],
+                gt_lines=gt_lines[gm],
+                gt_sample=g_meta[gm, 1],
+            )
+        )
+    return out
+
+
+def _nearest_gt_of_class(data: _ClassData, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each prediction's nearest GT (whose buffer meets its own) within ``max_dist``."""
+    pred_idx, gt_idx = all_pairs(data.pred_sample, data.gt_sample)
+    keep = candidate_pairs(data.pred_lines, data.gt_lines, pred_idx, gt_idx, max_dist)
+    pred_idx, gt_idx = pred_idx[keep], gt_idx[keep]
+    dist = chamfer_pairs(data.pred_lines, data.gt_lines, pred_idx, gt_idx)
+    near = dist <= max_dist
+    pred_idx, gt_idx, dist = pred_idx[near], gt_idx[near], dist[near]
+    meet = buffers_intersect(data.pred_lines, data.gt_lines, pred_idx, gt_idx)
+    return nearest_gt(len(data.pred_scores), pred_idx[meet], gt_idx[meet], dist[meet])
+
+
+def evaluate(
+    preds: Mapping[str, Sequence[MapElement]],
+    gts: Mapping[str, Sequence[MapElement]],
+    thresholds: Sequence[float] = THRESHOLDS,
+    num_points: int = EVAL_POINTS,
+) -> EvalResult:
+    """Chamfer AP of predictions against ground truth, the reference protocol.
+
+    Args:
+        preds: ``{sample_token: [MapElement]}`` predictions (metres, BEV frame), with scores.
+        gts: ``{sample_token: [MapElement]}`` ground truth, raw vertices. Every sample here
+            is evaluated; a sample missing from ``preds`` has no predictions.
+        thresholds: Chamfer thresholds, metres.
+        num_points: points both sides are resampled to.
+
+    Returns:
+        The APs in percent (see ``EvalResult``).
+
+    Raises:
+        EvalError: ``preds`` holds a sample token that ``gts`` lacks.
+    """
+    _check_tokens(preds, gts)
+    thresholds = tuple(float(t) for t in thresholds)
+    max_dist = max(thresholds)
+    per_class = _gather(preds, gts, num_points)
+    ap = np.zeros((NUM_CLASSES, len(thresholds)))
+    curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+    for c, data in enumerate(per_class):
+        best_gt, best_dist = _nearest_gt_of_class(data, max_dist)
+        rank = sample_ranks(data.pred_sample, data.pred_scores)
+        for k, thr in enumerate(thresholds):
+            tp, fp = tp_fp(best_gt, best_dist, rank, thr)
+            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt_lines))
+            ap[c, k] = average_precision(recall, precision)
+            curves[(c, thr)] = (recall, precision)
+    class_ap = ap.mean(axis=1)
+    return EvalResult(
+        thresholds=thresholds,
+        class_names=CLASS_NAMES,
+        ap_pct=ap * 100.0,
+        class_ap_pct=class_ap * 100.0,
+        map_pct=float(class_ap.mean() * 100.0),
+        num_gt=np.array([len(d.gt_lines) for d in per_class]),
+        num_pred=np.array([len(d.pred_scores) for d in per_class]),
+        num_samples=len(gts),
+        curves=curves,
+    )
