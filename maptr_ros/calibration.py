@@ -10,18 +10,20 @@ A calibration file is YAML (read with ``yaml.safe_load``)::
       CAM_FRONT:
         translation: [1.70, 0.016, 1.51]   # camera optical frame to frame_id, metres
         rotation: [w, x, y, z]             # quaternion, camera optical frame to frame_id
+        frame_id: CAM_FRONT                # optional: the frame_id its images carry
         intrinsics: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]   # optional, pixels
         width: 1600                        # optional, with intrinsics
         height: 900
 
 The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
-not sent one. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
+not sent one. Images whose header ``frame_id`` is neither empty nor the camera's
+``frame_id`` (default: the camera's name) are rejected as coming from an uncalibrated camera. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
 ``maptr_ros.rig``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,11 @@ class RigCalibration:
     frame_id: str
     bev: SensorCalibration
     cameras: dict[str, SensorCalibration]
+    camera_frame_ids: dict[str, str] = field(default_factory=dict)
+
+    def camera_frame_id(self, camera: str) -> str:
+        """The ``frame_id`` a camera's images carry (default: the camera's name)."""
+        return self.camera_frame_ids.get(camera, camera)
 
     @property
     def T_base_from_bev(self) -> np.ndarray:
@@ -122,7 +129,12 @@ def load_calibration(path: str | Path) -> RigCalibration:
     if not cameras:
         msg = f"calibration file {path}: no cameras"
         raise CalibrationError(msg)
-    return RigCalibration(str(data.get("frame_id", "base_link")), bev, cameras)
+    frame_ids = {
+        str(name): str(entry["frame_id"])
+        for name, entry in data["cameras"].items()
+        if isinstance(entry, dict) and entry.get("frame_id")
+    }
+    return RigCalibration(str(data.get("frame_id", "base_link")), bev, cameras, frame_ids)
 
 
 def save_calibration(path: str | Path, rig: RigCalibration) -> None:
@@ -142,7 +154,17 @@ def save_calibration(path: str | Path, rig: RigCalibration) -> None:
     data = {
         "frame_id": rig.frame_id,
         "bev_frame": entry(rig.bev),
-        "cameras": {name: entry(cam) for name, cam in rig.cameras.items()},
+        "cameras": {
+            name: {
+                **entry(cam),
+                **(
+                    {"frame_id": rig.camera_frame_ids[name]}
+                    if name in rig.camera_frame_ids
+                    else {}
+                ),
+            }
+            for name, cam in rig.cameras.items()
+        },
     }
     header = "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/calibration.py)\n"
     Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))

@@ -14,7 +14,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
@@ -25,26 +24,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
-from maptr_ros.calibration import (
-    CalibrationError,
-    RigCalibration,
-    default_calibration_path,
-    load_calibration,
-)
+from maptr_ros.calibration import default_calibration_path, load_calibration
 from maptr_ros.rig import CAMERA_NAMES
-from maptr_ros.ros.camera_sync import CameraFrame, CameraSet, CameraSynchronizer, FrameRejected
-from maptr_ros.ros.images import (
-    InvalidMessageError,
-    compressed_image_to_rgb,
-    intrinsics_from_camera_info,
-    raw_image_to_rgb,
-)
-from maptr_ros.ros.messages import (
-    diagnostics_msg,
-    elements_msg_to_markers,
-    elements_to_msg,
-    stamp_to_ns,
-)
+from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
+from maptr_ros.ros.images import InvalidMessageError
+from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers
+from maptr_ros.ros.pipeline import CameraInput, MapInference
 from maptr_ros.ros.stats import NodeStats
 from maptr_ros.ros.topics import (
     CAMERA_INFO_TOPIC,
@@ -137,27 +122,20 @@ class MapperNode(Node):
         p = self._param
         self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
-        self.score_threshold: float = p("score_threshold")
-        self.debug_offset_m: float = p("debug_offset_m")
-        self.rig = self._load_rig(p("calibration_file"))
-        missing = [c for c in self.cameras if c not in self.rig.cameras]
-        if missing:
-            msg = f"cameras {', '.join(missing)} are not in the calibration file"
-            raise CalibrationError(msg)
+        self.rig = load_calibration(p("calibration_file") or default_calibration_path())
 
         from maptr_ros.predictor import Predictor
 
         checkpoint = p("checkpoint") or str(default_checkpoint_path())
         factory = predictor_factory or Predictor
         self.predictor = factory(checkpoint, device=p("device"), precision=p("precision"))
-        model_cameras = list(self.predictor.config.camera_names)
-        unknown = [c for c in self.cameras if c not in model_cameras]
-        if unknown:
-            msg = f"cameras {', '.join(unknown)} are not cameras of the model ({model_cameras})"
-            raise CalibrationError(msg)
-        self.model_cameras = model_cameras
-        self.model_id = str(getattr(self.predictor, "model_id", Path(checkpoint).stem))
-        self.T_camera_from_bev = {c: self.rig.T_camera_from_bev(c) for c in self.cameras}
+        self.inference = MapInference(
+            self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")
+        )
+        self.inference.check_cameras(self.cameras)
+        self.model_id = self.inference.model_id
+        config = self.predictor.config
+        self.camera_input = CameraInput(self.rig, config.input_size, config.image_scale)
 
         self.stats = NodeStats(self.cameras)
         self.sync = CameraSynchronizer(
@@ -168,7 +146,6 @@ class MapperNode(Node):
             min_cameras=p("min_cameras"),
         )
         self._sync_lock = threading.Lock()
-        self._camera_info: dict[str, tuple[np.ndarray, int, int]] = {}
         self._mailbox = _LatestSetMailbox(self.stats)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -202,9 +179,8 @@ class MapperNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"mapper ready: model {self.model_id} on {getattr(self.predictor, 'device', '?')}, "
-            f"cameras "
-            f"{', '.join(self.cameras)} ({p('input_type')} images), output {ELEMENTS_TOPIC} "
-            f"in {self.output_frame}"
+            f"cameras {', '.join(self.cameras)} ({p('input_type')} images), "
+            f"output {ELEMENTS_TOPIC} in {self.output_frame}"
         )
 
     # parameters -------------------------------------------------------------------------
@@ -226,9 +202,6 @@ class MapperNode(Node):
     def _param(self, name: str):
         return self.get_parameter(name).value
 
-    def _load_rig(self, path: str) -> RigCalibration:
-        return load_calibration(path or default_calibration_path())
-
     # callbacks --------------------------------------------------------------------------
 
     def _warn(self, kind: str, text: str) -> None:
@@ -237,61 +210,14 @@ class MapperNode(Node):
 
     def _on_camera_info(self, camera: str, msg: CameraInfo) -> None:
         try:
-            self._camera_info[camera] = intrinsics_from_camera_info(msg)
+            self.camera_input.on_camera_info(camera, msg)
         except InvalidMessageError as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
 
-    def _intrinsics(self, camera: str, width: int, height: int) -> np.ndarray:
-        """The camera matrix for an image of ``width`` x ``height`` (CameraInfo, else file)."""
-        if camera in self._camera_info:
-            k, info_w, info_h = self._camera_info[camera]
-        else:
-            calib = self.rig.cameras[camera]
-            if calib.intrinsics is None:
-                msg = f"{camera}: no CameraInfo received yet and none in the calibration file"
-                raise InvalidMessageError("no_camera_info", msg)
-            k, info_w, info_h = calib.camera_matrix, calib.width, calib.height
-        sx, sy = width / info_w, height / info_h
-        if abs(sx - sy) > 0.02:
-            msg = (
-                f"{camera}: image {width}x{height} does not have the aspect of its CameraInfo "
-                f"{info_w}x{info_h}"
-            )
-            raise InvalidMessageError("bad_size", msg)
-        scaled = k.copy()
-        scaled[0] *= sx
-        scaled[1] *= sy
-        # pixel centres: u' + 0.5 = (u + 0.5) * s
-        scaled[0, 2] = (k[0, 2] + 0.5) * sx - 0.5
-        scaled[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
-        return scaled
-
-    def _jpeg_reduction(self, camera: str) -> int:
-        """The largest JPEG decode reduction that still leaves at least the input size."""
-        if camera in self._camera_info:
-            _, width, height = self._camera_info[camera]
-        else:
-            width, height = self.rig.cameras[camera].width, self.rig.cameras[camera].height
-        input_h, input_w = self.predictor.config.input_size
-        scale = self.predictor.config.image_scale
-        need_w, need_h = min(input_w, width * scale), min(input_h, height * scale)
-        for reduction in (8, 4, 2):
-            if width / reduction >= need_w and height / reduction >= need_h:
-                return reduction
-        return 1
-
     def _on_image(self, camera: str, msg: Image | CompressedImage) -> None:
-        received_ns = time.monotonic_ns()
         self.stats.count_image(camera)
         try:
-            if isinstance(msg, CompressedImage):
-                image = compressed_image_to_rgb(msg, self._jpeg_reduction(camera))
-            else:
-                image = raw_image_to_rgb(msg)
-            intrinsics = self._intrinsics(camera, image.shape[1], image.shape[0])
-            frame = CameraFrame(
-                camera, stamp_to_ns(msg.header.stamp), image, intrinsics, received_ns
-            )
+            frame = self.camera_input.frame(camera, msg, time.monotonic_ns())
             with self._sync_lock:
                 camera_set = self.sync.add(frame)
         except (InvalidMessageError, FrameRejected) as exc:
@@ -325,40 +251,12 @@ class MapperNode(Node):
                 )
 
     def _process(self, camera_set: CameraSet) -> None:
-        by_camera = {f.camera: f for f in camera_set.frames}
-        images, intrinsics, extrinsics = [], [], []
-        eye = np.eye(4)
-        for camera in self.model_cameras:
-            frame = by_camera.get(camera)
-            images.append(None if frame is None else frame.image)
-            intrinsics.append(np.eye(3) if frame is None else frame.intrinsics)
-            extrinsics.append(self.T_camera_from_bev.get(camera, eye))
-        camera_mask = np.array([c in by_camera for c in self.model_cameras])
-        start = time.perf_counter()
-        elements = self.predictor.predict(
-            images, intrinsics, extrinsics, camera_mask, score_threshold=self.score_threshold
-        )
-        inference_ms = (time.perf_counter() - start) * 1e3
-        if self.debug_offset_m:
-            from maptr_ros.elements import MapElement
-
-            shift = np.array([0.0, self.debug_offset_m])  # BEV y is base_link x (forward)
-            elements = [
-                MapElement(e.class_id, e.pts_bev + shift, e.score, e.closed) for e in elements
-            ]
-        out = elements_to_msg(
-            elements,
-            self.rig.T_base_from_bev,
-            camera_set.stamp_ns,
-            self.output_frame,
-            self.model_id,
-            camera_set.cameras,
-            inference_ms,
-        )
+        out = self.inference.run(camera_set)
         self.elements_pub.publish(out)
         self.markers_pub.publish(elements_msg_to_markers(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
-        self.stats.record_result(inference_ms, (time.monotonic_ns() - newest_arrival) * 1e-6)
+        end_to_end_ms = (time.monotonic_ns() - newest_arrival) * 1e-6
+        self.stats.record_result(out.inference_ms, end_to_end_ms)
 
     # diagnostics ------------------------------------------------------------------------
 

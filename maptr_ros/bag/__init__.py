@@ -1,0 +1,1 @@
+"""Bag tools: nuScenes to rosbag2, replay through the node, offline runs, regression checks."""
