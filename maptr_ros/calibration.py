@@ -17,7 +17,8 @@ A calibration file is YAML (read with ``yaml.safe_load``)::
 
 The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
 not sent one. Images whose header ``frame_id`` is neither empty nor the camera's
-``frame_id`` (default: the camera's name) are rejected as coming from an uncalibrated camera. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
+``frame_id`` (default: the camera's name) are rejected as coming from an uncalibrated
+camera. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
 ``maptr_ros.rig``.
 """
 
