@@ -49,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     data.add_argument("--val-split", help="validation split (default val; '' disables)")
     data.add_argument("--workers", dest="num_workers", type=int, help="loader workers (2)")
     data.add_argument(
+        "--augment",
+        action=argparse.BooleanOptionalAction,
+        help="photometric distortion and GridMask on training images (default on)",
+    )
+    data.add_argument(
         "--permutation-group",
         choices=PERMUTATION_GROUPS,
         help="GT orders of polygons: full (paper, default), v2 (reference), fixed (ablation)",
@@ -65,6 +70,17 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--warmup-steps", type=int, help="linear warm-up steps (500)")
     opt.add_argument("--precision", choices=PRECISIONS, help="mixed precision (auto)")
     opt.add_argument("--dropout", type=float, help="override the model's dropout")
+    opt.add_argument(
+        "--freeze-bn",
+        dest="freeze_backbone_bn",
+        action=argparse.BooleanOptionalAction,
+        help="freeze backbone BatchNorm (default: the model config's choice)",
+    )
+    opt.add_argument(
+        "--sync-bn",
+        action=argparse.BooleanOptionalAction,
+        help="SyncBatchNorm across CUDA ranks under DDP (default on)",
+    )
 
     loss = p.add_argument_group("losses")
     loss.add_argument("--cls-weight", type=float, help="focal class weight (2)")

@@ -42,6 +42,10 @@ class TrainConfig:
         cls_weight, pts_weight, dir_weight: loss (and matching) weights.
         permutation_group: GT orders of closed elements (``fixed`` is the ablation).
         dropout: overrides the model config's dropout when set.
+        freeze_backbone_bn: overrides the model config's ``freeze_backbone_bn`` when set.
+        sync_bn: under DDP on CUDA, synchronise backbone BatchNorm statistics over the ranks
+            (SyncBatchNorm needs CUDA; CPU ranks normalise their own micro-batches).
+        augment: random training augmentations of the dataset (photometric, GridMask).
         num_workers: DataLoader worker processes per rank.
         seed: seeds model init, data order and dropout.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
@@ -75,6 +79,9 @@ class TrainConfig:
     dir_weight: float = 0.005
     permutation_group: str = "full"
     dropout: float | None = None
+    freeze_backbone_bn: bool | None = None
+    sync_bn: bool = True
+    augment: bool = True
     num_workers: int = 2
     seed: int = 0
     device: str = "auto"

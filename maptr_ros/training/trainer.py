@@ -2,10 +2,12 @@
 
 Exact resume: the data order is a function of (seed, epoch) (``ResumableBatchSampler``),
 every sample's augmentation randomness a function of (seed, epoch, index)
-(``SeededDataset``), the schedule a function of the step, and checkpoints hold the model,
-optimiser, loss scaler, the position in the epoch and every rank's random generator
-states (dropout). A run interrupted by SIGINT or SIGTERM saves ``last.pt`` at the next step
-boundary; ``--resume`` continues from there as if never stopped.
+(``SeededDataset``; a dataset that keeps its own generator must offer ``reseed(seed)`` for
+this, else resumed augmentations differ), the schedule a function of the step, and
+checkpoints hold the model, optimiser, loss scaler, the position in the epoch and every
+rank's random generator states (dropout). A run interrupted by SIGINT or SIGTERM saves
+``last.pt`` at the next step boundary; ``--resume`` continues from there as if never
+stopped.
 """
 
 from __future__ import annotations
@@ -133,7 +135,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             pc_range=model_config.pc_range,
         )
 
-    train_set = make(cfg.train_split, True)
+    train_set = make(cfg.train_split, cfg.augment)
     val_set = make(cfg.val_split, False) if cfg.val_split else None
     return train_set, val_set
 
@@ -159,6 +161,8 @@ def _resolve_model_config(
     mcfg = model_config if model_config is not None else get_config(cfg.model)
     if cfg.dropout is not None:
         mcfg = mcfg.replace(dropout=cfg.dropout)
+    if cfg.freeze_backbone_bn is not None:
+        mcfg = mcfg.replace(freeze_backbone_bn=cfg.freeze_backbone_bn)
     return mcfg
 
 
@@ -220,7 +224,11 @@ def _fit(
     amp = resolve_amp(cfg.precision, device)
 
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-    model = build_model(mcfg).to(device)
+    model = build_model(mcfg)
+    sync_bn = cfg.sync_bn and not mcfg.freeze_backbone_bn
+    if info.distributed and device.type == "cuda" and sync_bn:
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    model = model.to(device)
     criterion = build_criterion(
         mcfg.num_classes, mcfg.pc_range, cfg.cls_weight, cfg.pts_weight, cfg.dir_weight
     )

@@ -1,0 +1,145 @@
+"""Training: exact resume, DDP equivalence, schedule, sampler, CLI errors."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from nuscenes_tiny import VERSION, write_dataset
+
+from maptr_ros.model import MapTRConfig, build_model
+from maptr_ros.training.checkpoint import load_checkpoint
+from maptr_ros.training.cli import main
+from maptr_ros.training.optim import lr_factor, param_groups
+from maptr_ros.training.sampler import ResumableBatchSampler
+
+# Small camera images keep the small config's steps fast (120x68 pixels after scaling).
+IMAGE_SIZE = (800, 450)
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("tiny"), num_samples=2, image_size=IMAGE_SIZE)
+
+
+@pytest.fixture(autouse=True)
+def _image_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setenv("MAPTR_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def _args(root: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "--config", "small", "--dataroot", str(root), "--version", VERSION,
+        "--train-split", "all", "--val-split", "", "--out", str(out), "--device", "cpu",
+        "--precision", "fp32", "--workers", "0", "--log-every", "1", "--warmup-steps", "2",
+        "--lr", "1e-3", "--no-augment", *extra,
+    ]  # fmt: skip
+
+
+def _params(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)["model"]
+
+
+def test_resume_two_plus_two_equals_four_steps(tiny_root, tmp_path):
+    # batch 1 over 2 samples: 2 steps per epoch, 2 epochs. Dropout stays on (0.1), so the
+    # random generator states must come back exactly on resume.
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert main(_args(tiny_root, straight, "--epochs", "2", "--batch-size", "1")) == 0
+    assert main(_args(tiny_root, split, "--epochs", "2", "--batch-size", "1",
+                      "--stop-after", "2")) == 0  # fmt: skip
+    assert load_checkpoint(split / "last.pt")["state"]["step"] == 2
+    assert main(["--out", str(split), "--resume", "--stop-after", "100"]) == 0
+    a, b = _params(straight / "last.pt"), _params(split / "last.pt")
+    assert load_checkpoint(split / "last.pt")["state"]["step"] == 4
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    first = load_checkpoint(straight / "last.pt")
+    assert first["config"]["name"] == "small" and first["class_names"][1] == "ped_crossing"
+    assert (straight / "metrics.jsonl").is_file() and (straight / "loss_curve.png").is_file()
+    # Resuming a run of another config is refused with one clear line.
+    assert main(["--out", str(split), "--resume", "--config", "nano"]) == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_processes_equal_one_process_on_the_global_batch(tiny_root, tmp_path):
+    # BatchNorm statistics are per process on CPU (SyncBatchNorm needs CUDA), so the
+    # backbone's BatchNorm is frozen here, and dropout is off: then the two runs compute
+    # the same function of the same global batch of 2.
+    common = ("--epochs", "1", "--dropout", "0", "--freeze-bn")
+    single, ddp = tmp_path / "single", tmp_path / "ddp"
+    assert main(_args(tiny_root, single, *common, "--batch-size", "2")) == 0
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+        "--master-addr", "127.0.0.1", "--master-port", str(_free_port()),
+        "-m", "maptr_ros.training.cli",
+        *_args(tiny_root, ddp, *common, "--batch-size", "1"),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one, two = load_checkpoint(single / "last.pt"), load_checkpoint(ddp / "last.pt")
+    assert one["state"]["step"] == two["state"]["step"] == 1
+    model = build_model(MapTRConfig.from_dict(one["config"]))
+    groups = param_groups(model, 1e-3, 0.01)
+    names = {id(p): n for n, p in model.named_parameters()}
+    index_to_name = [names[id(p)] for g in groups for p in g["params"]]
+    checked = nonzero = 0
+    for idx, name in enumerate(index_to_name):
+        # exp_avg after one AdamW step = (1 - beta1) * gradient: the gradients agree.
+        grad_one = one["optimizer"]["state"][idx]["exp_avg"] / 0.1
+        grad_two = two["optimizer"]["state"][idx]["exp_avg"] / 0.1
+        torch.testing.assert_close(grad_one, grad_two, rtol=1e-4, atol=1e-6, msg=name)
+        # Adam's first step is lr * g / (|g| + eps): where g is at rounding-noise level
+        # (e.g. attention key biases, whose true gradient is 0) its sign is arbitrary, so
+        # the parameters are compared where the gradient is above that level.
+        sure = grad_one.abs() > 1e-7
+        diff = (one["model"][name] - two["model"][name]).abs()
+        assert diff[sure].max().item() < 1e-5 if sure.any() else True, name
+        assert diff.max().item() <= 2.1e-3, name  # never more than two lr steps apart
+        checked += int(sure.sum())
+        nonzero += int((grad_one != 0).sum())
+    assert checked > 0.99 * nonzero
+
+
+def test_lr_schedule_warmup_and_cosine():
+    assert lr_factor(0, 1000, 500) == pytest.approx(1 / 3, rel=1e-3)
+    assert lr_factor(500, 1000, 500) == pytest.approx(0.5005, rel=1e-3)
+    assert lr_factor(1000, 1000, 500) == pytest.approx(1e-3)
+    values = [lr_factor(s, 1000, 500) for s in range(0, 1001, 50)]
+    peak = values.index(max(values))
+    assert all(a <= b for a, b in itertools.pairwise(values[: peak + 1]))
+    assert all(a >= b for a, b in itertools.pairwise(values[peak:]))
+
+
+def test_sampler_splits_global_batches_and_resumes():
+    whole = ResumableBatchSampler(10, 4, seed=3)
+    ranks = [ResumableBatchSampler(10, 2, rank=r, world_size=2, seed=3) for r in (0, 1)]
+    for s in (whole, *ranks):
+        s.set_epoch(5)
+    for batch, part0, part1 in zip(whole, *ranks, strict=True):
+        assert batch == part0 + part1
+    resumed = ResumableBatchSampler(10, 4, seed=3)
+    resumed.set_epoch(5, start_batch=1)
+    assert list(resumed) == list(whole)[1:]
+    other = ResumableBatchSampler(10, 4, seed=3)
+    other.set_epoch(6)
+    assert list(other) != list(whole)
+
+
+def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
+    assert main(["--config", "small", "--out", str(tmp_path / "r")]) == 2
+    assert main(["--config", "nope", "--dataroot", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert main(["--out", str(tmp_path / "none"), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("maptr-train: error:") for line in err)
