@@ -180,3 +180,108 @@ def test_maptr_gt_writes_the_reference_layout(tiny_root, tmp_path, capsys):
     bad = ["--dataroot", str(tiny_root), "--version", "v0-nope", "--out", str(out)]
     assert gt_main(bad) == 2
     assert "maptr-gt: error:" in capsys.readouterr().err
+
+
+def _expected_from_truth(truth, T_global_from_bev: np.ndarray) -> dict[int, list[np.ndarray]]:
+    """The reference's GT rules applied directly to the generator's world geometry."""
+    import shapely
+    from shapely.geometry import LinearRing, box
+
+    c, s = T_global_from_bev[0, 0], T_global_from_bev[1, 0]
+    yaw = np.arctan2(s, c)
+    rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # R(-yaw)
+    origin = T_global_from_bev[:2, 3]
+
+    def local(g):
+        return shapely.transform(g, lambda xy: (xy - origin) @ rot.T)
+
+    x1, y1 = PC_RANGE[3], PC_RANGE[4]
+    patch = box(-x1, -y1, x1, y1)
+
+    def lines(g) -> list[np.ndarray]:
+        parts = shapely.get_parts(g)
+        out = []
+        for p in parts:
+            if p.geom_type in ("MultiLineString", "GeometryCollection"):
+                out.extend(lines(p))
+            elif p.geom_type in ("LineString", "LinearRing") and p.length > 0:
+                out.append(np.asarray(p.coords)[:, :2])
+        return out
+
+    def rings(area, margin: float) -> list[np.ndarray]:
+        area = area.intersection(patch)
+        clip = box(-x1 - margin, -y1 - margin, x1 + margin, y1 + margin)
+        out = []
+        for poly in shapely.get_parts(area):
+            if poly.geom_type != "Polygon":
+                continue
+            ext = poly.exterior
+            out_rings = [LinearRing(ext.coords[::-1]) if ext.is_ccw else ext]
+            out_rings += [h if h.is_ccw else LinearRing(h.coords[::-1]) for h in poly.interiors]
+            for r in out_rings:
+                out.extend(lines(shapely.line_merge(r.intersection(clip))))
+        return out
+
+    dividers = []
+    for layer in ("road_divider", "lane_divider"):
+        for name, ln in truth.dividers:
+            if name == layer:
+                dividers.extend(lines(local(ln).intersection(patch)))
+    peds = shapely.union_all([local(p) for p in truth.ped_crossings])
+    return {
+        MapClass.DIVIDER: dividers,
+        MapClass.PED_CROSSING: rings(peds, CLIP_MARGIN),
+        MapClass.BOUNDARY: rings(local(truth.surface), -CLIP_MARGIN),
+    }
+
+
+def _shape_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """How far two elements are apart, in metres, after resampling to 20 points.
+
+    Open lines: the largest distance between corresponding points (so the direction counts).
+    Rings: a ring's start point is arbitrary and moves the resampled points along it, so
+    the largest distance of either's resampled points to the other ring, infinite if the
+    orientations differ.
+    """
+    from shapely.geometry import LineString, Point
+
+    from maptr_ros.geometry import is_closed, resample_polyline
+
+    ra, rb = resample_polyline(a, 20), resample_polyline(b, 20)
+    if is_closed(ra) != is_closed(rb):
+        return np.inf
+    if not is_closed(ra):
+        return float(np.linalg.norm(ra - rb, axis=1).max())
+    if np.sign(signed_area(ra[:-1])) != np.sign(signed_area(rb[:-1])):
+        return np.inf
+    la, lb = LineString(a), LineString(b)
+    return max(*(lb.distance(Point(p)) for p in ra), *(la.distance(Point(p)) for p in rb))
+
+
+def test_synthetic_dataset_ground_truth_matches_the_world(tmp_path):
+    from maptr_ros.data.synth.config import SynthConfig
+    from maptr_ros.data.synth.truth import load_scene_truth
+    from maptr_ros.data.synth.writer import generate_dataset
+
+    config = SynthConfig(scenes=2, val_scenes=1, scene_seconds=1.5, image_scale=0.1, seed=3)
+    root = generate_dataset(tmp_path / "synth", config, progress=False)
+    reader = NuScenesReader(root, config.version, "all")  # the devkit loads tables and maps
+    assert len(reader) == 2 * config.samples_per_scene
+    assert len(NuScenesReader(root, config.version, "val")) == config.samples_per_scene
+    counts = dict.fromkeys(MapClass, 0)
+    for rec in reader:
+        truth = load_scene_truth(root, config.version, rec.scene_name)
+        expected = _expected_from_truth(truth, rec.T_global_from_bev)
+        got = reader.map_elements(rec)
+        for cls in MapClass:
+            mine = [e.pts_bev for e in got if e.class_id == cls]
+            want = expected[cls]
+            assert len(mine) == len(want), (rec.sample_token, cls.name)
+            unused = list(range(len(mine)))
+            for w in want:
+                dists = [_shape_distance(w, mine[j]) for j in unused]
+                best = int(np.argmin(dists))
+                assert dists[best] < 0.05, (rec.sample_token, cls.name, dists[best])
+                unused.pop(best)
+            counts[cls] += len(want)
+    assert all(n > 0 for n in counts.values()), counts
