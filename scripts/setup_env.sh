@@ -23,6 +23,7 @@ inputs_digest() {
     "$python" --version 2>&1
     cat "$root/requirements.txt" "$root/constraints.txt" "$root/setup.py" "$root/setup.cfg"
     cat "$root/maptr_msgs/CMakeLists.txt" "$root/maptr_msgs/package.xml" "$root"/maptr_msgs/msg/*.msg
+    cat "$root"/maptr_msgs/cmake/*.cmake "$root"/venv_interfaces/tf2_msgs/{CMakeLists.txt,package.xml,msg/*.msg}
   } | sha256sum | cut -d' ' -f1
 }
 
@@ -57,27 +58,41 @@ step "installing $torch_spec"
 step "installing Python and ROS 2 dependencies (requirements.txt, constraints.txt)"
 "${pip[@]}" install -q -r "$root/requirements.txt" -c "$root/constraints.txt"
 
+# Builds an ament_cmake interface package from source and installs it into the venv.
+build_interfaces() {
+  local src="$1" name
+  name="$(basename "$src")"
+  local build="$venv/build/$name"
+  rm -rf "$build"
+  mkdir -p "$build"
+  (
+    export AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv"
+    cmake -S "$src" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" \
+      -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF >"$build/configure.log" 2>&1 \
+      || { tail -30 "$build/configure.log" >&2; exit 1; }
+    cmake --build "$build" -j "$(nproc)" >"$build/build.log" 2>&1 \
+      || { tail -30 "$build/build.log" >&2; exit 1; }
+    cmake --install "$build" >"$build/install.log" 2>&1 \
+      || { tail -30 "$build/install.log" >&2; exit 1; }
+  )
+}
+
+# The PyPI wheels have no tf2_msgs (needed for /tf in bags): build the minimal stand-in.
+if [[ -f "$venv/build/tf2_msgs/install.log" ]] \
+  || ! AMENT_PREFIX_PATH="$venv" "$venv/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
+  step "building tf2_msgs (TFMessage) into the venv"
+  build_interfaces "$root/venv_interfaces/tf2_msgs"
+fi
+
 step "building maptr_msgs into the venv"
-build="$venv/build/maptr_msgs"
-rm -rf "$build"
-mkdir -p "$build"
-(
-  export AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv"
-  cmake -S "$root/maptr_msgs" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" \
-    -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF >"$build/configure.log" 2>&1 \
-    || { tail -30 "$build/configure.log" >&2; exit 1; }
-  cmake --build "$build" -j "$(nproc)" >"$build/build.log" 2>&1 \
-    || { tail -30 "$build/build.log" >&2; exit 1; }
-  cmake --install "$build" >"$build/install.log" 2>&1 \
-    || { tail -30 "$build/install.log" >&2; exit 1; }
-)
+build_interfaces "$root/maptr_msgs"
 
 step "installing maptr_ros (editable)"
 "${pip[@]}" install -q --no-deps --no-build-isolation -e "$root"
 
 step "checking the install"
 AMENT_PREFIX_PATH="$venv" "$venv/bin/python" -c \
-  "import rclpy, torch, maptr_msgs.msg, maptr_ros; print('rclpy, torch', torch.__version__, 'and maptr_msgs import')"
+  "import rclpy, torch, maptr_msgs.msg, tf2_msgs.msg, maptr_ros; print('rclpy, torch', torch.__version__, 'and the messages import')"
 
 echo "$digest" >"$stamp"
 echo "setup: done ($venv)"

@@ -209,6 +209,8 @@ def _read_with_rosbags(path: Path, wanted: set[str] | None) -> Iterator[BagMessa
 
     with Reader(path) as reader:
         connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not connections:
+            return  # rosbags reads every connection when given none
         for connection, timestamp, data in reader.messages(connections=connections):
             yield BagMessage(connection.topic, connection.msgtype, int(timestamp), bytes(data))
 

@@ -1,0 +1,150 @@
+"""``maptr-bag``: convert nuScenes to rosbag2, replay through the node, run offline, regress."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from maptr_ros.bag.errors import BagError
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="maptr-bag",
+        description="Bag tools of maptr_ros: nuScenes to rosbag2, replay through the mapper "
+        "node, offline runs through the predictor, regression checks.",
+    )
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    convert = verbs.add_parser("convert", help="a nuScenes-format dataset to a rosbag2 bag")
+    convert.add_argument("--dataroot", required=True, help="dataset folder")
+    convert.add_argument("--version", required=True, help="table folder, e.g. v1.0-mini")
+    convert.add_argument("--scene", action="append", default=[], help="scene name (repeat)")
+    convert.add_argument("--split", default="all", help="split to take scenes from")
+    convert.add_argument("--out", required=True, help="bag folder to create")
+    convert.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    convert.add_argument("--raw", action="store_true", help="raw rgb8 Image instead of JPEG")
+
+    replay = verbs.add_parser("replay", help="publish a bag with its timing, record outputs")
+    replay.add_argument("bag", help="input bag")
+    replay.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    replay.add_argument("--record", help="bag folder to record the node's outputs into")
+    replay.add_argument("--start-node", action="store_true", help="launch the mapper node")
+    replay.add_argument("--checkpoint", help="checkpoint for --start-node (default: shipped)")
+    replay.add_argument(
+        "--param", action="append", default=[], metavar="NAME:=VALUE",
+        help="extra mapper parameter for --start-node (repeat)",
+    )  # fmt: skip
+    replay.add_argument("--linger", type=float, default=3.0, help="seconds to wait at the end")
+    replay.add_argument("--node-log", help="file for the launched node's output")
+
+    offline = verbs.add_parser("offline", help="the node's outputs without DDS, deterministic")
+    offline.add_argument("bag", help="input bag")
+    offline.add_argument("--checkpoint", help="model checkpoint (default: the shipped model)")
+    offline.add_argument("--out", required=True, help="bag folder to create")
+    offline.add_argument("--score-threshold", type=float, default=0.3)
+    offline.add_argument("--device", default="cpu")
+    offline.add_argument("--precision", default="fp32")
+    offline.add_argument("--debug-offset", type=float, default=0.0, help=argparse.SUPPRESS)
+
+    regress = verbs.add_parser("regress", help="mAP against ground truth, diff against golden")
+    regress.add_argument("outputs", help="bag of recorded node outputs (/hd_map/elements)")
+    regress.add_argument("--gt", required=True, help="bag with /hd_map/gt (from convert)")
+    regress.add_argument("--golden", help="golden output bag to compare frame by frame")
+    regress.add_argument("--min-map", type=float, help="fail below this mAP (percent)")
+    regress.add_argument("--tolerance", type=float, default=0.1, help="metres an element may move")
+    regress.add_argument("--json", help="write the report here")
+
+    calib = verbs.add_parser("calibration", help="write a bag's rig calibration as YAML")
+    calib.add_argument("bag", help="input bag")
+    calib.add_argument("--out", required=True, help="calibration YAML to write")
+    return parser
+
+
+def _load_predictor(checkpoint: str | None, device: str, precision: str):
+    from maptr_ros.predictor import DEFAULT_CHECKPOINT, Predictor
+
+    return Predictor(checkpoint or DEFAULT_CHECKPOINT, device=device, precision=precision)
+
+
+def _params(pairs: Sequence[str]) -> dict[str, str]:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition(":=")
+        if not sep or not name:
+            msg = f"--param expects NAME:=VALUE, got {pair!r}"
+            raise BagError(msg)
+        out[name] = value
+    return out
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.verb == "convert":
+        from maptr_ros.bag.convert import convert
+
+        n = convert(
+            args.dataroot, args.version, args.out, args.scene, args.split, args.storage, args.raw
+        )
+        print(f"wrote {n} samples to {args.out}")
+        return 0
+    if args.verb == "replay":
+        from maptr_ros.bag.replay import replay
+
+        summary = replay(
+            args.bag, args.rate, args.record, args.start_node, args.checkpoint,
+            _params(args.param), args.linger, node_log=args.node_log,
+        )  # fmt: skip
+        print(f"published {sum(summary.published.values())} messages; recorded "
+              f"{dict(summary.recorded)}")  # fmt: skip
+        if summary.diagnostics:
+            keys = ("sets_formed", "sets_processed", "sets_dropped")
+            print("node: " + ", ".join(f"{k} {summary.diagnostics.get(k, 0)}" for k in keys))
+        for problem in summary.problems:
+            print(f"problem: {problem}", file=sys.stderr)
+        return 1 if summary.problems else 0
+    if args.verb == "offline":
+        from maptr_ros.bag.offline import run_offline
+
+        predictor = _load_predictor(args.checkpoint, args.device, args.precision)
+        result = run_offline(
+            args.bag, predictor, args.out, args.score_threshold, debug_offset_m=args.debug_offset
+        )
+        print(f"wrote {result['sets_processed']} results to {args.out}")
+        if result["bad_messages"]:
+            print(f"bad messages skipped: {result['bad_messages']}", file=sys.stderr)
+        for problem in result["problems"]:
+            print(f"problem: {problem}", file=sys.stderr)
+        return 1 if result["problems"] else 0
+    if args.verb == "regress":
+        from maptr_ros.bag.regress import regress
+
+        report = regress(args.outputs, args.gt, args.golden, args.min_map, args.tolerance)
+        print(report.format())
+        if args.json:
+            Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        return 0 if report.passed else 1
+    from maptr_ros.bag.calibration import rig_from_bag
+    from maptr_ros.calibration import save_calibration
+
+    save_calibration(args.out, rig_from_bag(args.bag))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``maptr-bag``."""
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except BagError as exc:
+        print(f"maptr-bag {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""Running a bag through the predictor without DDS: the node's outputs, deterministically.
+
+Camera messages go through the node's own ``CameraInput``, ``CameraSynchronizer`` and
+``MapInference`` in log-time order, with the log time standing in for the arrival time, so
+the output equals what the live node publishes when it keeps up with the bag.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from maptr_ros.bag.calibration import rig_from_bag
+from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
+from maptr_ros.ros.camera_sync import CameraSynchronizer, FrameRejected
+from maptr_ros.ros.images import InvalidMessageError
+from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
+from maptr_ros.ros.pipeline import CameraInput, MapInference
+from maptr_ros.ros.topics import ELEMENTS_TOPIC, MARKERS_TOPIC
+
+
+def _camera_of(topic: str, cameras: set[str]) -> tuple[str, str] | None:
+    """(camera, kind) for a camera topic (``/<CAMERA>/image_raw[/compressed]``, camera_info)."""
+    parts = topic.strip("/").split("/")
+    if len(parts) < 2 or parts[0] not in cameras:
+        return None
+    rest = "/".join(parts[1:])
+    kinds = {"image_raw": "image", "image_raw/compressed": "image", "camera_info": "info"}
+    return (parts[0], kinds[rest]) if rest in kinds else None
+
+
+def run_offline(
+    bag: str | Path,
+    predictor: Any,
+    out: str | Path,
+    score_threshold: float = 0.3,
+    sync_slop: float = 0.06,
+    storage: str = "mcap",
+    progress: bool = True,
+    debug_offset_m: float = 0.0,
+) -> dict[str, Any]:
+    """Write ``/hd_map/elements`` and ``/hd_map/markers`` for every camera set in ``bag``.
+
+    Returns a summary: sets processed, bad messages by kind, and the read report's problems.
+    """
+    rig = rig_from_bag(bag)
+    inference = MapInference(predictor, rig, rig.frame_id, score_threshold, debug_offset_m)
+    cameras = [c for c in inference.model_cameras if c in rig.cameras]
+    inference.check_cameras(cameras)
+    config = predictor.config
+    camera_input = CameraInput(rig, config.input_size, config.image_scale)
+    sync = CameraSynchronizer(cameras, slop_s=sync_slop, timeout_s=1.0, max_skew_s=2.0)
+    report = ReadReport(Path(bag))
+    bad: Counter[str] = Counter()
+    processed = 0
+    camera_names = set(cameras)
+    with BagWriter(out, storage) as writer:
+        messages = read_bag(bag, report=report)
+        for message in tqdm(messages, desc="offline", unit="msg", disable=not progress):
+            found = _camera_of(message.topic, camera_names)
+            if found is None:
+                continue
+            camera, kind = found
+            try:
+                decoded = message.decode()
+                if kind == "info":
+                    camera_input.on_camera_info(camera, decoded)
+                    continue
+                frame = camera_input.frame(camera, decoded, message.log_time_ns)
+                camera_set = sync.add(frame)
+            except (InvalidMessageError, FrameRejected) as exc:
+                bad[exc.kind] += 1
+                continue
+            if camera_set is None:
+                continue
+            result = inference.run(camera_set)
+            stamp_ns = stamp_to_ns(result.header.stamp)
+            writer.write(ELEMENTS_TOPIC, result, stamp_ns)
+            writer.write(MARKERS_TOPIC, elements_msg_to_markers(result), stamp_ns)
+            processed += 1
+    return {"sets_processed": processed, "bad_messages": dict(bad), "problems": report.problems}

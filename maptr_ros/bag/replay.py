@@ -1,0 +1,240 @@
+"""Replaying a bag over DDS with its recorded timing, recording what the node answers.
+
+Messages are published as the bag's CDR bytes (no decoding) at their log times divided by
+the rate, with ``/clock`` following the bag's time. The node's outputs (``/hd_map/elements``,
+``/hd_map/markers``, ``/diagnostics``) are recorded into an output bag, their log times on
+the bag's timeline. ``start_node`` launches the ``mapper`` console script for the replay,
+with the bag's own calibration.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from maptr_ros.bag.calibration import rig_from_bag
+from maptr_ros.bag.errors import BagError
+from maptr_ros.bag.io import BagWriter, ReadReport, message_class, read_bag
+from maptr_ros.calibration import save_calibration
+from maptr_ros.ros.topics import (
+    CLOCK_TOPIC,
+    COMPRESSED_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    ELEMENTS_TOPIC,
+    MARKERS_TOPIC,
+    TF_STATIC_TOPIC,
+)
+
+RECORDED_TOPICS = (
+    (ELEMENTS_TOPIC, "maptr_msgs/msg/MapElementArray"),
+    (MARKERS_TOPIC, "visualization_msgs/msg/MarkerArray"),
+    (DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray"),
+)
+
+
+@dataclass
+class ReplaySummary:
+    """What a replay published and recorded, and the node's last diagnostics."""
+
+    published: Counter[str] = field(default_factory=Counter)
+    recorded: Counter[str] = field(default_factory=Counter)
+    diagnostics: dict[str, str] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    node_exit_code: int | None = None
+
+
+def _mapper_command(
+    checkpoint: str | None, calibration: Path, compressed: bool, node_params: dict[str, Any]
+) -> list[str]:
+    script = Path(sys.prefix) / "bin" / "mapper"
+    command = [str(script) if script.exists() else shutil.which("mapper") or "mapper"]
+    params = {
+        "calibration_file": str(calibration),
+        "input_type": "compressed" if compressed else "raw",
+        **({"checkpoint": checkpoint} if checkpoint else {}),
+        **node_params,
+    }
+    command.append("--ros-args")
+    for key, value in params.items():
+        command += ["-p", f"{key}:={value}"]
+    return command
+
+
+def replay(
+    bag: str | Path,
+    rate: float = 1.0,
+    record: str | Path | None = None,
+    start_node: bool = False,
+    checkpoint: str | None = None,
+    node_params: dict[str, Any] | None = None,
+    linger_s: float = 3.0,
+    wait_for_node_s: float = 120.0,
+    progress: bool = True,
+    node_log: str | Path | None = None,
+) -> ReplaySummary:
+    """Publish ``bag`` with its timing (scaled by ``rate``) and record the node's outputs."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    if rate <= 0:
+        msg = f"rate must be positive, not {rate}"
+        raise BagError(msg)
+    bag = Path(bag)
+    summary = ReplaySummary()
+    report = ReadReport(bag)
+    topics = _topic_types(bag)
+    compressed = any(t.endswith("/compressed") for t in topics)
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("maptr_bag_replay", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    writer = BagWriter(record) if record else None
+    lock = threading.Lock()
+    process = None
+    log = None
+    tmpdir = tempfile.TemporaryDirectory(prefix="maptr-replay-")
+    timeline = {"wall0": time.monotonic_ns(), "bag0": 0}
+
+    def bag_now() -> int:
+        return timeline["bag0"] + int((time.monotonic_ns() - timeline["wall0"]) * rate)
+
+    def on_output(topic: str, msgtype: str, data: bytes) -> None:
+        with lock:
+            summary.recorded[topic] += 1
+            if writer is not None:
+                writer.write_cdr(topic, msgtype, data, bag_now())
+            if topic == DIAGNOSTICS_TOPIC:
+                decoded = _decode(msgtype, data)
+                for status in decoded.status:
+                    summary.diagnostics = {kv.key: kv.value for kv in status.values}
+
+    try:
+        if writer is not None:
+            writer.__enter__()
+        for topic, msgtype in RECORDED_TOPICS:
+            node.create_subscription(
+                message_class(msgtype),
+                topic,
+                lambda data, t=topic, m=msgtype: on_output(t, m, data),
+                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                raw=True,
+            )
+        if start_node:
+            calibration = Path(tmpdir.name) / "rig.yaml"
+            save_calibration(calibration, rig_from_bag(bag))
+            command = _mapper_command(checkpoint, calibration, compressed, node_params or {})
+            log = open(node_log or Path(tmpdir.name) / "mapper.log", "wb")  # noqa: SIM115
+            process = subprocess.Popen(
+                command, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ)
+            )
+            cameras = [t for t in topics if t.endswith(("/image_raw", "/compressed"))]
+            first_camera = cameras[0] if cameras else None
+            _wait_for_subscriber(node, first_camera, process, wait_for_node_s)
+        publishers: dict[str, Any] = {}
+        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
+        messages = read_bag(bag, report=report)
+        first = True
+        last_clock = -1
+        total = sum(topics.values())
+        bar = tqdm(total=total, desc=f"replay x{rate:g}", unit="msg", disable=not progress)
+        for message in messages:
+            if first:
+                timeline["wall0"], timeline["bag0"] = time.monotonic_ns(), message.log_time_ns
+                first = False
+            due_ns = (message.log_time_ns - timeline["bag0"]) / rate
+            delay = due_ns - (time.monotonic_ns() - timeline["wall0"])
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            publisher = publishers.get(message.topic)
+            if publisher is None:
+                qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+                if message.topic == TF_STATIC_TOPIC:
+                    qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                msg_class = message_class(message.msgtype)
+                publisher = node.create_publisher(msg_class, message.topic, qos)
+                publishers[message.topic] = publisher
+                time.sleep(0.05)  # let discovery match the new publisher before its first message
+            publisher.publish(message.data)
+            summary.published[message.topic] += 1
+            if message.log_time_ns - last_clock >= 10_000_000:
+                stamp = Clock()
+                stamp.clock.sec, stamp.clock.nanosec = divmod(message.log_time_ns, 1_000_000_000)
+                clock_pub.publish(stamp)
+                last_clock = message.log_time_ns
+            bar.update()
+        bar.close()
+        time.sleep(linger_s)  # the node answers the last sets and reports its diagnostics
+    finally:
+        if process is not None:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+                try:
+                    process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+            summary.node_exit_code = process.returncode
+        if log is not None:
+            log.close()
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        with lock:
+            if writer is not None:
+                writer.__exit__(None, None, None)
+        tmpdir.cleanup()
+    summary.problems = report.problems
+    return summary
+
+
+def _decode(msgtype: str, data: bytes) -> Any:
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(data, message_class(msgtype))
+
+
+def _topic_types(bag: Path) -> Counter[str]:
+    """Message counts per topic (from the bag's metadata where it can be read)."""
+    from rosbags.rosbag2 import Reader
+
+    try:
+        with Reader(bag) as reader:
+            return Counter({c.topic: c.msgcount for c in reader.connections})
+    except Exception:  # a damaged bag: count while reading instead
+        counts: Counter[str] = Counter()
+        for message in read_bag(bag):
+            counts[message.topic] += 1
+        return counts
+
+
+def _wait_for_subscriber(node: Any, topic: str | None, process: Any, timeout_s: float) -> None:
+    """Wait until the launched node subscribes to the bag's camera topic (its model loaded)."""
+    topic = topic or COMPRESSED_TOPIC.format(camera="CAM_FRONT")
+    deadline = time.monotonic() + timeout_s
+    while node.count_subscribers(topic) == 0:
+        if process.poll() is not None:
+            msg = f"the mapper node exited with code {process.returncode} before the replay"
+            raise BagError(msg)
+        if time.monotonic() > deadline:
+            msg = f"the mapper node did not subscribe to {topic} within {timeout_s:.0f} s"
+            raise BagError(msg)
+        time.sleep(0.05)
+    time.sleep(0.5)  # the other subscriptions of the node come up right after the first
