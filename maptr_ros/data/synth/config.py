@@ -1,0 +1,50 @@
+"""Settings of the synthetic nuScenes-format generator."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: The four nuScenes map locations; every one gets a map expansion file.
+LOCATIONS: tuple[str, ...] = (
+    "boston-seaport",
+    "singapore-onenorth",
+    "singapore-hollandvillage",
+    "singapore-queenstown",
+)
+
+
+def drives_on_left(location: str) -> bool:
+    """True where traffic keeps left (the Singapore locations)."""
+    return location.startswith("singapore")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What to generate.
+
+    Attributes:
+        scenes: number of scenes (one log and one scene each).
+        seed: master seed; scene ``i`` draws from ``numpy.random.default_rng([seed, i])``.
+        val_scenes: how many of the scenes go to the ``val`` split (the last ones).
+        image_scale: written images are ``1600 * scale`` x ``900 * scale``; intrinsics follow.
+        version: the table folder name (``<out>/<version>/*.json``).
+        scene_seconds: duration of each scene.
+        keyframe_hz: sample rate (nuScenes key frames: 2 Hz).
+        jpeg_quality: JPEG quality of the camera images.
+        night_fraction: share of scenes rendered in low light.
+    """
+
+    scenes: int = 1
+    seed: int = 0
+    val_scenes: int = 0
+    image_scale: float = 1.0
+    version: str = "v1.0-synth"
+    scene_seconds: float = 20.0
+    keyframe_hz: float = 2.0
+    jpeg_quality: int = 88
+    night_fraction: float = 0.15
+
+    @property
+    def samples_per_scene(self) -> int:
+        """Key frames per scene."""
+        return max(1, round(self.scene_seconds * self.keyframe_hz))

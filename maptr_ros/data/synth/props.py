@@ -1,0 +1,242 @@
+"""Things that stand on the ground: buildings, poles, trees and vehicles.
+
+They are drawn as vertical prisms (a footprint polygon extruded between two heights); vehicles
+move along their lanes, so their prisms are made per key frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import Point, Polygon
+from shapely.prepared import prep
+
+from maptr_ros.data.synth.network import Network
+
+_FACADES = (
+    (190, 180, 160),
+    (150, 145, 140),
+    (160, 95, 75),
+    (215, 210, 200),
+    (120, 135, 150),
+    (175, 165, 140),
+    (95, 100, 110),
+    (200, 190, 175),
+    (135, 120, 105),
+)
+_CARS = (
+    (30, 30, 32),
+    (225, 225, 225),
+    (150, 152, 155),
+    (120, 20, 25),
+    (25, 45, 95),
+    (190, 190, 195),
+    (60, 62, 66),
+    (210, 200, 170),
+    (40, 80, 60),
+)
+
+
+@dataclass(frozen=True)
+class Prism:
+    """A footprint ``(K, 2)`` (global metres, counter-clockwise) extruded from ``z0`` to ``z1``."""
+
+    footprint: np.ndarray
+    z0: float
+    z1: float
+    color: tuple[float, float, float]
+    kind: str  # "building", "pole", "tree", "body", "cabin", "canopy"
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A vehicle in a lane: at time t it is at arc length ``s0 + speed * t`` of its road."""
+
+    road: int
+    offset: float
+    s0: float
+    speed: float
+    length: float
+    width: float
+    height: float
+    color: tuple[float, float, float]
+    backwards: bool
+
+    def pose(self, net: Network, t: float) -> tuple[np.ndarray, float] | None:
+        """Centre ``(2,)`` and yaw at time ``t``; None once it has left its road."""
+        road = net.roads[self.road]
+        s = self.s0 + self.speed * t
+        lo, hi = road.start_trim - 2.0, road.line.length - road.end_trim + 2.0
+        if not lo + self.length / 2 <= s <= hi - self.length / 2:
+            return None
+        yaw = road.line.heading_at(s) + (np.pi if self.backwards else 0.0)
+        return road.line.point_at(s, self.offset), float(yaw)
+
+    def prisms(self, center: np.ndarray, yaw: float) -> list[Prism]:
+        """Body and cabin prisms at a pose."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])
+
+        def rect(x0: float, x1: float, hw: float) -> np.ndarray:
+            local = np.array([[x0, -hw], [x1, -hw], [x1, hw], [x0, hw]])
+            return local @ rot.T + center
+
+        half_l, half_w, h = self.length / 2, self.width / 2, self.height
+        tall = h > 2.5
+        body_top = h * (0.92 if tall else 0.55)
+        cabin = rect(-half_l * 0.55, half_l * 0.35, half_w * 0.88)
+        out = [Prism(rect(-half_l, half_l, half_w), 0.18, body_top, self.color, "body")]
+        if not tall:
+            out.append(Prism(cabin, body_top, h, self.color, "cabin"))
+        return out
+
+    def footprint(self, center: np.ndarray, yaw: float) -> np.ndarray:
+        """``(4, 2)`` ground footprint at a pose."""
+        return self.prisms(center, yaw)[0].footprint
+
+
+@dataclass(frozen=True)
+class Props:
+    """Static prisms (buildings, poles, trees) and the vehicles."""
+
+    statics: list[Prism]
+    vehicles: list[Vehicle]
+
+
+def _box(center: np.ndarray, heading: float, along: float, across: float) -> np.ndarray:
+    t = np.array([np.cos(heading), np.sin(heading)])
+    n = np.array([-t[1], t[0]])
+    corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    return np.array([center + a * t * along / 2 + b * n * across / 2 for a, b in corners])
+
+
+def _ngon(center: np.ndarray, radius: float, k: int) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, k, endpoint=False)
+    return center + radius * np.stack([np.cos(a), np.sin(a)], axis=1)
+
+
+def build_props(
+    rng: np.random.Generator,
+    net: Network,
+    surface: shapely.Geometry,
+    sidewalk: shapely.Geometry,
+    sidewalk_width: float,
+    style: dict,
+) -> Props:
+    """Place buildings beyond the pavement, poles and trees on it, and vehicles in the lanes."""
+    keep_out = prep(sidewalk.buffer(0.4))
+    road_zone = prep(surface.buffer(0.4))
+    statics: list[Prism] = []
+    placed: list[Polygon] = []
+    for road in net.roads:
+        cl = road.line
+        for side, curb in ((-1, road.right_width), (1, road.left_width)):
+            s = float(rng.uniform(0, 10))
+            while s < cl.length:
+                front = float(rng.uniform(8.0, 40.0))
+                depth = float(rng.uniform(8.0, 25.0))
+                setback = float(rng.uniform(0.0, 6.0)) + sidewalk_width + 0.6
+                bay = max(
+                    (b[3] for b in road.bays if b[0] == side and b[1] < s < b[2]), default=0.0
+                )
+                mid = min(s + front / 2, cl.length)
+                h = cl.heading_at(mid)
+                center = cl.point_at(mid, side * (curb + bay + setback + depth / 2))
+                foot = _box(center, h, front, depth)
+                poly = Polygon(foot)
+                if not keep_out.intersects(poly) and not any(poly.intersects(p) for p in placed):
+                    placed.append(poly)
+                    height = float(rng.uniform(5.0, 12.0 + 45.0 * style["tall"]))
+                    color = np.array(_FACADES[int(rng.integers(len(_FACADES)))]) * rng.uniform(
+                        0.85, 1.1
+                    )
+                    statics.append(
+                        Prism(foot, 0.0, height, tuple(float(v) for v in color), "building")
+                    )
+                s += front + float(rng.uniform(0.0, 12.0) if rng.random() < 0.6 else 0.5)
+            s = float(rng.uniform(2, 20))
+            while s < cl.length:
+                off = side * (curb + min(0.6, sidewalk_width / 3))
+                p = cl.point_at(s, off)
+                if not road_zone.contains(Point(p)) and sidewalk.contains(Point(p)):
+                    if rng.random() < 0.5:
+                        statics.append(
+                            Prism(
+                                _ngon(p, 0.12, 6),
+                                0.0,
+                                float(rng.uniform(6.0, 9.0)),
+                                (110.0, 112.0, 115.0),
+                                "pole",
+                            )
+                        )
+                    else:
+                        statics.append(
+                            Prism(_ngon(p, 0.15, 6), 0.0, 3.5, (85.0, 70.0, 55.0), "tree")
+                        )
+                        c = np.array([50.0, 85.0, 40.0]) * rng.uniform(0.7, 1.2)
+                        r = float(rng.uniform(1.5, 3.0))
+                        statics.append(
+                            Prism(
+                                _ngon(p, r, 10),
+                                2.8,
+                                3.0 + 1.5 * r,
+                                tuple(float(v) for v in c),
+                                "canopy",
+                            )
+                        )
+                s += float(rng.uniform(12.0, 40.0))
+    return Props(statics, _vehicles(rng, net))
+
+
+def _vehicles(rng: np.random.Generator, net: Network) -> list[Vehicle]:
+    out: list[Vehicle] = []
+    fwd_side = 1 if net.drive_left else -1
+    for road in net.roads:
+        length = road.line.length
+        for side in (-1, 1):
+            for inner, outer in road.lane_offsets(side):
+                n = int(rng.poisson(length / 45.0))
+                for _ in range(n):
+                    big = rng.random() < 0.12
+                    dims = (
+                        (rng.uniform(8.0, 12.0), 2.5, rng.uniform(2.8, 3.6))
+                        if big
+                        else (rng.uniform(3.9, 5.0), rng.uniform(1.7, 2.0), rng.uniform(1.4, 1.9))
+                    )
+                    speed = 0.0 if rng.random() < 0.2 else float(rng.uniform(3.0, 11.0))
+                    backwards = side != fwd_side
+                    out.append(
+                        Vehicle(
+                            road.index,
+                            (inner + outer) / 2 + float(rng.uniform(-0.3, 0.3)),
+                            float(rng.uniform(road.start_trim, length - road.end_trim)),
+                            -speed if backwards else speed,
+                            float(dims[0]),
+                            float(dims[1]),
+                            float(dims[2]),
+                            tuple(float(v) for v in _CARS[int(rng.integers(len(_CARS)))]),
+                            backwards,
+                        )
+                    )
+        for side, b0, b1, depth in road.bays:
+            curb = road.right_width if side < 0 else road.left_width
+            s = b0 + 3.5
+            while s < b1 - 3.5:
+                if rng.random() < 0.65:
+                    out.append(
+                        Vehicle(
+                            road.index,
+                            side * (curb + depth / 2),
+                            s,
+                            0.0,
+                            float(rng.uniform(3.9, 4.8)),
+                            float(rng.uniform(1.7, 1.9)),
+                            float(rng.uniform(1.4, 1.8)),
+                            tuple(float(v) for v in _CARS[int(rng.integers(len(_CARS)))]),
+                            rng.random() < 0.5,
+                        )
+                    )
+                s += 6.0
+    return out

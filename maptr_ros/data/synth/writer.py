@@ -1,0 +1,234 @@
+"""Write a whole synthetic dataset in the nuScenes layout.
+
+Layout under ``out``::
+
+    <version>/*.json                 the 13 tables
+    <version>/splits.json            {"train": [scene names], "val": [...]}
+    <version>/synth_truth/*.json     the generator's map truth per scene
+    maps/<token>.png                 coarse drivable-area picture per location
+    maps/expansion/<location>.json   map expansion of each of the four locations
+    samples/<CHANNEL>/*.jpg|*.pcd.bin
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
+from maptr_ros.data.synth.mapexp import MapBuilder, make_token
+from maptr_ros.data.synth.render import SceneRenderer, scene_lighting
+from maptr_ros.data.synth.sensors import lidar_calibration, scene_cameras
+from maptr_ros.data.synth.tables import (
+    TABLES,
+    SceneTables,
+    static_tables,
+    timestamp_us,
+    write_tables,
+)
+from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, drive
+from maptr_ros.data.synth.truth import save_truth, truth_path
+from maptr_ros.data.synth.world import build_world
+from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
+
+#: Spacing of the scenes' worlds inside a location's map, metres.
+SLOT = 2500.0
+_SLOTS_PER_ROW = 16
+_LOCATION_WEIGHTS = (0.4, 0.2, 0.2, 0.2)
+_ANNOTATION_RANGE = 60.0
+
+
+@dataclass(frozen=True)
+class SceneResult:
+    """What one scene contributes to the dataset-wide files."""
+
+    tables: dict[str, list[dict]]
+    location: str
+    map_layers: dict
+    map_extent: np.ndarray
+    surface: object  # shapely geometry, scene frame
+    offset: np.ndarray
+
+
+def scene_name(index: int) -> str:
+    """Name of scene ``index``."""
+    return f"synth-{index:04d}"
+
+
+def scene_plan(config: SynthConfig) -> list[tuple[str, np.ndarray]]:
+    """Location and map offset of every scene (a pure function of the seed)."""
+    rng = np.random.default_rng([config.seed, 1_000_003])
+    locs = rng.choice(len(LOCATIONS), size=config.scenes, p=_LOCATION_WEIGHTS)
+    used = dict.fromkeys(LOCATIONS, 0)
+    out = []
+    for li in locs:
+        loc = LOCATIONS[int(li)]
+        slot = used[loc]
+        used[loc] += 1
+        offset = np.array(
+            [SLOT * (1 + slot % _SLOTS_PER_ROW), SLOT * (1 + slot // _SLOTS_PER_ROW)]
+        )
+        out.append((loc, offset))
+    return out
+
+
+def _lidar_points() -> np.ndarray:
+    """A tiny LiDAR cloud: rings on the ground, (N, 5) float32 x, y, z, intensity, ring."""
+    ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+    pts = [
+        np.stack(
+            [
+                r * np.cos(ang),
+                r * np.sin(ang),
+                np.full_like(ang, -1.84),
+                np.full_like(ang, 10.0),
+                np.full_like(ang, i),
+            ],
+            1,
+        )
+        for i, r in enumerate((5.0, 10.0, 20.0))
+    ]
+    return np.concatenate(pts).astype(np.float32)
+
+
+def make_scene(
+    out: Path,
+    config: SynthConfig,
+    index: int,
+    location: str,
+    offset: np.ndarray,
+    on_sample: Callable[[], None] | None = None,
+) -> SceneResult:
+    """Generate, render and write the files of one scene; return its records."""
+    rng = np.random.default_rng([config.seed, index])
+    drive_left = drives_on_left(location)
+    route_length = MARGIN_BEHIND + 15.0 + 12.0 * config.scene_seconds + MARGIN_AHEAD
+    world = build_world(rng, route_length, drive_left)
+    _, poses = drive(world.network, rng, config.scene_seconds, config.keyframe_hz)
+    cameras = scene_cameras(rng, config.image_scale)
+    night = bool(rng.random() < config.night_fraction)
+    light = scene_lighting(rng, night)
+    renderer = SceneRenderer(world, cameras, light, rng, config.image_scale)
+    key = f"synth/{config.seed}"
+    name = scene_name(index)
+    st = SceneTables(key, index, name, location, offset)
+    st.add_calibration(cameras, *lidar_calibration())
+    lidar_bytes = _lidar_points().tobytes()
+    net = world.network
+    for k, pose in enumerate(poses):
+        images = renderer.render(pose)
+        ts = timestamp_us(index, pose.t)
+        files = {}
+        for ch in CAMERA_NAMES:
+            rel = f"samples/{ch}/{st.logfile}__{ch}__{ts}.jpg"
+            path = out / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            ok, buf = cv2.imencode(
+                ".jpg", images[ch][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
+            )
+            if not ok:
+                msg = f"JPEG encoding failed for {rel}"
+                raise RuntimeError(msg)
+            path.write_bytes(buf.tobytes())
+            files[ch] = (rel, cameras[ch].width, cameras[ch].height)
+        rel = f"samples/{LIDAR_NAME}/{st.logfile}__{LIDAR_NAME}__{ts}.pcd.bin"
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_bytes(lidar_bytes)
+        files[LIDAR_NAME] = (rel, 0, 0)
+        sample_tok = st.add_sample(k, pose.t, pose.xy, pose.yaw, files)
+        for vi, veh in enumerate(world.props.vehicles):
+            at = veh.pose(net, pose.t)
+            if at is None or np.linalg.norm(at[0] - pose.xy) > _ANNOTATION_RANGE:
+                continue
+            if np.linalg.norm(at[0] - pose.xy) < 6.5 + veh.length / 2:
+                continue  # not rendered either: the ego's own space
+            road = net.roads[veh.road]
+            parked = abs(veh.offset) > (road.left_width if veh.offset > 0 else road.right_width)
+            st.add_box(
+                sample_tok,
+                vi,
+                at[0],
+                at[1],
+                (veh.width, veh.length, veh.height),
+                veh.speed != 0.0,
+                parked,
+            )
+        if on_sample is not None:
+            on_sample()
+    light_name = "night" if night else "day"
+    desc = f"synthetic {location}: {len(net.roads)} roads, {len(net.junctions)} junctions"
+    desc += f", {light_name}"
+    st.finish(desc)
+    builder = MapBuilder(location)
+    builder.add_world(world, offset, f"{key}/{index}")
+    save_truth(truth_path(out, config.version, name), world.truth(), offset)
+    return SceneResult(st.rec, location, builder.layers, builder.extent, world.surface, offset)
+
+
+def _scene_job(args: tuple) -> SceneResult:
+    return make_scene(*args)
+
+
+def generate_dataset(
+    out: str | Path, config: SynthConfig, workers: int = 1, progress: bool = True
+) -> Path:
+    """Write a synthetic nuScenes-format dataset to ``out``; returns ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = scene_plan(config)
+    results: list[SceneResult] = []
+    total = config.scenes * config.samples_per_scene
+    with tqdm(total=total, desc="synth samples", unit="sample", disable=not progress) as bar:
+        if workers <= 1:
+            for i, (loc, off) in enumerate(plan):
+                results.append(make_scene(out, config, i, loc, off, lambda: bar.update(1)))
+        else:
+            jobs = [(out, config, i, loc, off) for i, (loc, off) in enumerate(plan)]
+            with ProcessPoolExecutor(workers) as pool:
+                for res in pool.map(_scene_job, jobs):
+                    results.append(res)
+                    bar.update(config.samples_per_scene)
+    _write_dataset_files(out, config, results)
+    return out
+
+
+def _write_dataset_files(out: Path, config: SynthConfig, results: list[SceneResult]) -> None:
+    key = f"synth/{config.seed}"
+    tables: dict[str, list[dict]] = {t: [] for t in TABLES}
+    tables.update(static_tables(key))
+    for res in results:
+        for name, recs in res.tables.items():
+            tables[name].extend(recs)
+    for loc in LOCATIONS:
+        builder = MapBuilder(loc)
+        mine = [r for r in results if r.location == loc]
+        for r in mine:
+            for layer, recs in r.map_layers.items():
+                if isinstance(recs, list):
+                    builder.layers[layer].extend(recs)
+            builder.extent = np.maximum(builder.extent, r.map_extent)
+        builder.write(out)
+        map_tok = make_token(key, "map", loc)
+        filename = f"maps/{map_tok}.png"
+        builder.write_basemap(out / filename, [(r.surface, r.offset) for r in mine])
+        tables["map"].append(
+            {
+                "token": map_tok,
+                "category": "semantic_prior",
+                "filename": filename,
+                "log_tokens": [rec["token"] for r in mine for rec in r.tables["log"]],
+            }
+        )
+    write_tables(out / config.version, tables)
+    names = [scene_name(i) for i in range(config.scenes)]
+    n_val = min(max(config.val_scenes, 0), config.scenes)
+    splits = {"train": names[: config.scenes - n_val], "val": names[config.scenes - n_val :]}
+    with open(out / config.version / "splits.json", "w") as f:
+        json.dump(splits, f, indent=1)
