@@ -1,0 +1,244 @@
+"""``Predictor``: a checkpoint in, map elements in metres out. Used by every consumer
+(the ROS node, the bag tools, the evaluation).
+
+Camera images of any resolution are scaled to fit the network input (the camera matrix
+scaled with them), normalised and zero-padded (bottom, right) to ``config.input_size``,
+exactly as the dataset prepares training images.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from maptr_ros.classes import CLASS_NAMES
+from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
+from maptr_ros.elements import MapElement
+from maptr_ros.model import MapTRConfig, build_model
+from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
+from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
+
+__all__ = ["CheckpointError", "Predictor", "PredictorError"]
+
+PRECISION_DTYPES: dict[str, torch.dtype | None] = {
+    "fp32": None,
+    "bf16": torch.bfloat16,
+    "fp16": torch.float16,
+}
+
+
+class PredictorError(ValueError):
+    """Inputs that do not fit the predictor (camera count, image or matrix shapes)."""
+
+
+def _device(device: str | torch.device) -> torch.device:
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+class Predictor:
+    """Runs a trained MapTR checkpoint on camera images.
+
+    Args:
+        checkpoint: path of a checkpoint written by ``maptr-train``.
+        device: ``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``.
+        precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network.
+        config: if given, the config name the checkpoint must have been trained with.
+        top_k: elements kept per sample before the score threshold (reference 50).
+
+    Raises:
+        CheckpointError: the file is missing or unreadable, is not a maptr_ros checkpoint,
+            was trained with another config than ``config``, or its weights do not fit its
+            config.
+        PredictorError: an unknown precision, or fp16 without CUDA.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        device: str | torch.device = "auto",
+        precision: str = "fp32",
+        config: str | None = None,
+        top_k: int = DEFAULT_TOP_K,
+    ) -> None:
+        if precision not in PRECISION_DTYPES:
+            msg = f"precision must be one of {', '.join(PRECISION_DTYPES)}, got {precision!r}"
+            raise PredictorError(msg)
+        self.device = _device(device)
+        if precision == "fp16" and self.device.type != "cuda":
+            msg = "fp16 inference needs a CUDA device; use fp32 or bf16 on the CPU"
+            raise PredictorError(msg)
+        self.precision = precision
+        self.top_k = top_k
+        self.checkpoint_path = Path(checkpoint)
+        ckpt = load_checkpoint(self.checkpoint_path)
+        self.config = _config_of(ckpt, self.checkpoint_path)
+        if config is not None and self.config.name != config:
+            msg = (
+                f"checkpoint {self.checkpoint_path} was trained with config "
+                f"{self.config.name!r}, not {config!r}"
+            )
+            raise CheckpointError(msg)
+        if tuple(ckpt["class_names"]) != CLASS_NAMES:
+            msg = (
+                f"checkpoint {self.checkpoint_path} predicts classes {list(ckpt['class_names'])}"
+                f", this package {list(CLASS_NAMES)}"
+            )
+            raise CheckpointError(msg)
+        self.model = build_model(self.config)
+        try:
+            self.model.load_state_dict(ckpt["model"])
+        except RuntimeError as exc:
+            msg = (
+                f"checkpoint {self.checkpoint_path}: weights do not fit config "
+                f"{self.config.name!r}: {str(exc).splitlines()[0]}"
+            )
+            raise CheckpointError(msg) from None
+        self.model.to(self.device).eval()
+        self.step = int(ckpt.get("state", {}).get("step", 0))
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras the network expects, in input order."""
+        return self.config.camera_names
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        dtype = PRECISION_DTYPES[self.precision]
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=dtype)
+
+    def preprocess(
+        self,
+        images: Sequence[np.ndarray | None],
+        intrinsics: Sequence[np.ndarray | None],
+        T_camera_from_bev: Sequence[np.ndarray | None],
+        camera_mask: Sequence[bool] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Network inputs of one camera set.
+
+        Args:
+            images: per camera (``camera_names`` order) an ``(H, W, 3)`` uint8 RGB image of
+                any size, or None for a missing camera.
+            intrinsics: ``(3, 3)`` camera matrices of those images (None where missing).
+            T_camera_from_bev: ``(4, 4)`` BEV frame to each camera's optical frame.
+            camera_mask: optional extra mask, False to ignore a camera.
+
+        Returns:
+            images ``(1, N_cam, 3, H, W)``, lidar2img ``(1, N_cam, 4, 4)``, camera_mask
+            ``(1, N_cam)`` bool, on the predictor's device.
+        """
+        n = self.config.num_cameras
+        for name, seq in (("images", images), ("intrinsics", intrinsics)):
+            if len(seq) != n:
+                msg = f"expected {n} {name} ({', '.join(self.camera_names)}), got {len(seq)}"
+                raise PredictorError(msg)
+        if len(T_camera_from_bev) != n:
+            msg = f"expected {n} T_camera_from_bev matrices, got {len(T_camera_from_bev)}"
+            raise PredictorError(msg)
+        if camera_mask is not None and len(camera_mask) != n:
+            msg = f"expected {n} camera_mask entries, got {len(camera_mask)}"
+            raise PredictorError(msg)
+        in_h, in_w = self.config.input_size
+        batch = np.zeros((n, 3, in_h, in_w), dtype=np.float32)
+        lidar2img = np.tile(np.eye(4, dtype=np.float32), (n, 1, 1))
+        mask = np.zeros(n, dtype=bool)
+        for i, raw in enumerate(images):
+            if raw is None or (camera_mask is not None and not camera_mask[i]):
+                continue
+            name = self.camera_names[i]
+            image = np.asarray(raw)
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                msg = (
+                    f"{name}: expected an (H, W, 3) uint8 RGB image, "
+                    f"got {image.shape} {image.dtype}"
+                )
+                raise PredictorError(msg)
+            k = _matrix(intrinsics[i], (3, 3), f"{name} intrinsics")
+            t = _matrix(T_camera_from_bev[i], (4, 4), f"{name} T_camera_from_bev")
+            h, w = image.shape[:2]
+            scaled = scale_image(image, min(in_w / w, in_h / h))
+            sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
+            batch[i, :, :sh, :sw] = normalize_image(
+                scaled[:sh, :sw], self.config.pixel_mean, self.config.pixel_std
+            )
+            lidar2img[i] = scaled_projection(k, t, (w, h), (scaled.shape[1], scaled.shape[0]))
+            mask[i] = True
+        if not mask.any():
+            msg = "no camera image given: at least one camera is needed"
+            raise PredictorError(msg)
+        return (
+            torch.from_numpy(batch)[None].to(self.device),
+            torch.from_numpy(lidar2img)[None].to(self.device),
+            torch.from_numpy(mask)[None].to(self.device),
+        )
+
+    @torch.inference_mode()
+    def forward(
+        self, images: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw network outputs ``(L, B, N, C)`` logits and ``(L, B, N, P, 2)`` points."""
+        with self._autocast():
+            cls_logits, pts = self.model(images, lidar2img, camera_mask)
+        return cls_logits.float(), pts.float()
+
+    def predict(
+        self,
+        images: Sequence[np.ndarray | None],
+        intrinsics: Sequence[np.ndarray | None],
+        T_camera_from_bev: Sequence[np.ndarray | None],
+        camera_mask: Sequence[bool] | None = None,
+        score_threshold: float = 0.0,
+    ) -> list[MapElement]:
+        """Map elements (metres, BEV frame, descending score) of one camera set.
+
+        Arguments as in ``preprocess``; elements scoring under ``score_threshold`` are
+        dropped.
+        """
+        inputs = self.preprocess(images, intrinsics, T_camera_from_bev, camera_mask)
+        cls_logits, pts = self.forward(*inputs)
+        return postprocess(
+            cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
+        )[0]
+
+    def predict_batch(
+        self, batch: dict[str, Any], score_threshold: float = 0.0
+    ) -> list[list[MapElement]]:
+        """Map elements per sample of a batch from ``maptr_ros.data.dataset.collate``."""
+        images = batch["images"].to(self.device)
+        if images.shape[1] != self.config.num_cameras:
+            msg = f"batch has {images.shape[1]} cameras, the model {self.config.num_cameras}"
+            raise PredictorError(msg)
+        lidar2img = batch["lidar2img"].to(self.device)
+        camera_mask = batch.get("camera_mask")
+        if camera_mask is not None:
+            camera_mask = camera_mask.to(self.device)
+        cls_logits, pts = self.forward(images, lidar2img, camera_mask)
+        return postprocess(
+            cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
+        )
+
+
+def _config_of(ckpt: dict[str, Any], path: Path) -> MapTRConfig:
+    try:
+        return MapTRConfig.from_dict(dict(ckpt["config"]))
+    except (TypeError, ValueError) as exc:
+        msg = f"checkpoint {path} holds an invalid model config: {exc}"
+        raise CheckpointError(msg) from None
+
+
+def _matrix(value: np.ndarray | None, shape: tuple[int, int], what: str) -> np.ndarray:
+    if value is None:
+        msg = f"{what} missing for a camera with an image"
+        raise PredictorError(msg)
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        msg = f"{what}: expected shape {shape}, got {arr.shape}"
+        raise PredictorError(msg)
+    return arr
