@@ -18,7 +18,13 @@ import cv2
 import numpy as np
 
 from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR
+from maptr_ros.rig import (
+    CAMERA_NAMES,
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+)
 
 LOCATION = "singapore-onenorth"
 VERSION = "v1.0-tiny"
@@ -156,6 +162,8 @@ def write_dataset(
         }
         for n in sensors
     ]
+    # Intrinsics of the stored image size (the rig's are for 1600x900).
+    k_scale = np.diag([image_size[0] / IMAGE_WIDTH, image_size[1] / IMAGE_HEIGHT, 1.0])
     calib_tab = []
     for n in sensors:
         cal = NUSCENES_CAMERAS.get(n, NUSCENES_LIDAR)
@@ -165,7 +173,9 @@ def write_dataset(
                 "sensor_token": f"sensor_{n}",
                 "translation": list(cal.translation),
                 "rotation": list(cal.rotation_wxyz),
-                "camera_intrinsic": cal.camera_matrix.tolist() if cal.intrinsics else [],
+                "camera_intrinsic": (k_scale @ cal.camera_matrix).tolist()
+                if cal.intrinsics
+                else [],
             }
         )
     rng = np.random.default_rng(0)

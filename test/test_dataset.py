@@ -97,7 +97,7 @@ def test_image_cache_hits_the_second_time(tiny_root, tmp_path):
 def test_npy_cache_format(tiny_root, tmp_path):
     path = MapDataset(tiny_root, VERSION, cache_dir=tmp_path).records[0].image_paths[0]
     cache = ImageCache(tmp_path / "npy", fmt="npy")
-    a, b = cache.load(path, 0.2), cache.load(path, 0.2)
+    a, b = cache.load(path, (320, 180)), cache.load(path, (320, 180))
     assert (cache.hits, cache.misses) == (1, 1)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a, scale_image(read_rgb(path), 0.2))
@@ -208,3 +208,19 @@ def test_prepare_inputs_matches_the_dataset(tiny_root, tmp_path):
     assert mask.tolist() == [True, True, True, False, True, True]
     assert float(np.abs(images[3]).max()) == 0.0
     np.testing.assert_allclose(lidar2img[3], s["lidar2img"][3].numpy(), rtol=1e-6)
+
+
+def test_image_size_overrides_the_scale(tmp_path):
+    # A dataset stored at 320x180 (like a synthetic one written at scale 0.2).
+    root = write_dataset(tmp_path / "small", num_samples=1, image_size=(320, 180))
+    ds = MapDataset(root, VERSION, cache_dir=tmp_path / "c", image_size=(320, 180))
+    s = ds[0]
+    assert s["images"].shape == (6, 3, 192, 320)
+    rec = ds.records[0]
+    # The tables hold intrinsics of the stored 320x180 images: no further scaling.
+    expected = scaled_projection(
+        rec.intrinsics[0], rec.T_camera_from_bev[0], (320, 180), (320, 180)
+    )
+    np.testing.assert_allclose(s["lidar2img"][0].numpy(), expected, rtol=1e-6)
+    shrunk = MapDataset(root, VERSION, cache_dir=tmp_path / "c", image_scale=0.5)[0]
+    assert shrunk["images"].shape == (6, 3, 96, 160)

@@ -43,7 +43,9 @@ def test_reader_records_match_the_rig(tiny_root):
     for i, cam in enumerate(CAMERA_NAMES):
         expected = T_camera_from_bev(NUSCENES_CAMERAS[cam], NUSCENES_LIDAR)
         np.testing.assert_allclose(rec.T_camera_from_bev[i], expected, atol=1e-9)
-        np.testing.assert_allclose(rec.intrinsics[i], NUSCENES_CAMERAS[cam].camera_matrix)
+        k_160x90 = np.diag([0.1, 0.1, 1.0]) @ NUSCENES_CAMERAS[cam].camera_matrix
+        np.testing.assert_allclose(rec.intrinsics[i], k_160x90)
+        assert rec.image_sizes[i] == (160, 90)
     np.testing.assert_allclose(rec.T_ego_from_bev, NUSCENES_LIDAR.T_base_from_sensor, atol=1e-9)
     # The ego moves 5 m east per key frame; the LiDAR moves with it.
     step = reader[1].T_global_from_bev[:3, 3] - reader[0].T_global_from_bev[:3, 3]

@@ -38,6 +38,7 @@ from maptr_ros.data.transforms import (
     perturb_extrinsics,
     photometric_distortion,
     scaled_projection,
+    scaled_size,
 )
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, normalize_bev
@@ -84,7 +85,10 @@ class MapDataset(Dataset):
         dataroot: the dataset folder.
         version: the table folder's name (``v1.0-mini``, ...).
         split: a split name (``maptr_ros.data.nuscenes``) or ``all``.
-        image_scale: image scale factor (0.2: 1600x900 -> 320x180).
+        image_scale: image scale factor (0.2: 1600x900 -> 320x180), relative to the stored
+            images (a synthetic dataset written at scale 0.2 needs 1.0, or ``image_size``).
+        image_size: ``(width, height)`` every image is resized to, whatever its stored size
+            (overrides ``image_scale``; the projections follow per axis).
         pad_divisor: images are padded to multiples of this.
         pixel_mean: normalisation mean, RGB, 0-255.
         pixel_std: normalisation std, RGB, 0-255.
@@ -108,6 +112,7 @@ class MapDataset(Dataset):
         version: str,
         split: str = ALL_SPLIT,
         image_scale: float = 0.2,
+        image_size: tuple[int, int] | None = None,
         pad_divisor: int = 32,
         pixel_mean: Sequence[float] = PIXEL_MEAN,
         pixel_std: Sequence[float] = PIXEL_STD,
@@ -123,6 +128,7 @@ class MapDataset(Dataset):
     ) -> None:
         self.reader = NuScenesReader(dataroot, version, split, camera_names, verbose=verbose)
         self.image_scale = float(image_scale)
+        self.image_size = tuple(int(v) for v in image_size) if image_size is not None else None
         self.pad_divisor = int(pad_divisor)
         self.pixel_mean = tuple(float(v) for v in pixel_mean)
         self.pixel_std = tuple(float(v) for v in pixel_std)
@@ -175,11 +181,11 @@ class MapDataset(Dataset):
             )
         images, lidar2img = [], []
         for i, path in enumerate(rec.image_paths):
-            img = self.cache.load(path, self.image_scale)
+            full = rec.image_sizes[i]
+            size = self.image_size or scaled_size(*full, self.image_scale)
+            img = self.cache.load(path, size)
             h, w = img.shape[:2]
-            lidar2img.append(
-                scaled_projection(rec.intrinsics[i], T_cam[i], rec.image_sizes[i], (w, h))
-            )
+            lidar2img.append(scaled_projection(rec.intrinsics[i], T_cam[i], full, (w, h)))
             pixels = img.astype(np.float32)
             if aug is not None and aug.photometric:
                 pixels = photometric_distortion(pixels, rng)

@@ -1,9 +1,10 @@
 """A disk cache of scaled camera images.
 
 Decoding 1600x900 JPEGs every epoch is the bottleneck of training on few cores, and the network
-only sees them scaled (0.2 by default: 320x180). Each image is decoded once, scaled with
-``maptr_ros.data.transforms.scale_image`` and stored as a lossless PNG (or ``.npy``) under the
-cache folder, keyed by the source file's path, size and modification time and the scale.
+only sees them scaled (0.2 by default: 320x180). Each image is decoded once, resized with
+``maptr_ros.data.transforms.resize_image`` and stored as a lossless PNG (or ``.npy``) under
+the cache folder, keyed by the source file's path, size and modification time and the
+target size.
 
 The default folder is ``$MAPTR_CACHE/images`` or, without that variable,
 ``~/.cache/maptr_ros/images``. Writes are atomic, so data-loader workers can share it.
@@ -19,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.data.transforms import scale_image
+from maptr_ros.data.transforms import resize_image
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
@@ -62,28 +63,28 @@ class ImageCache:
         self.hits = 0
         self.misses = 0
 
-    def _key_path(self, path: Path, scale: float) -> Path:
+    def _key_path(self, path: Path, size: tuple[int, int]) -> Path:
         st = path.stat()
-        key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{scale:.6f}"
+        key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}"
         digest = hashlib.sha1(key.encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.{self.fmt}"
 
-    def load(self, path: str | Path, scale: float) -> np.ndarray:
-        """The image at ``path`` scaled by ``scale``: RGB uint8 ``(h, w, 3)``."""
+    def load(self, path: str | Path, size: tuple[int, int]) -> np.ndarray:
+        """The image at ``path`` resized to ``size`` = (w, h): RGB uint8 ``(h, w, 3)``."""
         path = Path(path)
         if not path.is_file():
             msg = f"image not found: {path}"
             raise FileNotFoundError(msg)
         if not self.enabled:
-            return scale_image(read_rgb(path), scale)
-        cached = self._key_path(path, scale)
+            return resize_image(read_rgb(path), size)
+        cached = self._key_path(path, size)
         if cached.is_file():
             img = self._read(cached)
             if img is not None:
                 self.hits += 1
                 return img
         self.misses += 1
-        img = scale_image(read_rgb(path), scale)
+        img = resize_image(read_rgb(path), size)
         self._write(cached, img)
         return img
 

@@ -47,14 +47,19 @@ def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
     return max(1, int(width * scale + 0.5)), max(1, int(height * scale + 0.5))
 
 
-def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
-    """Resize an image ``(H, W, C)`` by ``scale`` (area interpolation when shrinking)."""
+def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize an image ``(H, W, C)`` to ``size`` = (width, height) (area filter to shrink)."""
     h, w = image.shape[:2]
-    size = scaled_size(w, h, scale)
-    if size == (w, h):
+    if tuple(size) == (w, h):
         return image
-    interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
-    return cv2.resize(image, size, interpolation=interp)
+    interp = cv2.INTER_AREA if size[0] < w else cv2.INTER_LINEAR
+    return cv2.resize(image, tuple(size), interpolation=interp)
+
+
+def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
+    """Resize an image ``(H, W, C)`` by ``scale`` (size rounded as ``scaled_size``)."""
+    h, w = image.shape[:2]
+    return resize_image(image, scaled_size(w, h, scale))
 
 
 def scaled_projection(
@@ -112,6 +117,7 @@ def prepare_inputs(
     pad_divisor: int = 32,
     mean: Sequence[float] = PIXEL_MEAN,
     std: Sequence[float] = PIXEL_STD,
+    image_size: tuple[int, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Network inputs of one camera set, prepared exactly as ``MapDataset`` prepares them.
 
@@ -120,29 +126,27 @@ def prepare_inputs(
             refer to, or None for a missing camera (its input is zero, its mask False).
         intrinsics: ``(3, 3)`` per camera.
         T_camera_from_bev: ``(4, 4)`` per camera.
-        image_scale, pad_divisor, mean, std: as the dataset's.
+        image_scale, pad_divisor, mean, std, image_size: as the dataset's (``image_size``,
+            (width, height), overrides ``image_scale``).
 
     Returns:
         images ``(N, 3, H, W)`` float32, lidar2img ``(N, 4, 4)`` float32 and camera_mask
-        ``(N,)`` bool. A missing camera's lidar2img uses ``image_scale`` as its factor.
+        ``(N,)`` bool. A missing camera's lidar2img assumes its image has the size of the
+        first present one.
     """
     present = [im for im in images if im is not None]
     if not present:
         msg = "prepare_inputs needs at least one camera image"
         raise ValueError(msg)
+    ref_h, ref_w = present[0].shape[:2]
     prepared, lidar2img = [], []
     for img, k, t in zip(images, intrinsics, T_camera_from_bev, strict=True):
+        h, w = img.shape[:2] if img is not None else (ref_h, ref_w)
+        size = tuple(image_size) if image_size is not None else scaled_size(w, h, image_scale)
         if img is None:
             prepared.append(None)
-            k4 = np.eye(4)
-            k4[:3, :3] = k
-            scale = np.diag([image_scale, image_scale, 1.0, 1.0])
-            lidar2img.append(scale @ k4 @ np.asarray(t, dtype=np.float64))
-            continue
-        h, w = img.shape[:2]
-        small = scale_image(img, image_scale)
-        prepared.append(normalize_image(small, mean, std))
-        size = (small.shape[1], small.shape[0])
+        else:
+            prepared.append(normalize_image(resize_image(img, size), mean, std))
         lidar2img.append(scaled_projection(k, np.asarray(t, dtype=np.float64), (w, h), size))
     shape = next(p for p in prepared if p is not None).shape
     filled = [p if p is not None else np.zeros(shape, np.float32) for p in prepared]
