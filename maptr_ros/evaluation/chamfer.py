@@ -56,11 +56,11 @@ def all_pairs(pred_sample: np.ndarray, gt_sample: np.ndarray) -> tuple[np.ndarra
     """
     num_samples = int(max(pred_sample.max(initial=-1), gt_sample.max(initial=-1))) + 1
     ng_per = np.bincount(gt_sample, minlength=num_samples)
-    g_start = np.concatenate([[0], np.cumsum(ng_per)[:-1]])
+    g_start = np.cumsum(ng_per) - ng_per
     # Every prediction pairs with all GT of its sample.
     ng_of_pred = ng_per[pred_sample]
     pred_idx = np.repeat(np.arange(len(pred_sample)), ng_of_pred)
-    first = np.concatenate([[0], np.cumsum(ng_of_pred)[:-1]])
+    first = np.cumsum(ng_of_pred) - ng_of_pred
     offset = np.arange(len(pred_idx)) - np.repeat(first, ng_of_pred)
     gt_idx = g_start[pred_sample[pred_idx]] + offset
     return pred_idx, gt_idx
