@@ -120,8 +120,9 @@ class JsonMap:
             setattr(self, name, obj.get(name, []))
 
     def extract_line(self, line_token: str) -> LineString:
-        """The line of a ``line`` record, global map frame."""
-        return LineString([self._xy[t] for t in self._lines[line_token]["node_tokens"]])
+        """The line of a ``line`` record, global map frame (empty below two nodes)."""
+        pts = [self._xy[t] for t in self._lines[line_token]["node_tokens"]]
+        return LineString(pts) if len(pts) >= 2 else LineString()
 
     def extract_polygon(self, polygon_token: str) -> Polygon:
         """The polygon (with its holes) of a ``polygon`` record, global map frame."""
