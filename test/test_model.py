@@ -161,19 +161,6 @@ def test_gkt_matches_direct_gather(small: torch.nn.Module) -> None:
     assert (seen.float().mean((0, 1, 2)) < 0.5).all()
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")
-def test_trace_follows_lidar2img(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
-    mask = torch.ones(1, 6, dtype=torch.bool)
-    with torch.no_grad():
-        traced = torch.jit.trace(small, (images, lidar2img, mask), check_trace=False)
-        moved = lidar2img.clone()
-        moved[..., :3, 3] += torch.tensor([20.0, 5.0, 0.3])  # other extrinsics
-        mask2 = torch.tensor([[True, True, False, True, False, True]])
-        for a, b in zip(traced(images, moved, mask2), small(images, moved, mask2), strict=True):
-            torch.testing.assert_close(a, b)
-
-
 def test_bf16_autocast_close_to_fp32(small: torch.nn.Module) -> None:
     images, lidar2img = random_inputs(small.config)
     model = small.to(memory_format=torch.channels_last)
@@ -278,14 +265,29 @@ def test_config_round_trip() -> None:
         MapTRConfig(input_size=(180, 320))
 
 
-def test_torch_export(small: torch.nn.Module) -> None:
+def test_torch_export_follows_inputs(small: torch.nn.Module) -> None:
     images, lidar2img = random_inputs(small.config)
-    mask = torch.tensor([[True, True, True, False, True, True]])
+    mask = torch.ones(1, 6, dtype=torch.bool)
     with torch.no_grad():
         program = torch.export.export(small, (images, lidar2img, mask))
+        # Other extrinsics and another camera subset than at export time.
         moved = lidar2img.clone()
         moved[..., :3, 3] -= torch.tensor([3.0, 1.0, 0.2])
-        for a, b in zip(
-            program.module()(images, moved, mask), small(images, moved, mask), strict=True
-        ):
+        mask2 = torch.tensor([[True, True, False, True, False, True]])
+        exported = program.module()(images, moved, mask2)
+        for a, b in zip(exported, small(images, moved, mask2), strict=True):
             torch.testing.assert_close(a, b)
+
+
+def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
+    from maptr_ros.model.summary import count_flops, count_parameters, main
+
+    flops = count_flops(get_config("small"))
+    parts = flops["backbone+neck"] + flops["encoder"] + flops["decoder"]
+    assert min(flops.values()) > 0
+    assert parts == pytest.approx(flops["total"], rel=0.01)
+    counts = count_parameters(build_model("small"))
+    assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
+    main(["--configs", "small", "nano"])
+    out = capsys.readouterr().out
+    assert "| small | R18 |" in out and "| nano | R18 | 6 x 192 x 320 |" in out

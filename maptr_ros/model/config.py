@@ -46,7 +46,10 @@ class MapTRConfig:
         bev_sa_heads, bev_sa_points: BEV deformable self-attention heads and points.
         dec_sa_heads: decoder self-attention heads.
         dec_ca_heads, dec_ca_points: decoder deformable cross-attention heads and points.
-        dropout: dropout in attention and feed-forward blocks.
+        dropout: dropout of attention outputs and feed-forward blocks.
+        attn_dropout: dropout of the decoder self-attention probabilities. On CPU any value
+            above 0 makes ``scaled_dot_product_attention`` fall back to its slow math path
+            (a dropout mask of queries x queries): set 0 for CPU training.
         freeze_backbone_bn: keep backbone BatchNorm statistics and affine fixed (pretrained use).
     """
 
@@ -75,6 +78,7 @@ class MapTRConfig:
     dec_ca_heads: int = 8
     dec_ca_points: int = 4
     dropout: float = 0.1
+    attn_dropout: float = 0.1
     freeze_backbone_bn: bool = False
 
     def __post_init__(self) -> None:
@@ -137,13 +141,15 @@ TINY = MapTRConfig(
     num_decoder_layers=6,
 )
 
-#: A config that trains on a couple of CPU cores: R18 on 0.16-scale images (256x144 padded
-#: to 256x160), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries, 2 decoder layers.
+#: A config that trains on a couple of CPU cores (about 0.2 s per sample for forward and
+#: backward in bf16, batch 2): R18 on 0.12-scale images (192x108 padded to 192x128, a 4x6
+#: feature map), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries, 2 decoder layers,
+#: no attention-probability dropout (it forces the slow attention path on CPU).
 SMALL = MapTRConfig(
     name="small",
     backbone_depth=18,
-    image_scale=0.16,
-    input_size=(160, 256),
+    image_scale=0.12,
+    input_size=(128, 192),
     bev_h=40,
     bev_w=20,
     embed_dims=128,
@@ -152,6 +158,7 @@ SMALL = MapTRConfig(
     num_decoder_layers=2,
     bev_sa_heads=4,
     dec_ca_heads=4,
+    attn_dropout=0.0,
 )
 
 CONFIGS: dict[str, MapTRConfig] = {c.name: c for c in (NANO, TINY, SMALL)}

@@ -21,9 +21,10 @@ class DecoderLayer(nn.Module):
         ca_heads: int,
         ca_points: int,
         dropout: float,
+        attn_dropout: float,
     ) -> None:
         super().__init__()
-        self.self_attn = SelfAttention(embed_dims, sa_heads, dropout)
+        self.self_attn = SelfAttention(embed_dims, sa_heads, attn_dropout)
         self.norm1 = nn.LayerNorm(embed_dims)
         self.cross_attn = DeformableAttention(embed_dims, ca_heads, ca_points, dropout)
         self.norm2 = nn.LayerNorm(embed_dims)
@@ -58,7 +59,8 @@ class MapDecoder(nn.Module):
         num_classes: classes.
         sa_heads: self-attention heads.
         ca_heads, ca_points: cross-attention heads and points.
-        dropout: dropout.
+        dropout: dropout of the attention outputs and feed-forward blocks.
+        attn_dropout: dropout of the self-attention probabilities.
     """
 
     def __init__(
@@ -73,6 +75,7 @@ class MapDecoder(nn.Module):
         ca_heads: int = 8,
         ca_points: int = 4,
         dropout: float = 0.1,
+        attn_dropout: float = 0.1,
     ) -> None:
         super().__init__()
         self.embed_dims = embed_dims
@@ -82,7 +85,9 @@ class MapDecoder(nn.Module):
         self.point_embedding = nn.Embedding(num_points, 2 * embed_dims)
         self.reference_points = nn.Linear(embed_dims, 2)
         self.layers = nn.ModuleList(
-            DecoderLayer(embed_dims, ffn_dims, sa_heads, ca_heads, ca_points, dropout)
+            DecoderLayer(
+                embed_dims, ffn_dims, sa_heads, ca_heads, ca_points, dropout, attn_dropout
+            )
             for _ in range(num_layers)
         )
         self.cls_heads = nn.ModuleList(

@@ -56,6 +56,7 @@ class MapTR(nn.Module):
             ca_heads=config.dec_ca_heads,
             ca_points=config.dec_ca_points,
             dropout=config.dropout,
+            attn_dropout=config.attn_dropout,
         )
 
     def extract_features(self, images: torch.Tensor) -> torch.Tensor:
