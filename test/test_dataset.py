@@ -224,3 +224,14 @@ def test_image_size_overrides_the_scale(tmp_path):
     np.testing.assert_allclose(s["lidar2img"][0].numpy(), expected, rtol=1e-6)
     shrunk = MapDataset(root, VERSION, cache_dir=tmp_path / "c", image_scale=0.5)[0]
     assert shrunk["images"].shape == (6, 3, 96, 160)
+
+
+def test_cache_checks_the_recorded_image_size(tiny_root, tmp_path):
+    path = MapDataset(tiny_root, VERSION, cache_dir=tmp_path).records[0].image_paths[0]
+    with pytest.raises(ValueError, match="record says 800x450"):
+        ImageCache(tmp_path / "chk").load(path, (320, 180), source_size=(800, 450))
+    assert ImageCache(tmp_path / "chk").load(path, (32, 18), source_size=(1600, 900)).shape == (
+        18,
+        32,
+        3,
+    )

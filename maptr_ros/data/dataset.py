@@ -183,7 +183,7 @@ class MapDataset(Dataset):
         for i, path in enumerate(rec.image_paths):
             full = rec.image_sizes[i]
             size = self.image_size or scaled_size(*full, self.image_scale)
-            img = self.cache.load(path, size)
+            img = self.cache.load(path, size, source_size=full)
             h, w = img.shape[:2]
             lidar2img.append(scaled_projection(rec.intrinsics[i], T_cam[i], full, (w, h)))
             pixels = img.astype(np.float32)

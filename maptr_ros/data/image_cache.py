@@ -42,6 +42,16 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def _checked(img: np.ndarray, path: Path, source_size: tuple[int, int] | None) -> np.ndarray:
+    if source_size is not None and (img.shape[1], img.shape[0]) != tuple(source_size):
+        msg = (
+            f"image {path} is {img.shape[1]}x{img.shape[0]}, but its record says "
+            f"{source_size[0]}x{source_size[1]}"
+        )
+        raise ValueError(msg)
+    return img
+
+
 class ImageCache:
     """Scaled RGB images, decoded once and kept on disk.
 
@@ -69,14 +79,23 @@ class ImageCache:
         digest = hashlib.sha1(key.encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.{self.fmt}"
 
-    def load(self, path: str | Path, size: tuple[int, int]) -> np.ndarray:
-        """The image at ``path`` resized to ``size`` = (w, h): RGB uint8 ``(h, w, 3)``."""
+    def load(
+        self,
+        path: str | Path,
+        size: tuple[int, int],
+        source_size: tuple[int, int] | None = None,
+    ) -> np.ndarray:
+        """The image at ``path`` resized to ``size`` = (w, h): RGB uint8 ``(h, w, 3)``.
+
+        ``source_size`` (w, h), when given, is checked against the decoded file (on a cache
+        miss), since projections are scaled from it: a mismatch raises ``ValueError``.
+        """
         path = Path(path)
         if not path.is_file():
             msg = f"image not found: {path}"
             raise FileNotFoundError(msg)
         if not self.enabled:
-            return resize_image(read_rgb(path), size)
+            return resize_image(_checked(read_rgb(path), path, source_size), size)
         cached = self._key_path(path, size)
         if cached.is_file():
             img = self._read(cached)
@@ -84,7 +103,7 @@ class ImageCache:
                 self.hits += 1
                 return img
         self.misses += 1
-        img = resize_image(read_rgb(path), size)
+        img = resize_image(_checked(read_rgb(path), path, source_size), size)
         self._write(cached, img)
         return img
 
