@@ -111,11 +111,14 @@ def elements_msg_to_markers(msg: MapElementArray, line_width: float = 0.15) -> M
 
 
 def diagnostics_msg(
-    stamp_ns: int, name: str, values: Mapping[str, object], level: int, message: str
+    stamp_ns: int, name: str, values: Mapping[str, object], level: int | bytes, message: str
 ) -> DiagnosticArray:
-    """A ``DiagnosticArray`` with one status carrying ``values`` as key/value strings."""
+    """A ``DiagnosticArray`` with one status carrying ``values`` as key/value strings.
+
+    ``level`` is ``DiagnosticStatus.OK`` / ``WARN`` / ``ERROR`` (bytes) or their int values.
+    """
     status = DiagnosticStatus()
-    status.level = bytes([level])
+    status.level = level if isinstance(level, bytes) else bytes([level])
     status.name = name
     status.hardware_id = "maptr_ros"
     status.message = message

@@ -51,6 +51,7 @@ PARAMETERS: tuple[tuple[str, object, str, tuple[float, float] | None], ...] = (
     ("compressed_topic", COMPRESSED_TOPIC, "CompressedImage topic pattern", None),
     ("camera_info_topic", CAMERA_INFO_TOPIC, "CameraInfo topic pattern", None),
     ("input_type", "raw", "'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)", None),
+    ("input_qos", "sensor_data", "'sensor_data' (best effort, depth 5) or 'reliable'", None),
     ("checkpoint", "", "model checkpoint; empty: the model shipped in models/", None),
     ("device", "auto", "'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'", None),
     ("precision", "auto", "'auto', 'fp32', 'bf16' or 'fp16'", None),
@@ -78,9 +79,9 @@ PARAMETERS: tuple[tuple[str, object, str, tuple[float, float] | None], ...] = (
 
 def default_checkpoint_path() -> Path:
     """The model shipped in ``models/`` (source tree or installed share folder)."""
-    from maptr_ros.predictor import DEFAULT_CHECKPOINT
+    from maptr_ros.predictor import default_checkpoint
 
-    return Path(DEFAULT_CHECKPOINT)
+    return default_checkpoint()
 
 
 class _LatestSetMailbox:
@@ -154,13 +155,16 @@ class MapperNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
 
         compressed = p("input_type") == "compressed"
+        input_qos = qos_profile_sensor_data
+        if p("input_qos") == "reliable":
+            input_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
         for camera in self.cameras:
             info_topic = p("camera_info_topic").format(camera=camera)
             self.create_subscription(
                 CameraInfo,
                 info_topic,
                 lambda msg, c=camera: self._on_camera_info(c, msg),
-                qos_profile_sensor_data,
+                input_qos,
             )
             if compressed:
                 topic = p("compressed_topic").format(camera=camera)
@@ -172,7 +176,7 @@ class MapperNode(Node):
                 msg_type,
                 topic,
                 lambda msg, c=camera: self._on_image(c, msg),
-                qos_profile_sensor_data,
+                input_qos,
             )
         self.create_timer(p("diagnostics_period"), self._publish_diagnostics)
         self._worker = threading.Thread(target=self._run_worker, name="maptr-worker", daemon=True)
@@ -194,10 +198,12 @@ class MapperNode(Node):
                     FloatingPointRange(from_value=low, to_value=high)
                 ]
             self.declare_parameter(name, default, descriptor)
-        input_type = self._param("input_type")
-        if input_type not in {"raw", "compressed"}:
-            msg = f"parameter input_type must be 'raw' or 'compressed', not {input_type!r}"
-            raise ValueError(msg)
+        for name, allowed in (("input_type", ("raw", "compressed")),
+                              ("input_qos", ("sensor_data", "reliable"))):  # fmt: skip
+            value = self._param(name)
+            if value not in allowed:
+                msg = f"parameter {name} must be {' or '.join(map(repr, allowed))}, not {value!r}"
+                raise ValueError(msg)
 
     def _param(self, name: str):
         return self.get_parameter(name).value
