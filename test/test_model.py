@@ -177,7 +177,7 @@ def test_bf16_autocast_close_to_fp32(small: torch.nn.Module) -> None:
 
 
 def test_training_mode_backward(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config, batch=2)
+    images, lidar2img = random_inputs(small.config)
     model = small.train()
     try:
         cls_logits, pts = model(images, lidar2img)

@@ -13,7 +13,9 @@ one over its valid taps (border cells are not dimmed by missing taps).
 Because a camera's feature map is tiny (6 x 10 pixels for nano), the whole attention is a
 dense ``(cells, cameras * pixels)`` weight matrix per head, filled by a scatter of the tap
 weights, followed by one batched matmul with the value features. No per-camera or per-tap
-Python loop, no gathered ``(cameras, cells, heads, taps, channels)`` tensor.
+Python loop, no gathered ``(cameras, cells, heads, taps, channels)`` tensor. The matrix grows
+with the grid: 4 x 3200 x 360 floats (18 MB) per sample for nano, but 4 x 20000 x 2250
+(720 MB) for tiny, which is fine on a GPU and heavy on a CPU.
 """
 
 from __future__ import annotations
@@ -203,7 +205,7 @@ class GKTCrossAttention(nn.Module):
         exp = (logits - logits.amax(-1, keepdim=True)).exp()[:, :, :, None, :]
         exp = exp * valid  # (B, heads, cells, N, taps)
         total = exp.sum(-1)  # (B, heads, cells, N)
-        count = (total > 0).sum(-1).clamp(min=1)  # cameras seeing the anchor
+        count = valid.any(-1).sum(-1).clamp(min=1)  # cameras seeing the anchor
         scale = 1.0 / (total.clamp(min=1e-30) * count[..., None])
         weights = exp * scale[..., None]
 
