@@ -162,7 +162,16 @@ def test_grid_mask_keeps_stripes():
     assert grid_mask(imgs, rng, prob=0.0) is imgs
 
 
-def test_pad_and_projection_helpers():
+def test_pad_normalize_and_projection_helpers():
+    from maptr_ros.data.transforms import PIXEL_MEAN, PIXEL_STD, normalize_image, normalized_batch
+
+    rgb = np.random.default_rng(0).integers(0, 256, (20, 30, 3)).astype(np.uint8)
+    naive = ((rgb - np.array(PIXEL_MEAN)) / np.array(PIXEL_STD)).transpose(2, 0, 1)
+    np.testing.assert_allclose(normalize_image(rgb), naive, rtol=1e-5, atol=1e-5)
+    batch = normalized_batch([rgb, None], 32)
+    assert batch.shape == (2, 3, 32, 32)
+    np.testing.assert_allclose(batch[0, :, :20, :30], naive, rtol=1e-5, atol=1e-5)
+    assert not batch[0, :, 20:].any() and not batch[1].any()
     imgs = [np.ones((3, 180, 320), np.float32), np.ones((3, 100, 330), np.float32)]
     out = pad_images(imgs, 32)
     assert out.shape == (2, 3, 192, 352)
@@ -230,8 +239,5 @@ def test_cache_checks_the_recorded_image_size(tiny_root, tmp_path):
     path = MapDataset(tiny_root, VERSION, cache_dir=tmp_path).records[0].image_paths[0]
     with pytest.raises(ValueError, match="record says 800x450"):
         ImageCache(tmp_path / "chk").load(path, (320, 180), source_size=(800, 450))
-    assert ImageCache(tmp_path / "chk").load(path, (32, 18), source_size=(1600, 900)).shape == (
-        18,
-        32,
-        3,
-    )
+    small = ImageCache(tmp_path / "chk").load(path, (32, 18), source_size=(1600, 900))
+    assert small.shape == (18, 32, 3)

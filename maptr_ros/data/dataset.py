@@ -33,8 +33,7 @@ from maptr_ros.data.transforms import (
     PIXEL_STD,
     AugmentConfig,
     grid_mask,
-    normalize_image,
-    pad_images,
+    normalized_batch,
     perturb_extrinsics,
     photometric_distortion,
     scaled_projection,
@@ -186,11 +185,10 @@ class MapDataset(Dataset):
             img = self.cache.load(path, size, source_size=full)
             h, w = img.shape[:2]
             lidar2img.append(scaled_projection(rec.intrinsics[i], T_cam[i], full, (w, h)))
-            pixels = img.astype(np.float32)
             if aug is not None and aug.photometric:
-                pixels = photometric_distortion(pixels, rng)
-            images.append(normalize_image(pixels, self.pixel_mean, self.pixel_std))
-        batch = pad_images(images, self.pad_divisor)
+                img = photometric_distortion(img.astype(np.float32), rng)
+            images.append(img)
+        batch = normalized_batch(images, self.pad_divisor, self.pixel_mean, self.pixel_std)
         if aug is not None and aug.gridmask:
             batch = grid_mask(batch, rng, prob=aug.gridmask_prob)
         camera_mask = np.ones(len(images), dtype=bool)

@@ -85,8 +85,41 @@ def normalize_image(
     std: Sequence[float] = PIXEL_STD,
 ) -> np.ndarray:
     """RGB image ``(H, W, 3)`` (0-255) to a normalised float32 ``(3, H, W)`` array."""
-    img = (np.asarray(image, dtype=np.float32) - np.float32(mean)) / np.float32(std)
-    return np.ascontiguousarray(img.transpose(2, 0, 1))
+    out = np.empty((3, *image.shape[:2]), dtype=np.float32)
+    _normalize_into(image, out, mean, std)
+    return out
+
+
+def _normalize_into(
+    image: np.ndarray, out: np.ndarray, mean: Sequence[float], std: Sequence[float]
+) -> None:
+    # Subtracting straight into the (3, h, w) slot avoids a float copy and a transpose copy.
+    chw = np.asarray(image).transpose(2, 0, 1)
+    np.subtract(chw, np.float32(mean)[:, None, None], out=out, dtype=np.float32, casting="unsafe")
+    out *= (1.0 / np.float32(std))[:, None, None]
+
+
+def normalized_batch(
+    images: Sequence[np.ndarray | None],
+    divisor: int = 32,
+    mean: Sequence[float] = PIXEL_MEAN,
+    std: Sequence[float] = PIXEL_STD,
+) -> np.ndarray:
+    """Normalise RGB images ``(h, w, 3)`` (0-255) into one zero-padded ``(N, 3, H, W)`` array.
+
+    ``H`` and ``W`` are the largest sizes rounded up to multiples of ``divisor``; padding is
+    at the bottom and right (it moves no pixel, so projections stay valid). None entries
+    (missing cameras) stay zero.
+    """
+    present = [im for im in images if im is not None]
+    h = max(im.shape[0] for im in present)
+    w = max(im.shape[1] for im in present)
+    ph, pw = padded_size(h, w, divisor)
+    out = np.zeros((len(images), 3, ph, pw), dtype=np.float32)
+    for i, im in enumerate(images):
+        if im is not None:
+            _normalize_into(im, out[i, :, : im.shape[0], : im.shape[1]], mean, std)
+    return out
 
 
 def padded_size(height: int, width: int, divisor: int) -> tuple[int, int]:
@@ -139,19 +172,15 @@ def prepare_inputs(
         msg = "prepare_inputs needs at least one camera image"
         raise ValueError(msg)
     ref_h, ref_w = present[0].shape[:2]
-    prepared, lidar2img = [], []
+    resized, lidar2img = [], []
     for img, k, t in zip(images, intrinsics, T_camera_from_bev, strict=True):
         h, w = img.shape[:2] if img is not None else (ref_h, ref_w)
         size = tuple(image_size) if image_size is not None else scaled_size(w, h, image_scale)
-        if img is None:
-            prepared.append(None)
-        else:
-            prepared.append(normalize_image(resize_image(img, size), mean, std))
+        resized.append(None if img is None else resize_image(img, size))
         lidar2img.append(scaled_projection(k, np.asarray(t, dtype=np.float64), (w, h), size))
-    shape = next(p for p in prepared if p is not None).shape
-    filled = [p if p is not None else np.zeros(shape, np.float32) for p in prepared]
-    mask = np.array([p is not None for p in prepared])
-    return pad_images(filled, pad_divisor), np.stack(lidar2img).astype(np.float32), mask
+    batch = normalized_batch(resized, pad_divisor, mean, std)
+    mask = np.array([im is not None for im in resized])
+    return batch, np.stack(lidar2img).astype(np.float32), mask
 
 
 def photometric_distortion(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
