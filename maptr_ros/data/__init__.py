@@ -1,1 +1,13 @@
-"""Data: reading nuScenes-format datasets, ground truth, synthetic data, training datasets."""
+"""Data: reading nuScenes-format datasets, ground truth, synthetic data, training datasets.
+
+* ``nuscenes``: ``NuScenesReader`` and ``SampleRecord`` (key frames, calibration, poses, splits).
+* ``map_gt``: the reference's ground-truth extraction from the map expansion.
+* ``dataset``: ``MapDataset`` and ``collate`` (the network's samples, contract 1).
+* ``transforms``: image/projection preparation shared with inference, and augmentations.
+* ``image_cache``: the disk cache of scaled images.
+* ``synth``: the synthetic nuScenes-format generator.
+* ``cli``: ``maptr-gt`` and ``maptr-synth``.
+
+Submodules are imported explicitly (``from maptr_ros.data.dataset import MapDataset``) so that
+reading ground truth does not pull in torch.
+"""
