@@ -99,6 +99,8 @@ class MapDataset(Dataset):
             none otherwise). Pass e.g. extrinsic noise alone for a robustness evaluation.
         cache_dir: image cache folder (None: ``maptr_ros.data.image_cache.default_cache_dir``).
         use_cache: False decodes and scales every image each time.
+        fast_jpeg: decode JPEGs at a reduced size where the target allows (faster cache
+            building; pixels differ slightly from ``prepare_inputs`` on full decodes).
         pc_range: the perception range.
         preload_gt: extract every sample's ground truth when the dataset is built (once, in
             the main process, so that data-loader workers need no map); else on first use.
@@ -121,6 +123,7 @@ class MapDataset(Dataset):
         augment: AugmentConfig | None = None,
         cache_dir: str | Path | None = None,
         use_cache: bool = True,
+        fast_jpeg: bool = False,
         pc_range: Sequence[float] = PC_RANGE,
         preload_gt: bool = True,
         verbose: bool = False,
@@ -134,7 +137,7 @@ class MapDataset(Dataset):
         self.permutation_group = PermutationGroup(permutation_group)
         self.train = train
         self.augment = augment if augment is not None else (AugmentConfig() if train else None)
-        self.cache = ImageCache(cache_dir, enabled=use_cache)
+        self.cache = ImageCache(cache_dir, enabled=use_cache, fast_jpeg=fast_jpeg)
         self.pc_range = tuple(pc_range)
         self._gt: dict[int, list[MapElement]] = {}
         self._rng: tuple[int, np.random.Generator] | None = None

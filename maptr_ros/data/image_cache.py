@@ -33,23 +33,60 @@ def default_cache_dir() -> Path:
     return base / "images"
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """Decode an image file to RGB uint8 ``(H, W, 3)``; raises FileNotFoundError if unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+_REDUCED = {
+    2: cv2.IMREAD_REDUCED_COLOR_2,
+    4: cv2.IMREAD_REDUCED_COLOR_4,
+    8: cv2.IMREAD_REDUCED_COLOR_8,
+}
+
+
+def read_rgb(path: str | Path, reduction: int = 1) -> np.ndarray:
+    """Decode an image file to RGB uint8 ``(H, W, 3)``; raises FileNotFoundError if unreadable.
+
+    ``reduction`` 2, 4 or 8 decodes a JPEG directly at that fraction of its size (libjpeg's
+    DCT scaling: much faster, sizes rounded up).
+    """
+    img = cv2.imread(str(path), _REDUCED.get(reduction, cv2.IMREAD_COLOR))
     if img is None:
         msg = f"cannot read image {path}"
         raise FileNotFoundError(msg)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def _checked(img: np.ndarray, path: Path, source_size: tuple[int, int] | None) -> np.ndarray:
-    if source_size is not None and (img.shape[1], img.shape[0]) != tuple(source_size):
-        msg = (
-            f"image {path} is {img.shape[1]}x{img.shape[0]}, but its record says "
-            f"{source_size[0]}x{source_size[1]}"
-        )
-        raise ValueError(msg)
-    return img
+def jpeg_reduction(source_size: tuple[int, int], size: tuple[int, int]) -> int:
+    """The largest JPEG decode reduction (8, 4, 2, else 1) still at least ``size`` (w, h)."""
+    for r in (8, 4, 2):
+        if source_size[0] // r >= size[0] and source_size[1] // r >= size[1]:
+            return r
+    return 1
+
+
+def read_scaled(
+    path: Path,
+    size: tuple[int, int],
+    source_size: tuple[int, int] | None = None,
+    fast_jpeg: bool = False,
+) -> np.ndarray:
+    """Decode an image and resize it to ``size`` (w, h): RGB uint8 ``(h, w, 3)``.
+
+    With ``source_size`` (w, h, as recorded) the decoded size is checked against the record
+    (projections are scaled from it): a mismatch raises ``ValueError``. With ``fast_jpeg``
+    too, a JPEG is decoded at a reduced size where that still leaves at least ``size``
+    (about 2.5x faster for 1600x900 -> 320x180; pixels differ slightly from a full decode).
+    """
+    is_jpeg = path.suffix.lower() in (".jpg", ".jpeg")
+    use_r = fast_jpeg and source_size is not None and is_jpeg
+    r = jpeg_reduction(source_size, size) if use_r else 1
+    img = read_rgb(path, r)
+    if source_size is not None:
+        expected = (-(-source_size[0] // r), -(-source_size[1] // r))
+        if (img.shape[1], img.shape[0]) != expected:
+            msg = (
+                f"image {path} is {img.shape[1] * r}x{img.shape[0] * r}, but its record says "
+                f"{source_size[0]}x{source_size[1]}"
+            )
+            raise ValueError(msg)
+    return resize_image(img, size)
 
 
 class ImageCache:
@@ -59,10 +96,15 @@ class ImageCache:
         cache_dir: the cache folder (``default_cache_dir()`` when None).
         fmt: ``png`` (lossless, about half the size) or ``npy`` (fastest to read).
         enabled: False reads and scales every time (no files written).
+        fast_jpeg: decode JPEGs at a reduced size when the target allows (``read_scaled``).
     """
 
     def __init__(
-        self, cache_dir: str | Path | None = None, fmt: str = "png", enabled: bool = True
+        self,
+        cache_dir: str | Path | None = None,
+        fmt: str = "png",
+        enabled: bool = True,
+        fast_jpeg: bool = False,
     ) -> None:
         if fmt not in FORMATS:
             msg = f"unknown image cache format {fmt!r}; expected one of {', '.join(FORMATS)}"
@@ -70,12 +112,14 @@ class ImageCache:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.fmt = fmt
         self.enabled = enabled
+        self.fast_jpeg = fast_jpeg
         self.hits = 0
         self.misses = 0
 
     def _key_path(self, path: Path, size: tuple[int, int]) -> Path:
         st = path.stat()
-        key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}"
+        mode = "fast" if self.fast_jpeg else "full"
+        key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}|{mode}"
         digest = hashlib.sha1(key.encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.{self.fmt}"
 
@@ -87,15 +131,15 @@ class ImageCache:
     ) -> np.ndarray:
         """The image at ``path`` resized to ``size`` = (w, h): RGB uint8 ``(h, w, 3)``.
 
-        ``source_size`` (w, h), when given, is checked against the decoded file (on a cache
-        miss), since projections are scaled from it: a mismatch raises ``ValueError``.
+        ``source_size`` (w, h, the recorded size), when given, allows a faster reduced JPEG
+        decode and is checked against the file on a cache miss (see ``read_scaled``).
         """
         path = Path(path)
         if not path.is_file():
             msg = f"image not found: {path}"
             raise FileNotFoundError(msg)
         if not self.enabled:
-            return resize_image(_checked(read_rgb(path), path, source_size), size)
+            return read_scaled(path, size, source_size, self.fast_jpeg)
         cached = self._key_path(path, size)
         if cached.is_file():
             img = self._read(cached)
@@ -103,7 +147,7 @@ class ImageCache:
                 self.hits += 1
                 return img
         self.misses += 1
-        img = resize_image(_checked(read_rgb(path), path, source_size), size)
+        img = read_scaled(path, size, source_size, self.fast_jpeg)
         self._write(cached, img)
         return img
 
