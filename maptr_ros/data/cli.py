@@ -1,6 +1,7 @@
 """Command-line entry points of the data tools.
 
 ``maptr-gt``: the ground truth of a nuScenes-format dataset in the reference's JSON layout.
+``maptr-synth``: a synthetic dataset in the nuScenes layout, and preview pictures of a dataset.
 """
 
 from __future__ import annotations
@@ -50,6 +51,103 @@ def gt_main(argv: Sequence[str] | None = None) -> int:
     if verbose:
         count = sum(len(v) for v in gt.values())
         print(f"wrote {len(gt)} samples, {count} elements to {args.out}")
+    return 0
+
+
+def _synth_parser() -> argparse.ArgumentParser:
+    from maptr_ros.data.synth.config import SynthConfig
+
+    d = SynthConfig()
+    parser = argparse.ArgumentParser(
+        prog="maptr-synth",
+        description="Write a synthetic dataset that nuscenes-devkit loads (tables, map expansion, "
+        "camera JPEGs, splits.json), and/or preview pictures with the ground truth drawn on.",
+    )
+    out = parser.add_argument_group("output")
+    out.add_argument("--out", required=True, help="dataset root (the devkit's dataroot)")
+    out.add_argument(
+        "--version", default=d.version, help="table folder name (default %(default)s)"
+    )
+    out.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    out.add_argument("--quiet", action="store_true", help="no progress output")
+    gen = parser.add_argument_group("generation")
+    gen.add_argument("--scenes", type=int, default=d.scenes, help="number of scenes")
+    gen.add_argument("--seed", type=int, default=d.seed, help="master seed (same seed, same data)")
+    gen.add_argument("--val-scenes", type=int, default=d.val_scenes, help="scenes put in 'val'")
+    gen.add_argument(
+        "--image-scale",
+        type=float,
+        default=d.image_scale,
+        help="written image size relative to 1600x900 (intrinsics follow)",
+    )
+    gen.add_argument("--scene-seconds", type=float, default=d.scene_seconds, help="scene length")
+    gen.add_argument(
+        "--night-fraction", type=float, default=d.night_fraction, help="share of low-light scenes"
+    )
+    gen.add_argument("--jpeg-quality", type=int, default=d.jpeg_quality, help="JPEG quality")
+    gen.add_argument("--workers", type=int, default=1, help="processes rendering scenes")
+    prev = parser.add_argument_group("preview")
+    prev.add_argument("--preview", metavar="DIR", help="also write preview PNGs to DIR")
+    prev.add_argument("--preview-samples", type=int, default=3, help="how many previews")
+    prev.add_argument(
+        "--preview-only",
+        action="store_true",
+        help="only write previews of the existing dataset at --out",
+    )
+    return parser
+
+
+def synth_main(argv: Sequence[str] | None = None) -> int:
+    """``maptr-synth``: generate a synthetic nuScenes-format dataset and/or its previews."""
+    from pathlib import Path
+
+    from maptr_ros.data.synth.config import SynthConfig
+
+    parser = _synth_parser()
+    args = parser.parse_args(argv)
+    prog = "maptr-synth: error:"
+    if args.scenes < 1 or not 0 <= args.val_scenes <= args.scenes:
+        print(f"{prog} need --scenes >= 1 and 0 <= --val-scenes <= --scenes", file=sys.stderr)
+        return 2
+    if not 0.05 <= args.image_scale <= 1.0 or args.scene_seconds <= 0:
+        print(
+            f"{prog} --image-scale must be in [0.05, 1] and --scene-seconds > 0", file=sys.stderr
+        )
+        return 2
+    if args.preview_only and not args.preview:
+        print(f"{prog} --preview-only needs --preview DIR", file=sys.stderr)
+        return 2
+    root = Path(args.out)
+    try:
+        if not args.preview_only:
+            from maptr_ros.data.synth.writer import generate_dataset
+
+            if (root / args.version / "scene.json").exists() and not args.overwrite:
+                print(f"{prog} {root / args.version} exists (use --overwrite)", file=sys.stderr)
+                return 2
+            config = SynthConfig(
+                scenes=args.scenes,
+                seed=args.seed,
+                val_scenes=args.val_scenes,
+                image_scale=args.image_scale,
+                version=args.version,
+                scene_seconds=args.scene_seconds,
+                jpeg_quality=args.jpeg_quality,
+                night_fraction=args.night_fraction,
+            )
+            generate_dataset(root, config, workers=args.workers, progress=not args.quiet)
+            if not args.quiet:
+                n = config.scenes * config.samples_per_scene
+                print(f"wrote {config.scenes} scenes, {n} samples to {root}")
+        if args.preview:
+            from maptr_ros.data.synth.preview import write_previews
+
+            paths = write_previews(root, args.version, args.preview, args.preview_samples)
+            if not args.quiet:
+                print(f"wrote {len(paths)} previews to {args.preview}")
+    except (DatasetError, FileNotFoundError, OSError) as err:
+        print(f"{prog} {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -17,7 +17,7 @@ from shapely.geometry import LineString, Point
 from maptr_ros.data.synth.polyline import Centerline, arc_points
 
 #: Straight length at both ends of a road that meets a junction, metres.
-LEAD = 38.0
+LEAD = 30.0
 
 
 @dataclass
@@ -39,6 +39,8 @@ class Road:
     dash: tuple[float, float]  # lane-divider dash and gap lengths, metres
     paint_width: float
     edge_line: str  # "none" | "white" | "yellow"
+    shoulder: float = 0.0  # width of a bike/parking strip along both curbs (0: none)
+    nose_gaps: tuple[float, float] = (0.0, 0.0)  # painted stretch before a raised median starts
     start_trim: float = 0.0
     end_trim: float = 0.0
     start_junction: int | None = None
@@ -51,12 +53,12 @@ class Road:
     @property
     def right_width(self) -> float:
         """Offset of the right curb from the centreline (positive number)."""
-        return self.half_median + sum(self.right)
+        return self.half_median + sum(self.right) + self.shoulder
 
     @property
     def left_width(self) -> float:
         """Offset of the left curb from the centreline."""
-        return self.half_median + sum(self.left)
+        return self.half_median + sum(self.left) + self.shoulder
 
     @property
     def half_width(self) -> float:
@@ -71,6 +73,13 @@ class Road:
             out.append((side * acc, side * (acc + w)))
             acc += w
         return out
+
+    def shoulder_offsets(self, side: int) -> tuple[float, float] | None:
+        """(inner, outer) offsets of the shoulder strip of one half, None without one."""
+        if self.shoulder <= 0:
+            return None
+        inner = self.half_median + sum(self.right if side < 0 else self.left)
+        return side * inner, side * (inner + self.shoulder)
 
     def paint_range(self) -> tuple[float, float]:
         """Arc-length range in which lines are painted (between junction mouths)."""
@@ -103,6 +112,19 @@ class Road:
             out.append((cur, s1))
         return out
 
+    def median_intervals(self) -> list[tuple[float, float]]:
+        """Arc-length ranges of the raised median (empty unless ``center`` is one)."""
+        if self.center != "raised_median":
+            return []
+        s0, s1 = self.paint_range()
+        out = []
+        for a, b in self.painted_intervals():
+            lo = a + (self.nose_gaps[0] if abs(a - s0) < 1e-6 else 0.0)
+            hi = b - (self.nose_gaps[1] if abs(b - s1) < 1e-6 else 0.0)
+            if hi - lo > 2 * self.half_median + 3.0:
+                out.append((lo, hi))
+        return out
+
 
 @dataclass
 class Junction:
@@ -127,7 +149,7 @@ class Network:
 
 def _profile(rng: np.random.Generator, drive_left: bool, major: bool) -> dict:
     """Random lateral profile of a road."""
-    lanes = rng.choice([1, 2, 3], p=[0.35, 0.45, 0.2] if major else [0.7, 0.27, 0.03])
+    lanes = rng.choice([1, 2, 3], p=[0.05, 0.45, 0.5] if major else [0.3, 0.5, 0.2])
     lane_w = rng.uniform(3.0, 3.7)
     widths = tuple(float(lane_w + rng.uniform(-0.1, 0.1)) for _ in range(lanes))
     other = lanes if rng.random() < 0.8 else max(1, lanes - 1)
@@ -139,15 +161,17 @@ def _profile(rng: np.random.Generator, drive_left: bool, major: bool) -> dict:
         center_color = "yellow" if rng.random() < 0.85 else "white"
         center = rng.choice(["double", "single", "dashed"], p=[0.6, 0.25, 0.15])
     half_median = 0.0
-    if lanes >= 2 and rng.random() < 0.45:
+    if lanes >= 2 and rng.random() < 0.6:
         center = "raised_median" if rng.random() < 0.6 else "painted_median"
         half_median = float(
             rng.uniform(0.9, 2.5) if center == "raised_median" else rng.uniform(0.5, 1.2)
         )
     dash_choices = [(3.0, 6.0), (3.0, 9.0), (2.0, 4.0), (1.5, 3.0), (4.5, 7.5)]
     dash = dash_choices[int(rng.integers(len(dash_choices)))]
-    edge_line = "none"
-    if rng.random() < 0.5:
+    edge_line, shoulder = "none", 0.0
+    if rng.random() < 0.55:
+        shoulder = float(rng.uniform(1.5, 2.6))
+    elif rng.random() < 0.5:
         edge_line = "yellow" if drive_left and rng.random() < 0.6 else "white"
     right, left = (widths_o, widths) if drive_left else (widths, widths_o)
     return {
@@ -159,6 +183,7 @@ def _profile(rng: np.random.Generator, drive_left: bool, major: bool) -> dict:
         "dash": dash,
         "paint_width": float(rng.uniform(0.1, 0.16)),
         "edge_line": edge_line,
+        "shoulder": shoulder,
     }
 
 
@@ -221,7 +246,7 @@ def build_network(rng: np.random.Generator, route_length: float, drive_left: boo
 
     heading = float(rng.uniform(-np.pi, np.pi))
     start = np.zeros(2)
-    first_len = float(rng.uniform(110.0, 200.0))
+    first_len = float(rng.uniform(90.0, 130.0))
     road = add_road(
         _road_points(rng, start, heading, first_len, 0.5), _profile(rng, drive_left, True)
     )
@@ -254,13 +279,13 @@ def build_network(rng: np.random.Generator, route_length: float, drive_left: boo
         for n in [go] + [m for m in order if m != go]:
             is_route = n == go
             length = (
-                float(rng.uniform(70.0, 190.0)) if is_route else float(rng.uniform(80.0, 150.0))
+                float(rng.uniform(45.0, 100.0)) if is_route else float(rng.uniform(80.0, 150.0))
             )
-            prof = _profile(rng, drive_left, is_route or rng.random() < 0.3)
+            prof = _profile(rng, drive_left, is_route or rng.random() < 0.6)
             pts = _road_points(rng, end, float(arm_h[n]), length, 0.45 if is_route else 0.25)
             line = Centerline.from_points(pts)
-            hw = max(
-                prof["half_median"] + sum(prof["right"]), prof["half_median"] + sum(prof["left"])
+            hw = (
+                prof["half_median"] + prof["shoulder"] + max(sum(prof["right"]), sum(prof["left"]))
             )
             others = [p for i, p in enumerate(placed) if i != road.index]
             clear = _clear_length(line, hw, 45.0, others)
@@ -314,15 +339,21 @@ def _place_crossings_and_bays(
             (True, road.start_trim, road.start_junction),
             (False, road.end_trim, road.end_junction),
         ):
-            if jn is None or rng.random() > 0.72:
+            if jn is None or rng.random() > 0.9:
                 continue
             w = float(rng.uniform(3.0, 5.0))
             sc = trim + 0.8 + w / 2 if at_start else length - trim - 0.8 - w / 2
             road.crossings.append((sc, w))
         s0, s1 = road.paint_range()
-        if s1 - s0 > 70.0 and rng.random() < 0.35:
+        if s1 - s0 > 50.0 and rng.random() < 0.7:
             w = float(rng.uniform(3.0, 4.5))
             road.crossings.append((float(rng.uniform(s0 + 25.0, s1 - 25.0)), w))
+        if road.center == "raised_median":
+            gaps = [
+                float(rng.uniform(6.0, 15.0)) if jn is not None and rng.random() < 0.6 else 0.0
+                for jn in (road.start_junction, road.end_junction)
+            ]
+            road.nose_gaps = (gaps[0], gaps[1])
         s0, s1 = road.paint_range()
         for side in (-1, 1):
             if s1 - s0 < 50.0 or rng.random() > 0.3:

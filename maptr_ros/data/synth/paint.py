@@ -74,64 +74,107 @@ def _line_paint(
     return out
 
 
-def road_dividers(road: Road, rng: np.random.Generator) -> list[Divider]:
-    """The road and lane dividers of one road, with their paint."""
+def _split(
+    interval: tuple[float, float], holes: list[tuple[float, float]]
+) -> list[tuple[float, float]]:
+    """Parts of an interval outside a set of sub-intervals, longer than 0.5 m."""
+    out, cur = [], interval[0]
+    for a, b in sorted(holes):
+        if a > cur + 0.5:
+            out.append((cur, min(a, interval[1])))
+        cur = max(cur, b)
+    if interval[1] > cur + 0.5:
+        out.append((cur, interval[1]))
+    return out
+
+
+def road_dividers(road: Road, rng: np.random.Generator, drive_left: bool) -> list[Divider]:
+    """The road and lane dividers of one road, with their paint.
+
+    Lines of a different kind are separate records: a dashed lane divider that turns solid
+    before a junction is two dividers; the painted stretches in front of a raised median's
+    nose are two road dividers (at both median edges).
+    """
     cl, w = road.line, road.paint_width
     out: list[Divider] = []
-    intervals = road.painted_intervals()
     two_way = bool(road.right) and bool(road.left)
-    for s0, s1 in intervals:
+    color = COLORS[road.center_color]
+    ccode = road.center_color.upper()
+    # Median noses: the median starts 0.5 m + half its width after its interval starts.
+    hm = road.half_median
+    medians = [(a + 0.5 + hm, b - 0.5 - hm) for a, b in road.median_intervals()]
+    fwd = 1 if drive_left else -1
+    for s0, s1 in road.painted_intervals():
         if two_way and road.center in ("single", "double", "dashed"):
             style = {"single": "solid", "double": "double", "dashed": "dashed"}[road.center]
             count = "DOUBLE" if style == "double" else "SINGLE"
             kind = "DASHED" if style == "dashed" else "SOLID"
-            seg = f"{count}_{kind}_{road.center_color.upper()}"
-            paint = _line_paint(cl, 0.0, s0, s1, w, style, COLORS[road.center_color], road.dash)
+            paint = _line_paint(cl, 0.0, s0, s1, w, style, color, road.dash)
+            line = cl.offset_line(0.0, s0, s1)
             out.append(
                 Divider(
                     "road_divider",
-                    cl.offset_line(0.0, s0, s1),
+                    line,
                     style,
                     road.center_color,
-                    seg,
+                    f"{count}_{kind}_{ccode}",
                     tuple(paint),
                 )
             )
-        elif two_way and road.center == "painted_median":
-            for off in (road.half_median, -road.half_median):
-                paint = _line_paint(
-                    cl, off, s0, s1, w, "solid", COLORS[road.center_color], road.dash
-                )
-                out.append(
-                    Divider(
-                        "road_divider",
-                        cl.offset_line(off, s0, s1),
-                        "solid",
-                        road.center_color,
-                        f"SINGLE_SOLID_{road.center_color.upper()}",
-                        tuple(paint),
+        elif two_way and road.center in ("painted_median", "raised_median"):
+            parts = [(s0, s1)] if road.center == "painted_median" else _split((s0, s1), medians)
+            for a, b in parts:
+                for off in (hm, -hm):
+                    paint = _line_paint(cl, off, a, b, w, "solid", color, road.dash)
+                    line = cl.offset_line(off, a, b)
+                    out.append(
+                        Divider(
+                            "road_divider",
+                            line,
+                            "solid",
+                            road.center_color,
+                            f"SINGLE_SOLID_{ccode}",
+                            tuple(paint),
+                        )
                     )
-                )
         for side in (-1, 1):
             lanes = road.lane_offsets(side)
+            approach_end = side == fwd  # traffic of this half drives towards s1
             for _, outer in lanes[:-1]:
                 phase = float(rng.uniform(0.0, 10.0))
-                solid_tail = 12.0 if rng.random() < 0.5 else 0.0
-                paint = _line_paint(
-                    cl, outer, s0, s1 - solid_tail, w, "dashed", WHITE, road.dash, phase
-                )
-                if solid_tail and s1 - solid_tail > s0:
-                    paint += _line_paint(
-                        cl, outer, s1 - solid_tail, s1, w, "solid", WHITE, road.dash
-                    )
+                tail = 12.0 if rng.random() < 0.5 and s1 - s0 > 30.0 else 0.0
+                a, b = (s0, s1 - tail) if approach_end else (s0 + tail, s1)
+                paint = _line_paint(cl, outer, a, b, w, "dashed", WHITE, road.dash, phase)
                 out.append(
                     Divider(
                         "lane_divider",
-                        cl.offset_line(outer, s0, s1),
+                        cl.offset_line(outer, a, b),
                         "dashed",
                         "white",
                         "SINGLE_DASHED_WHITE",
                         tuple(paint),
+                    )
+                )
+                if tail:
+                    a, b = (s1 - tail, s1) if approach_end else (s0, s0 + tail)
+                    paint = _line_paint(cl, outer, a, b, w, "solid", WHITE, road.dash)
+                    out.append(
+                        Divider(
+                            "lane_divider",
+                            cl.offset_line(outer, a, b),
+                            "solid",
+                            "white",
+                            "SINGLE_SOLID_WHITE",
+                            tuple(paint),
+                        )
+                    )
+            strip = road.shoulder_offsets(side)
+            if strip is not None:
+                paint = _line_paint(cl, strip[0], s0, s1, w, "solid", WHITE, road.dash)
+                line = cl.offset_line(strip[0], s0, s1)
+                out.append(
+                    Divider(
+                        "lane_divider", line, "solid", "white", "SINGLE_SOLID_WHITE", tuple(paint)
                     )
                 )
     return out

@@ -123,14 +123,10 @@ def _road_polygon(road: Road) -> Polygon:
         inner = cl.offset_line(side * (curb - 0.05), b0, b1)
         outer = cl.offset_line(side * (curb + depth), b0 + 2.5, b1 - 2.5)
         poly = poly.union(Polygon(np.concatenate([inner, outer[::-1]])))
-    if road.center == "raised_median":
-        for a, b in road.painted_intervals():
-            hm = road.half_median
-            if b - a > 2 * hm + 3.0:
-                median = LineString(cl.offset_line(0.0, a + hm + 0.5, b - hm - 0.5)).buffer(
-                    hm, quad_segs=8
-                )
-                poly = poly.difference(median)
+    hm = road.half_median
+    for a, b in road.median_intervals():
+        median = LineString(cl.offset_line(0.0, a + hm + 0.5, b - hm - 0.5))
+        poly = poly.difference(median.buffer(hm, quad_segs=8))
     return _clean(poly)
 
 
@@ -138,10 +134,9 @@ def _medians(road: Road) -> list[Polygon]:
     if road.center != "raised_median":
         return []
     hm, out = road.half_median, []
-    for a, b in road.painted_intervals():
-        if b - a > 2 * hm + 3.0:
-            line = LineString(road.line.offset_line(0.0, a + hm + 0.5, b - hm - 0.5))
-            out.append(_clean(line.buffer(hm - 0.02, quad_segs=8)))
+    for a, b in road.median_intervals():
+        line = LineString(road.line.offset_line(0.0, a + hm + 0.5, b - hm - 0.5))
+        out.append(_clean(line.buffer(hm - 0.02, quad_segs=8)))
     return out
 
 
@@ -168,7 +163,8 @@ def build_world(rng: np.random.Generator, route_length: float, drive_left: bool)
         s0 = max(0.0, r.start_trim - 0.5)
         s1 = min(r.line.length, r.line.length - r.end_trim + 0.5)
         for side in (-1, 1):
-            for inner, outer in r.lane_offsets(side):
+            strip = r.shoulder_offsets(side)
+            for inner, outer in r.lane_offsets(side) + ([strip] if strip else []):
                 ring = r.line.strip(max(inner, outer), min(inner, outer), s0, s1)
                 lanes.append(Lane(r.index, inner, outer, _clean(Polygon(ring))))
     medians = [m for r in net.roads for m in _medians(r)]
@@ -185,7 +181,7 @@ def build_world(rng: np.random.Generator, route_length: float, drive_left: bool)
                 d.segment_type,
                 d.paint,
             )
-            for d in road_dividers(r, rng)
+            for d in road_dividers(r, rng, net.drive_left)
         ]
         for sc, w in r.crossings:
             poly = _clean(

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
 from maptr_ros.data.synth.mapexp import MapBuilder, make_token
 from maptr_ros.data.synth.render import SceneRenderer, scene_lighting
-from maptr_ros.data.synth.sensors import lidar_calibration, scene_cameras
+from maptr_ros.data.synth.sensors import CameraModel, lidar_calibration, scene_cameras
 from maptr_ros.data.synth.tables import (
     TABLES,
     SceneTables,
@@ -33,9 +33,9 @@ from maptr_ros.data.synth.tables import (
     timestamp_us,
     write_tables,
 )
-from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, drive
+from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, EgoPose, drive
 from maptr_ros.data.synth.truth import save_truth, truth_path
-from maptr_ros.data.synth.world import build_world
+from maptr_ros.data.synth.world import World, build_world
 from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
 
 #: Spacing of the scenes' worlds inside a location's map, metres.
@@ -98,22 +98,49 @@ def _lidar_points() -> np.ndarray:
     return np.concatenate(pts).astype(np.float32)
 
 
-def make_scene(
-    out: Path,
-    config: SynthConfig,
-    index: int,
-    location: str,
-    offset: np.ndarray,
-    on_sample: Callable[[], None] | None = None,
-) -> SceneResult:
-    """Generate, render and write the files of one scene; return its records."""
+@dataclass
+class ScenePlan:
+    """Everything random about a scene, drawn in a fixed order from its own generator."""
+
+    index: int
+    location: str
+    offset: np.ndarray
+    world: World
+    poses: list[EgoPose]
+    cameras: dict[str, CameraModel]
+    night: bool
+    rng: np.random.Generator
+
+
+def plan_scene(config: SynthConfig, index: int) -> ScenePlan:
+    """World, drive, rig and light of scene ``index`` (the same for the same seed).
+
+    ``world`` and ``poses`` are in the scene's own frame; add ``offset`` for the map frame.
+    """
+    location, offset = scene_plan(config)[index]
     rng = np.random.default_rng([config.seed, index])
-    drive_left = drives_on_left(location)
     route_length = MARGIN_BEHIND + 15.0 + 12.0 * config.scene_seconds + MARGIN_AHEAD
-    world = build_world(rng, route_length, drive_left)
+    world = build_world(rng, route_length, drives_on_left(location))
     _, poses = drive(world.network, rng, config.scene_seconds, config.keyframe_hz)
     cameras = scene_cameras(rng, config.image_scale)
     night = bool(rng.random() < config.night_fraction)
+    return ScenePlan(index, location, offset, world, poses, cameras, night, rng)
+
+
+def make_scene(
+    out: Path, config: SynthConfig, index: int, on_sample: Callable[[], None] | None = None
+) -> SceneResult:
+    """Generate, render and write the files of one scene; return its records."""
+    plan = plan_scene(config, index)
+    location, offset, world, poses, cameras, rng = (
+        plan.location,
+        plan.offset,
+        plan.world,
+        plan.poses,
+        plan.cameras,
+        plan.rng,
+    )
+    night = plan.night
     light = scene_lighting(rng, night)
     renderer = SceneRenderer(world, cameras, light, rng, config.image_scale)
     key = f"synth/{config.seed}"
@@ -182,15 +209,14 @@ def generate_dataset(
     """Write a synthetic nuScenes-format dataset to ``out``; returns ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    plan = scene_plan(config)
     results: list[SceneResult] = []
     total = config.scenes * config.samples_per_scene
     with tqdm(total=total, desc="synth samples", unit="sample", disable=not progress) as bar:
         if workers <= 1:
-            for i, (loc, off) in enumerate(plan):
-                results.append(make_scene(out, config, i, loc, off, lambda: bar.update(1)))
+            for i in range(config.scenes):
+                results.append(make_scene(out, config, i, lambda: bar.update(1)))
         else:
-            jobs = [(out, config, i, loc, off) for i, (loc, off) in enumerate(plan)]
+            jobs = [(out, config, i) for i in range(config.scenes)]
             with ProcessPoolExecutor(workers) as pool:
                 for res in pool.map(_scene_job, jobs):
                     results.append(res)
