@@ -260,3 +260,31 @@ def test_fast_jpeg_decode_is_close_and_cached_apart(tmp_path):
     fast = fast_cache.load(path, (320, 180), source_size=(1600, 900))
     assert fast_cache.misses == 1  # not served the full decode's file
     assert np.abs(fast.astype(int) - full.astype(int)).mean() < 1.5
+
+
+def test_records_and_ground_truth_are_cached(tmp_path):
+    root = write_dataset(tmp_path / "data", num_samples=2, image_size=(160, 90))
+    cache = tmp_path / "cache"
+    first = MapDataset(root, VERSION, cache_dir=cache, image_scale=1.0)
+    assert len(list((cache / "records").glob("records_*.npz"))) == 1
+    assert len(list((cache / "records").glob("gt_*.json"))) == 1
+    # The devkit needs this table, the cache does not: a second dataset reads no table.
+    (root / VERSION / "sample_annotation.json").unlink()
+    again = MapDataset(root, VERSION, cache_dir=cache, image_scale=1.0)
+    for a, b in zip(first.records, again.records, strict=True):
+        assert a.sample_token == b.sample_token and a.image_paths == b.image_paths
+        np.testing.assert_array_equal(a.T_camera_from_bev, b.T_camera_from_bev)
+        assert a.image_sizes == b.image_sizes and a.timestamp == b.timestamp
+    for i in range(len(first)):
+        ga, gb = first.ground_truth(i), again.ground_truth(i)
+        assert [e.class_id for e in ga] == [e.class_id for e in gb]
+        assert all(
+            np.allclose(x.pts_bev, y.pts_bev) and x.closed == y.closed
+            for x, y in zip(ga, gb, strict=True)
+        )
+    torch.testing.assert_close(first[1]["gt_pts"], again[1]["gt_pts"])
+    # A changed table invalidates the cache: the tables are read again (and now fail).
+    sample_json = root / VERSION / "sample.json"
+    sample_json.write_text(sample_json.read_text() + "\n")
+    with pytest.raises(FileNotFoundError):
+        MapDataset(root, VERSION, cache_dir=cache, image_scale=1.0)

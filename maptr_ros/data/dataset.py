@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from maptr_ros.data.image_cache import ImageCache
+from maptr_ros.data.image_cache import ImageCache, default_cache_root
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader, SampleRecord
 from maptr_ros.data.transforms import (
     PIXEL_MEAN,
@@ -97,8 +97,10 @@ class MapDataset(Dataset):
             ``augment`` says otherwise.
         augment: the augmentations to apply, train or not (None: defaults when ``train``,
             none otherwise). Pass e.g. extrinsic noise alone for a robustness evaluation.
-        cache_dir: image cache folder (None: ``maptr_ros.data.image_cache.default_cache_dir``).
-        use_cache: False decodes and scales every image each time.
+        cache_dir: cache folder: scaled images under ``images/``, the sample records and
+            ground truth under ``records/`` (None: ``image_cache.default_cache_root()``).
+        use_cache: False decodes and scales every image each time and reads the tables and
+            the maps afresh.
         fast_jpeg: decode JPEGs at a reduced size where the target allows (faster cache
             building; pixels differ slightly from ``prepare_inputs`` on full decodes).
         pc_range: the perception range.
@@ -128,7 +130,15 @@ class MapDataset(Dataset):
         preload_gt: bool = True,
         verbose: bool = False,
     ) -> None:
-        self.reader = NuScenesReader(dataroot, version, split, camera_names, verbose=verbose)
+        root = Path(cache_dir) if cache_dir is not None else default_cache_root()
+        self.reader = NuScenesReader(
+            dataroot,
+            version,
+            split,
+            camera_names,
+            verbose=verbose,
+            cache_dir=root / "records" if use_cache else None,
+        )
         self.image_scale = float(image_scale)
         self.image_size = tuple(int(v) for v in image_size) if image_size is not None else None
         self.pad_divisor = int(pad_divisor)
@@ -137,7 +147,7 @@ class MapDataset(Dataset):
         self.permutation_group = PermutationGroup(permutation_group)
         self.train = train
         self.augment = augment if augment is not None else (AugmentConfig() if train else None)
-        self.cache = ImageCache(cache_dir, enabled=use_cache, fast_jpeg=fast_jpeg)
+        self.cache = ImageCache(root / "images", enabled=use_cache, fast_jpeg=fast_jpeg)
         self.pc_range = tuple(pc_range)
         self._gt: dict[int, list[MapElement]] = {}
         self._rng: tuple[int, np.random.Generator] | None = None

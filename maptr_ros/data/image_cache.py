@@ -6,8 +6,8 @@ only sees them scaled (0.2 by default: 320x180). Each image is decoded once, res
 the cache folder, keyed by the source file's path, size and modification time and the
 target size.
 
-The default folder is ``$MAPTR_CACHE/images`` or, without that variable,
-``~/.cache/maptr_ros/images``. Writes are atomic, so data-loader workers can share it.
+The default folder is ``images`` under ``default_cache_root()`` (``$MAPTR_CACHE``, else
+``~/.cache/maptr_ros``). Writes are atomic, so data-loader workers can share it.
 """
 
 from __future__ import annotations
@@ -26,11 +26,15 @@ CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
 
 
-def default_cache_dir() -> Path:
-    """``$MAPTR_CACHE/images``, else ``~/.cache/maptr_ros/images``."""
+def default_cache_root() -> Path:
+    """``$MAPTR_CACHE``, else ``~/.cache/maptr_ros``: where the data caches live."""
     root = os.environ.get(CACHE_ENV)
-    base = Path(root) if root else Path.home() / ".cache" / "maptr_ros"
-    return base / "images"
+    return Path(root) if root else Path.home() / ".cache" / "maptr_ros"
+
+
+def default_cache_dir() -> Path:
+    """The default image cache folder, ``default_cache_root() / "images"``."""
+    return default_cache_root() / "images"
 
 
 _REDUCED = {

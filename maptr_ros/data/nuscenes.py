@@ -119,6 +119,8 @@ class NuScenesReader:
         camera_names: which cameras to read, a subset of ``CAMERA_NAMES`` in any order
             (empty for ground truth only).
         verbose: print the devkit's loading messages and a progress bar.
+        cache_dir: where to keep the records and the ground truth between runs
+            (``maptr_ros.data.records_cache``); None reads the tables every time.
     """
 
     def __init__(
@@ -128,6 +130,7 @@ class NuScenesReader:
         split: str = ALL_SPLIT,
         camera_names: Sequence[str] = CAMERA_NAMES,
         verbose: bool = False,
+        cache_dir: str | Path | None = None,
     ) -> None:
         self.dataroot = Path(dataroot)
         self.version = version
@@ -141,7 +144,28 @@ class NuScenesReader:
             msg = f"no table folder {self.dataroot / version}"
             raise DatasetError(msg)
         self._maps: dict[str, MapLayers] = {}
-        self.records = self._load_records(verbose)
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.records = self._cached_records(verbose)
+
+    def _table_files(self) -> list[Path]:
+        from maptr_ros.data.records_cache import RECORD_TABLES
+
+        return [self.dataroot / self.version / f"{t}.json" for t in RECORD_TABLES]
+
+    def _cached_records(self, verbose: bool) -> list[SampleRecord]:
+        if self.cache_dir is None:
+            return self._load_records(verbose)
+        from maptr_ros.data.records_cache import cache_key, load_records, save_records
+
+        parts = (str(self.dataroot.resolve()), self.version, self.split, self.camera_names)
+        self._key = cache_key(parts, self._table_files())
+        stem = self.cache_dir / f"records_{self._key}"
+        records = load_records(stem)
+        if records is None:
+            records = self._load_records(verbose)
+            if records:
+                save_records(stem, records)
+        return records
 
     def _load_records(self, verbose: bool) -> list[SampleRecord]:
         from nuscenes.nuscenes import NuScenes
@@ -230,8 +254,27 @@ class NuScenesReader:
     def ground_truth(
         self, pc_range: Sequence[float] = PC_RANGE, progress: bool = False
     ) -> dict[str, list[MapElement]]:
-        """Every sample's ground-truth elements, by sample token, in reader order."""
-        return {
+        """Every sample's ground-truth elements, by sample token, in reader order.
+
+        With a ``cache_dir`` the result is kept on disk, keyed also by the range and the map
+        files, and read back on the next call.
+        """
+        path = None
+        if self.cache_dir is not None:
+            from maptr_ros.data.records_cache import cache_key, load_ground_truth
+
+            locations = sorted({r.location for r in self.records})
+            maps = [self.dataroot / "maps" / "expansion" / f"{loc}.json" for loc in locations]
+            path = self.cache_dir / f"gt_{cache_key((self._key, tuple(pc_range)), maps)}.json"
+            cached = load_ground_truth(path)
+            if cached is not None and list(cached) == [r.sample_token for r in self.records]:
+                return cached
+        gt = {
             rec.sample_token: self.map_elements(rec, pc_range)
             for rec in tqdm(self.records, desc="extracting ground truth", disable=not progress)
         }
+        if path is not None:
+            from maptr_ros.data.records_cache import save_ground_truth
+
+            save_ground_truth(path, gt)
+        return gt
