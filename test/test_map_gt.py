@@ -287,3 +287,20 @@ def test_synthetic_dataset_ground_truth_matches_the_world(tmp_path):
                 unused.pop(best)
             counts[cls] += len(want)
     assert all(n > 0 for n in counts.values()), counts
+
+
+def test_ground_points_follow_the_lidar_tilt(tiny_root):
+    from maptr_ros.data.map_gt import ground_points
+
+    rec = NuScenesReader(tiny_root, VERSION)[0]
+    pts = np.array([[0.0, -20.0], [0.0, 0.0], [0.0, 20.0], [5.0, 0.0]])
+    lifted = ground_points(pts, rec.T_global_from_bev)
+    # Back in the global frame every point is on the road (z = 0) at the levelled position.
+    glob = apply_transform(rec.T_global_from_bev, lifted)
+    np.testing.assert_allclose(glob[:, 2], 0.0, atol=1e-9)
+    flat = _flat_pose(*rec.T_global_from_bev[:2, 3], np.arctan2(*rec.T_global_from_bev[[1, 0], 0]))
+    np.testing.assert_allclose(glob[:, :2], apply_transform(flat, pts)[:, :2], atol=1e-9)
+    # The LiDAR sits 1.84 m up; its tilt makes the ground's BEV z vary along y.
+    np.testing.assert_allclose(lifted[1, 2], -NUSCENES_LIDAR.translation[2], atol=1e-3)
+    assert 0.05 < abs(lifted[2, 2] - lifted[0, 2]) < 2.0
+    np.testing.assert_allclose(lifted[:, :2], pts, atol=0.1)  # the tilt shifts them a little

@@ -13,8 +13,11 @@ brought into the BEV frame (``maptr_ros.frames``). Then, per class:
   the same way, clipped with a box 0.2 m smaller than the range (the parts along the patch
   edge drop out, leaving open polylines) and merged with ``linemerge``.
 
-Only the yaw of the LiDAR pose is used, as in the reference; roll and pitch are ignored.
-Geometries are read once per map (``MapLayers``) and queried with an STR tree.
+Only the yaw of the LiDAR pose is used, as in the reference; roll and pitch are ignored, so
+the elements lie in a levelled copy of the BEV frame. The projections (``lidar2img``) use the
+full LiDAR frame, which on the nuScenes rig is tilted by about 1 degree: to draw elements on
+the images, lift them onto the ground with ``ground_points``. Geometries are read once per map
+(``MapLayers``) and queried with an STR tree.
 """
 
 from __future__ import annotations
@@ -135,6 +138,24 @@ class JsonMap:
 def bev_yaw(T_global_from_bev: np.ndarray) -> float:
     """Yaw (radians) of the BEV frame's x axis in the global frame."""
     return float(np.arctan2(T_global_from_bev[1, 0], T_global_from_bev[0, 0]))
+
+
+def ground_points(
+    pts_bev: np.ndarray, T_global_from_bev: np.ndarray, ground_z: float = 0.0
+) -> np.ndarray:
+    """Element vertices ``(N, 2)`` lifted onto the ground, as points ``(N, 3)`` of the BEV frame.
+
+    The vertices are taken in the levelled frame the ground truth is extracted in (LiDAR
+    origin and yaw), placed on the global plane ``z = ground_z`` (nuScenes ego poses have
+    z = 0 on the road), and expressed in the full, possibly tilted, LiDAR frame.
+    """
+    yaw = bev_yaw(T_global_from_bev)
+    c, s = np.cos(yaw), np.sin(yaw)
+    pts = np.asarray(pts_bev, dtype=np.float64)[:, :2]
+    xy = pts @ np.array([[c, s], [-s, c]]) + T_global_from_bev[:2, 3]
+    glob = np.concatenate([xy, np.full((len(pts), 1), ground_z), np.ones((len(pts), 1))], 1)
+    T_bev_from_global = np.linalg.inv(T_global_from_bev)
+    return (glob @ T_bev_from_global.T)[:, :3]
 
 
 def _to_bev(geoms: np.ndarray, origin_xy: np.ndarray, yaw: float) -> np.ndarray:
