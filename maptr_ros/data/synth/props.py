@@ -87,14 +87,23 @@ class Vehicle:
         tall = h > 2.5
         body_top = h * (0.92 if tall else 0.55)
         cabin = rect(-half_l * 0.55, half_l * 0.35, half_w * 0.88)
-        out = [Prism(rect(-half_l, half_l, half_w), 0.18, body_top, self.color, "body")]
+        out = [
+            Prism(
+                rect(-half_l * 0.9, half_l * 0.9, half_w * 0.92),
+                0.0,
+                0.45,
+                (22.0, 22.0, 24.0),
+                "wheels",
+            ),
+            Prism(rect(-half_l, half_l, half_w), 0.3, body_top, self.color, "body"),
+        ]
         if not tall:
             out.append(Prism(cabin, body_top, h, self.color, "cabin"))
         return out
 
     def footprint(self, center: np.ndarray, yaw: float) -> np.ndarray:
         """``(4, 2)`` ground footprint at a pose."""
-        return self.prisms(center, yaw)[0].footprint
+        return self.prisms(center, yaw)[1].footprint
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ def scene_lighting(rng: np.random.Generator, night: bool) -> Lighting:
         return Lighting(
             sun,
             0.0,
-            float(rng.uniform(1.1, 1.6)),
+            float(rng.uniform(0.95, 1.3)),
             np.array([1.05, 0.97, 0.85]),
             1.0,
             True,
@@ -213,16 +213,16 @@ class SceneRenderer:
         if not self.light.night:
             return []
         fwd = np.array([np.cos(pose.yaw), np.sin(pose.yaw)])
-        lights = [(pose.xy + fwd * 9.0, 4.5, 1.1), (pose.xy + fwd * 20.0, 7.0, 0.55)]
+        lights = [(pose.xy + fwd * 9.0, 4.5, 0.7), (pose.xy + fwd * 20.0, 7.0, 0.3)]
         for p, c in zip(self.statics, self.static_centers, strict=True):
             if p.kind == "pole" and np.linalg.norm(c - pose.xy) < 90.0:
-                lights.append((c, 6.5, 0.9))
+                lights.append((c, 5.5, 0.45))
         for p in dynamic:
             if p.kind == "body":
                 fp = p.footprint
                 front = (fp[1] + fp[2]) / 2
                 ahead = front + (front - fp.mean(axis=0)) * 1.5
-                lights.append((ahead, 3.0, 0.5))
+                lights.append((ahead, 3.0, 0.35))
         return lights
 
     def render(self, pose: EgoPose) -> dict[str, np.ndarray]:
@@ -237,6 +237,7 @@ class SceneRenderer:
         prisms = statics + dynamic
         shadows = self._shadows(prisms, pose.xy) if self.light.shadow > 0 else []
         levels = self.painter.render(pose.xy, shadows, self._lights(pose, dynamic))
+        bounds = _bounding_spheres(prisms)
         c, s = np.cos(pose.yaw), np.sin(pose.yaw)
         T_global_from_ego = np.eye(4)
         T_global_from_ego[:2, :2] = [[c, -s], [s, c]]
@@ -246,7 +247,7 @@ class SceneRenderer:
             T_cam_from_global = invert_transform(T_global_from_ego @ setup.cam.T_ego_from_cam)
             img = self._ground(setup, levels, T_cam_from_global)
             img = cv2.blendLinear(img, setup.sky, setup.w_ground, setup.w_sky)
-            self._objects(img, setup, prisms, T_cam_from_global)
+            self._objects(img, setup, prisms, T_cam_from_global, bounds)
             out[name] = self._finish(img, setup)
         return out
 
@@ -275,26 +276,29 @@ class SceneRenderer:
         return img
 
     def _objects(
-        self, img: np.ndarray, setup: _CameraSetup, prisms: list[Prism], T: np.ndarray
+        self,
+        img: np.ndarray,
+        setup: _CameraSetup,
+        prisms: list[Prism],
+        T: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
     ) -> None:
         cam_pos = invert_transform(T)[:3, 3]
         if not prisms:
             return
         K = setup.cam.K
-        centers = np.array([[*p.footprint.mean(axis=0), (p.z0 + p.z1) / 2] for p in prisms])
-        radius = np.array(
-            [
-                np.abs(p.footprint - c[:2]).max() * 1.42 + (p.z1 - p.z0) / 2
-                for p, c in zip(prisms, centers, strict=True)
-            ]
-        )
+        centers, radius = bounds
         cc = centers @ T[:3, :3].T + T[:3, 3]
         half_fov = setup.cam.width / (2 * K[0, 0]) * 1.15
         seen = (cc[:, 2] + radius > _NEAR) & (
             np.abs(cc[:, 0]) - radius < (np.maximum(cc[:, 2], 0) + radius) * half_fov
         )
         dists = np.hypot(centers[:, 0] - cam_pos[0], centers[:, 1] - cam_pos[1])
-        order = [(float(dists[i]), int(i)) for i in np.nonzero(seen)[0]]
+        # Wheels go under their body: drawn just before it.
+        order = [
+            (float(dists[i]) + (0.05 if prisms[i].kind == "wheels" else 0.0), int(i))
+            for i in np.nonzero(seen)[0]
+        ]
         order.sort(reverse=True)
         light = self.light
         for dist, i in order:
@@ -414,6 +418,20 @@ class SceneRenderer:
         h, w = img.shape[:2]
         img = cv2.add(img, self.noise_pos[oy : oy + h, ox : ox + w])
         return cv2.subtract(img, self.noise_neg[oy : oy + h, ox : ox + w])
+
+
+def _bounding_spheres(prisms: list[Prism]) -> tuple[np.ndarray, np.ndarray]:
+    """Centres ``(N, 3)`` and radii ``(N,)`` of spheres around the prisms."""
+    if not prisms:
+        return np.zeros((0, 3)), np.zeros(0)
+    centers = np.array([[*p.footprint.mean(axis=0), (p.z0 + p.z1) / 2] for p in prisms])
+    radius = np.array(
+        [
+            np.abs(p.footprint - c[:2]).max() * 1.42 + (p.z1 - p.z0) / 2
+            for p, c in zip(prisms, centers, strict=True)
+        ]
+    )
+    return centers, radius
 
 
 def _project(poly_cam: np.ndarray, K: np.ndarray) -> np.ndarray | None:

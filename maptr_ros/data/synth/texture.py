@@ -80,8 +80,20 @@ class GroundPainter:
         self.road = [_shape(r, st["asphalt"]) for r in _poly_rings(world.surface)]
         med = (70.0, 100.0, 50.0) if st["median"] == "grass" else st["sidewalk"]
         self.medians = [_shape(r, med) for m in world.medians for r in _poly_rings(m)]
-        curbs = [ring for rings in _poly_rings(world.surface) for ring in rings]
-        self.curbs = [_shape([c], st["curb"], 0.22) for c in curbs]
+        # The kerb's top just outside the road edge, a dirty gutter just inside it.
+        kerb = world.surface.buffer(0.22, quad_segs=4).difference(world.surface)
+        gutter = world.surface.difference(world.surface.buffer(-0.35, quad_segs=4))
+        self.kerb = [_shape(r, st["curb"]) for r in _poly_rings(kerb)]
+        dark = np.array(st["asphalt"]) * 0.78
+        self.gutter = [_shape(r, dark) for r in _poly_rings(gutter)]
+        tracks = []
+        for lane in world.lanes:
+            road = world.network.roads[lane.road]
+            mid = (lane.inner + lane.outer) / 2
+            s0, s1 = road.start_trim, road.line.length - road.end_trim
+            for d in (-0.8, 0.8):
+                tracks.append(road.line.offset_line(mid + d, s0, s1))
+        self.tracks = [_shape([t], np.array(st["asphalt"]) * 0.94, 0.45) for t in tracks]
         paint = [p for d in world.dividers for p in d.paint]
         paint += [p for c in world.crossings for p in c.paint] + list(world.paint)
         self.paint = [_shape([p.outline], p.color) for p in paint]
@@ -179,7 +191,9 @@ class GroundPainter:
             self._draw(img, self.road, lv)
             self._draw(img, self.medians, lv)
             self._draw(img, self.patches_under, lv)
-            self._draw(img, self.curbs, lv)
+            self._draw(img, self.kerb, lv)
+            self._draw(img, self.gutter, lv)
+            self._draw(img, self.tracks, lv)
             # Paint: an anti-aliased coverage mask, thinned by wear, over a colour layer.
             mask = np.zeros((n, n), np.uint8)
             self._draw(mask, self.paint, lv, color=(255,))
