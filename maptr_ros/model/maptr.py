@@ -59,11 +59,16 @@ class MapTR(nn.Module):
             attn_dropout=config.attn_dropout,
         )
 
+    def _channels_last(self) -> bool:
+        weight = self.backbone.conv1.weight
+        return weight.is_contiguous(memory_format=torch.channels_last)
+
     def extract_features(self, images: torch.Tensor) -> torch.Tensor:
         """Images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, H / 32, W / 32)``."""
         b, n_cam = images.shape[:2]
         x = images.flatten(0, 1)
-        if images.is_contiguous(memory_format=torch.channels_last) or _channels_last(self):
+        if self._channels_last():
+            # A model moved to channels-last gets channels-last images (faster convs on CPU).
             x = x.contiguous(memory_format=torch.channels_last)
         feats = self.neck(self.backbone(x))
         return feats.reshape(b, n_cam, *feats.shape[1:])
@@ -106,11 +111,6 @@ class MapTR(nn.Module):
         """
         bev = self.bev_features(images, lidar2img, camera_mask)
         return self.decoder(bev)
-
-
-def _channels_last(module: nn.Module) -> bool:
-    weight = module.backbone.conv1.weight  # type: ignore[union-attr]
-    return weight.is_contiguous(memory_format=torch.channels_last) and weight.shape[-1] > 1
 
 
 def build_model(config: str | MapTRConfig | dict[str, Any]) -> MapTR:
