@@ -237,6 +237,10 @@ class FFN(nn.Module):
             nn.Linear(hidden_dims, embed_dims),
             nn.Dropout(dropout),
         )
+        for layer in self.layers:
+            if isinstance(layer, nn.Linear):
+                nn.init.xavier_uniform_(layer.weight)
+                nn.init.zeros_(layer.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., C)`` -> ``(..., C)``."""
