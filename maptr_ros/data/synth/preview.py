@@ -56,7 +56,7 @@ def render_preview(reader: NuScenesReader, index: int, tile_width: int = 320) ->
         )
         k = np.diag([scale, scale, 1.0]) @ rec.intrinsics[i]
         images[name] = draw_elements_on_image(
-            small, gt, lidar2img_from(k, rec.T_camera_from_bev[i]), rec.T_ego_from_bev, thickness=3
+            small, gt, lidar2img_from(k, rec.T_camera_from_bev[i]), rec.T_ego_from_bev, thickness=2
         )
     mosaic = camera_mosaic(images, rec.camera_names, tile_width)
     bev = draw_bev(pred=gt, px_per_m=mosaic.shape[0] / 60.0)

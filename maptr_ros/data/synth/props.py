@@ -146,7 +146,7 @@ def build_props(
             while s < cl.length:
                 front = float(rng.uniform(8.0, 40.0))
                 depth = float(rng.uniform(8.0, 25.0))
-                setback = float(rng.uniform(0.0, 6.0)) + sidewalk_width + 0.6
+                setback = float(rng.uniform(0.5, 4.0) + rng.exponential(4.0)) + sidewalk_width
                 bay = max(
                     (b[3] for b in road.bays if b[0] == side and b[1] < s < b[2]), default=0.0
                 )
