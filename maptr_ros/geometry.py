@@ -143,9 +143,18 @@ def resample_polylines_batch(polylines: Sequence[np.ndarray], num_points: int) -
     polyline (the same ``linspace`` targets and ``np.interp`` arithmetic), vectorised over
     the polylines that share a vertex count.
     """
-    out = np.empty((len(polylines), num_points, 2), dtype=np.float64)
+    x, y = resample_polylines_xy(polylines, num_points)
+    return np.stack([x, y], axis=-1)
+
+
+def resample_polylines_xy(
+    polylines: Sequence[np.ndarray], num_points: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``resample_polylines_batch`` with the coordinates apart: x and y, ``(N, num_points)``."""
+    x_out = np.empty((len(polylines), num_points), dtype=np.float64)
+    y_out = np.empty((len(polylines), num_points), dtype=np.float64)
     if len(polylines) == 0:
-        return out
+        return x_out, y_out
     arrays = [np.asarray(p, dtype=np.float64) for p in polylines]
     counts = np.array([a.shape[0] if a.ndim == 2 and a.shape[1] == 2 else -1 for a in arrays])
     if np.any(counts < 1):
@@ -155,36 +164,35 @@ def resample_polylines_batch(polylines: Sequence[np.ndarray], num_points: int) -
     for k in np.unique(counts):
         idx = np.flatnonzero(counts == k)
         pts = np.stack([arrays[i] for i in idx])  # (B, k, 2)
-        out[idx] = _resample_same_count(pts, num_points)
-    return out
+        for s in range(0, len(idx), 8192):  # row blocks keep the temporaries in cache
+            rows = idx[s : s + 8192]
+            x_out[rows], y_out[rows] = _resample_same_count(pts[s : s + 8192], num_points)
+    return x_out, y_out
 
 
-def _resample_same_count(pts: np.ndarray, num_points: int, chunk: int = 4096) -> np.ndarray:
-    """Resample ``(B, K, 2)`` polylines of one vertex count K to ``(B, num_points, 2)``."""
-    if len(pts) > chunk:  # row blocks keep the temporaries in cache
-        return np.concatenate(
-            [
-                _resample_same_count(pts[s : s + chunk], num_points)
-                for s in range(0, len(pts), chunk)
-            ]
-        )
+def _resample_same_count(pts: np.ndarray, num_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Resample ``(B, K, 2)`` polylines of one vertex count K: x and y ``(B, num_points)``."""
     b, k = pts.shape[:2]
     n = num_points
+    px = np.ascontiguousarray(pts[:, :, 0])
+    py = np.ascontiguousarray(pts[:, :, 1])
     if k == 1:
-        return np.repeat(pts, n, axis=1)
-    seg = np.linalg.norm(np.diff(pts, axis=1), axis=2)  # (B, K - 1)
+        return np.repeat(px, n, axis=1), np.repeat(py, n, axis=1)
+    dx, dy = np.diff(px, axis=1), np.diff(py, axis=1)
+    seg = np.sqrt(dx * dx + dy * dy)  # (B, K - 1), as np.linalg.norm computes it
     cum = np.concatenate([np.zeros((b, 1)), np.cumsum(seg, axis=1)], axis=1)  # (B, K)
     total = cum[:, -1]
     # np.linspace(0, total, n) row by row (its scalar path: i * step, exact end point).
     step = total / max(n - 1, 1)
     targets = np.arange(n, dtype=np.float64)[None, :] * step[:, None]  # (B, n)
     targets[:, -1] = total
-    # np.interp's segment j(i) = (number of vertices with cum <= target i) - 1. Count it
-    # through first(v) = number of targets below vertex v, guessed from cum / step and
-    # corrected with exact comparisons against the targets themselves.
+    # np.interp takes segment j = the last vertex with cum[j] <= target. Count, for every
+    # vertex v, the targets below it (first[v]): guessed from cum / step, then corrected with
+    # exact comparisons against the targets themselves.
     with np.errstate(divide="ignore", invalid="ignore"):
         guess = np.ceil(cum / step[:, None])
     first = np.clip(np.nan_to_num(guess, nan=0.0, posinf=n), 0, n).astype(np.int64)  # (B, K)
+    first[:, 0] = 0
     t_flat = targets.ravel()
     row_t = (np.arange(b) * n)[:, None]
     for _ in range(n + 1):
@@ -193,26 +201,26 @@ def _resample_same_count(pts: np.ndarray, num_points: int, chunk: int = 4096) ->
         if not (down.any() or up.any()):
             break
         first += up.astype(np.int64) - down.astype(np.int64)
-    rows = np.arange(b)[:, None]
-    hist = np.bincount((rows * (n + 1) + first).ravel(), minlength=b * (n + 1))
-    j = np.cumsum(hist.reshape(b, n + 1)[:, :n], axis=1) - 1  # (B, n)
-    idx = rows * k + j  # flat vertex index of the segment start
-    idx_next = rows * k + np.minimum(j + 1, k - 1)
-    cum_flat = cum.ravel()
-    x0 = cum_flat[idx]
-    at_vertex = (j == k - 1) | (x0 == targets)
-    dx = cum_flat[idx_next] - x0
-    out = np.empty((b, n, 2))
-    for d in range(2):
-        coord = np.ascontiguousarray(pts[:, :, d]).ravel()
-        y0 = coord[idx]
+    # Targets per vertex: first[v + 1] - first[v], the last vertex takes the rest.
+    per_vertex = np.diff(np.concatenate([first, np.full((b, 1), n)], axis=1), axis=1)
+    seg_flat = np.repeat(np.arange(b * k), per_vertex.ravel())  # (B * n,) flat vertex index
+    # np.interp's arithmetic with its per-segment slopes, slope * (x - x0) + y0; a zero slope
+    # past the last vertex, where np.interp returns the last y.
+    dcum = np.diff(cum, axis=1)
+    offset = t_flat - np.take(cum.ravel(), seg_flat)  # (B * n,)
+    out = []
+    for coord, delta in ((px, dx), (py, dy)):
         with np.errstate(divide="ignore", invalid="ignore"):
-            val = (coord[idx_next] - y0) / dx * (targets - x0) + y0
-        out[:, :, d] = np.where(at_vertex, y0, val)
-    zero = total <= 0.0
-    if np.any(zero):
-        out[zero] = pts[zero, :1, :]
-    tiny = (step == 0.0) & ~zero  # denormal lengths: linspace takes another path
+            slope = np.concatenate([delta / dcum, np.zeros((b, 1))], axis=1)
+        slope[~np.isfinite(slope)] = 0.0  # zero-length segments are never selected
+        val = np.take(slope.ravel(), seg_flat) * offset + np.take(coord.ravel(), seg_flat)
+        val = val.reshape(b, n)
+        zero = total <= 0.0
+        if np.any(zero):
+            val[zero] = coord[zero, :1]
+        out.append(val)
+    tiny = (step == 0.0) & ~(total <= 0.0)  # denormal lengths: linspace takes another path
     for i in np.flatnonzero(tiny):
-        out[i] = resample_polyline(pts[i], n)
-    return out
+        res = resample_polyline(pts[i], n)
+        out[0][i], out[1][i] = res[:, 0], res[:, 1]
+    return out[0], out[1]

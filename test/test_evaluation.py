@@ -10,11 +10,14 @@ from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import EvalError, evaluate
 from maptr_ros.evaluation.bench import random_dataset
 from maptr_ros.evaluation.chamfer import (
+    Lines,
     buffers_intersect,
     chamfer_distance,
     chamfer_pairs,
+    decisive_chamfer,
     shapely_buffers_intersect,
 )
+from maptr_ros.evaluation.matching import nearest_gt
 from maptr_ros.evaluation.reference_loop import evaluate_loop
 from maptr_ros.geometry import resample_polyline, resample_polylines_batch
 
@@ -39,7 +42,7 @@ def test_chamfer_pairs_equal_the_plain_formula():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=(7, 100, 2)), rng.normal(size=(5, 100, 2))
     pi, gi = np.repeat(np.arange(7), 5), np.tile(np.arange(5), 7)
-    got = chamfer_pairs(a, b, pi, gi)
+    got = chamfer_pairs(Lines.from_points(a), Lines.from_points(b), pi, gi)
     want = [chamfer_distance(a[i], b[j]) for i, j in zip(pi, gi, strict=True)]
     assert np.array_equal(got, want)
     lateral = resample_polylines_batch([_line(0.0), _line(0.75)], 100)
@@ -117,10 +120,12 @@ def test_fast_buffer_test_agrees_with_shapely():
     g = resample_polylines_batch([e.pts_bev for v in gts.values() for e in v], 100)
     rng = np.random.default_rng(0)
     pi, gi = rng.integers(0, len(p), 400), rng.integers(0, len(g), 400)
-    near = chamfer_pairs(p, g, pi, gi) <= 3.0  # the fast test settles near pairs
+    lp, lg = Lines.from_points(p), Lines.from_points(g)
+    near = chamfer_pairs(lp, lg, pi, gi) <= 3.0  # the fast test settles near pairs
     pi, gi = pi[near], gi[near]
     assert len(pi) > 5
-    assert np.array_equal(buffers_intersect(p, g, pi, gi), shapely_buffers_intersect(p[pi], g[gi]))
+    fast = buffers_intersect(lp, lg, pi, gi)
+    assert np.array_equal(fast, shapely_buffers_intersect(p[pi], g[gi]))
 
 
 def _reverse(data: dict) -> dict:
@@ -203,3 +208,22 @@ def test_thresholds_and_token_pairing():
         evaluate({"other": []}, gts)
     table = evaluate(preds, gts).format_table()
     assert "mAP" in table and "divider" in table
+
+
+def test_float32_chamfer_decides_thresholds_and_ties_as_the_exact_one():
+    rng = np.random.default_rng(11)
+    base = resample_polylines_batch([np.array([[0.0, -5], [0.3, 5], [0, 12]])] * 6, 100)
+    # Offsets exactly at the thresholds, and a duplicated GT (an exact tie).
+    gts = base + np.array([0.5, 1.0, 1.5, 0.0, 0.0, 3.0])[:, None, None] * [1.0, 0.0]
+    preds = np.concatenate([base[:1], base[:1] + rng.normal(0, 0.4, (30, 100, 2))])
+    lp, lg = Lines.from_points(preds), Lines.from_points(gts)
+    pi, gi = np.repeat(np.arange(len(preds)), len(gts)), np.tile(np.arange(len(gts)), len(preds))
+    exact = chamfer_pairs(lp, lg, pi, gi)
+    np.testing.assert_allclose(exact[:3], [0.5, 1.0, 1.5], atol=1e-12)
+    got = decisive_chamfer(lp, lg, pi, gi, (0.5, 1.0, 1.5))
+    np.testing.assert_allclose(got, exact, atol=1e-4)
+    for thr in (0.5, 1.0, 1.5):
+        assert np.array_equal(got <= thr, exact <= thr)
+    assert np.array_equal(
+        nearest_gt(len(preds), pi, gi, got), nearest_gt(len(preds), pi, gi, exact)
+    )

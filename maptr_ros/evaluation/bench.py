@@ -125,28 +125,31 @@ def main(argv: list[str] | None = None) -> int:
         f"({sum(map(len, gts.values()))} GT) in {time.perf_counter() - t0:.1f} s"
     )
     with tempfile.TemporaryDirectory() as tmp:
-        pred_path, gt_path = Path(tmp) / "results.json", Path(tmp) / "gt.json"
-        save_results_json(pred_path, preds, {"source": "maptr_ros.evaluation.bench"})
+        gt_path = Path(tmp) / "gt.json"
         save_gt_json(gt_path, gts)
-        mb = (pred_path.stat().st_size + gt_path.stat().st_size) / 2**20
-        cmd = [
-            sys.executable,
-            "-m",
-            "maptr_ros.evaluation.cli",
-            "--pred",
-            str(pred_path),
-            "--gt",
-            str(gt_path),
-            "--json",
-            str(Path(tmp) / "metrics.json"),
-        ]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True)
-        t_cli = time.perf_counter() - t0
-    print(
-        f"maptr-eval --pred --gt ({mb:.0f} MB of JSON): {t_cli:.2f} s wall, "
-        f"including interpreter start and JSON parsing"
-    )
+        for decimals in (None, 4):
+            pred_path = Path(tmp) / f"results_{decimals}.json"
+            save_results_json(pred_path, preds, {"source": "bench"}, decimals=decimals)
+            mb = (pred_path.stat().st_size + gt_path.stat().st_size) / 2**20
+            cmd = [
+                sys.executable,
+                "-m",
+                "maptr_ros.evaluation.cli",
+                "--pred",
+                str(pred_path),
+                "--gt",
+                str(gt_path),
+                "--json",
+                str(Path(tmp) / "metrics.json"),
+            ]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            t_cli = time.perf_counter() - t0
+            digits = "full precision" if decimals is None else f"{decimals} decimals"
+            print(
+                f"maptr-eval --pred --gt, {args.samples} samples, {mb:.0f} MB of JSON "
+                f"({digits}): {t_cli:.2f} s wall (interpreter start, JSON parsing, evaluation)"
+            )
 
     t0 = time.perf_counter()
     fast_all = evaluate(preds, gts)

@@ -1,6 +1,7 @@
 """Chamfer distances between resampled map elements, for the pairs that can matter.
 
-All lines here are ``(N, 100, 2)`` arrays of resampled points in metres (BEV frame). The
+All lines here are resampled to the same number of points, metres (BEV frame), held as
+``Lines`` (x and y arrays apart). The
 evaluator needs, for every prediction, the Chamfer distance to the ground-truth elements of
 the same sample and class that lie within the largest threshold; farther pairs can only be
 false positives, whatever their exact distance. So the work is:
@@ -16,6 +17,8 @@ false positives, whatever their exact distance. So the work is:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import shapely
 
@@ -23,8 +26,10 @@ import shapely
 BUFFER_WIDTH: float = 2.0
 #: Margin of the fast buffer test against GEOS's input simplification (1 % of the width).
 _BUFFER_MARGIN: float = 0.1
-#: Lines shorter than this go to shapely for the buffer test (degenerate buffers).
+#: Lines whose bounding box is smaller than this go to shapely for the buffer test.
 _MIN_FAST_LENGTH: float = 1e-3
+#: Slack on the lower bounds against rounding (they must never exceed the true distance).
+_SLACK: float = 1e-9
 
 
 def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -33,14 +38,67 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.sqrt(d2.min(axis=1)).mean() + np.sqrt(d2.min(axis=0)).mean()) / 2)
 
 
-def _bbox(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return lines.min(axis=1), lines.max(axis=1)  # (N, 2) each
+@dataclass(frozen=True)
+class Lines:
+    """Resampled lines as separate, contiguous x and y arrays ``(N, n)``, metres.
+
+    This layout keeps every reduction over a line's points contiguous (several times faster
+    than reducing the middle axis of ``(N, n, 2)``). Built once per class.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    lo: np.ndarray  # (N, 2) bounding-box corners
+    hi: np.ndarray
+    chunk_lo: np.ndarray  # (N, C, 2) boxes of C runs of consecutive points
+    chunk_hi: np.ndarray
+
+    @property
+    def extent(self) -> np.ndarray:
+        """``(N,)`` the larger side of each bounding box (0 for a zero-length line)."""
+        return (self.hi - self.lo).max(axis=1)
+
+    @classmethod
+    def from_points(cls, pts: np.ndarray, num_chunks: int = 10) -> Lines:
+        """From ``(N, n, 2)`` points."""
+        pts = np.asarray(pts, dtype=np.float64)
+        return cls.from_xy(pts[:, :, 0], pts[:, :, 1], num_chunks)
+
+    @classmethod
+    def from_xy(cls, x: np.ndarray, y: np.ndarray, num_chunks: int = 10) -> Lines:
+        """From x and y ``(N, n)``; chunk boxes cover every point (the last runs longer)."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        n = x.shape[1]
+        num_chunks = max(1, min(num_chunks, n))
+        edges = np.linspace(0, n, num_chunks + 1).astype(np.int64)[:-1]
+        chunks = []
+        for reduce in (np.minimum, np.maximum):
+            chunks.append(
+                np.stack(
+                    [reduce.reduceat(x, edges, axis=1), reduce.reduceat(y, edges, axis=1)], -1
+                )
+                if len(x)
+                else np.zeros((0, num_chunks, 2))
+            )
+        lo = np.stack([x.min(axis=1, initial=np.inf), y.min(axis=1, initial=np.inf)], axis=1)
+        hi = np.stack([x.max(axis=1, initial=-np.inf), y.max(axis=1, initial=-np.inf)], axis=1)
+        return cls(x, y, lo, hi, chunks[0], chunks[1])
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def points(self, idx: np.ndarray) -> np.ndarray:
+        """``(k, n, 2)`` points of the lines ``idx``."""
+        return np.stack([self.x[idx], self.y[idx]], axis=-1)
 
 
-def _mean_dist_to_box(pts: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Mean distance of ``pts (P, n, 2)`` to the boxes ``lo, hi (P, 2)``: ``(P,)``."""
-    out = np.maximum(lo[:, None, :] - pts, 0.0) + np.maximum(pts - hi[:, None, :], 0.0)
-    return np.sqrt(np.sum(out * out, axis=-1)).mean(axis=1)
+def _box_dist(
+    a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.ndarray
+) -> np.ndarray:
+    """Distance between axis-aligned boxes (0 when they overlap), broadcast over leading axes."""
+    gap = np.maximum(a_lo - b_hi, 0.0) + np.maximum(b_lo - a_hi, 0.0)
+    return np.sqrt(np.sum(gap * gap, axis=-1))
 
 
 def all_pairs(pred_sample: np.ndarray, gt_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,38 +125,43 @@ def all_pairs(pred_sample: np.ndarray, gt_sample: np.ndarray) -> tuple[np.ndarra
 
 
 def candidate_pairs(
-    pred_lines: np.ndarray,
-    gt_lines: np.ndarray,
-    pred_idx: np.ndarray,
-    gt_idx: np.ndarray,
-    max_dist: float,
+    pred: Lines, gt: Lines, pred_idx: np.ndarray, gt_idx: np.ndarray, max_dist: float
 ) -> np.ndarray:
     """Mask ``(num_pairs,)`` of the pairs whose Chamfer distance may be ``<= max_dist``.
 
-    Both bounds are exact lower bounds, so no pair with a distance ``<= max_dist`` is dropped.
+    Two exact lower bounds: the gap between the lines' bounding boxes (every point distance
+    is at least that), then the Chamfer distance of the chunk boxes (each point is at least
+    as far from the other line as its chunk's box is from the nearest chunk box of the other
+    line). No pair with a distance ``<= max_dist`` is dropped.
     """
-    p_lo, p_hi = _bbox(pred_lines)
-    g_lo, g_hi = _bbox(gt_lines)
-    gap = np.maximum(p_lo[pred_idx] - g_hi[gt_idx], 0.0) + np.maximum(
-        g_lo[gt_idx] - p_hi[pred_idx], 0.0
-    )
-    keep = np.hypot(gap[:, 0], gap[:, 1]) <= max_dist
+    keep = _box_dist(pred.lo[pred_idx], pred.hi[pred_idx], gt.lo[gt_idx], gt.hi[gt_idx])
+    keep = keep <= max_dist + _SLACK
     sel = np.flatnonzero(keep)
-    for s in range(0, len(sel), 4096):
-        block = sel[s : s + 4096]
+    for s in range(0, len(sel), 2048):
+        block = sel[s : s + 2048]
         pi, gi = pred_idx[block], gt_idx[block]
-        ab = _mean_dist_to_box(pred_lines[pi], g_lo[gi], g_hi[gi])
-        ba = _mean_dist_to_box(gt_lines[gi], p_lo[pi], p_hi[pi])
-        keep[block] = (ab + ba) / 2 <= max_dist
+        d = _box_dist(  # (b, C_pred, C_gt)
+            pred.chunk_lo[pi][:, :, None],
+            pred.chunk_hi[pi][:, :, None],
+            gt.chunk_lo[gi][:, None],
+            gt.chunk_hi[gi][:, None],
+        )
+        # Chunks hold (almost) equal point counts; weight them by their counts exactly.
+        wp = _chunk_weights(pred.x.shape[1], d.shape[1])
+        wg = _chunk_weights(gt.x.shape[1], d.shape[2])
+        lower = (d.min(axis=2) @ wp + d.min(axis=1) @ wg) / 2
+        keep[block] = lower <= max_dist + _SLACK
     return keep
 
 
+def _chunk_weights(n: int, num_chunks: int) -> np.ndarray:
+    edges = np.linspace(0, n, num_chunks + 1).astype(np.int64)
+    edges[-1] = n
+    return np.diff(edges) / n
+
+
 def chamfer_pairs(
-    pred_lines: np.ndarray,
-    gt_lines: np.ndarray,
-    pred_idx: np.ndarray,
-    gt_idx: np.ndarray,
-    block: int = 16,
+    pred: Lines, gt: Lines, pred_idx: np.ndarray, gt_idx: np.ndarray, block: int = 16
 ) -> np.ndarray:
     """Exact Chamfer distance ``(num_pairs,)`` of the pairs ``(pred_idx[k], gt_idx[k])``.
 
@@ -107,10 +170,9 @@ def chamfer_pairs(
     """
     out = np.empty(len(pred_idx))
     for s in range(0, len(pred_idx), block):
-        p = pred_lines[pred_idx[s : s + block]]  # (b, n, 2)
-        g = gt_lines[gt_idx[s : s + block]]  # (b, m, 2)
-        dx = p[:, :, None, 0] - g[:, None, :, 0]  # (b, n, m)
-        dy = p[:, :, None, 1] - g[:, None, :, 1]
+        pi, gi = pred_idx[s : s + block], gt_idx[s : s + block]
+        dx = pred.x[pi][:, :, None] - gt.x[gi][:, None, :]  # (b, n, m)
+        dy = pred.y[pi][:, :, None] - gt.y[gi][:, None, :]
         dx *= dx
         dy *= dy
         dx += dy
@@ -120,13 +182,75 @@ def chamfer_pairs(
     return out
 
 
-def _lengths(lines: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(np.diff(lines, axis=1), axis=2).sum(axis=1)
+def chamfer_pairs_f32(
+    pred: Lines, gt: Lines, pred_idx: np.ndarray, gt_idx: np.ndarray, block: int = 32
+) -> tuple[np.ndarray, np.ndarray]:
+    """Chamfer distances computed in float32 (about twice as fast), with an error bound.
+
+    Coordinates are taken relative to the GT's first point before the cast. Returns
+    ``(dist, bound)``, each ``(num_pairs,)``: ``|dist - exact| <= bound``, where the bound
+    (``1e-6 * (M + 1)`` for coordinates of magnitude up to ``M`` after centring) is a few
+    times the worst case of float32 rounding in the differences, squares, square roots and
+    minima (about ``3.5e-7 * M + 4e-7 * dist``).
+    """
+    dist = np.empty(len(pred_idx))
+    bound = np.empty(len(pred_idx))
+    for s in range(0, len(pred_idx), block):
+        pi, gi = pred_idx[s : s + block], gt_idx[s : s + block]
+        ox, oy = gt.x[gi, :1], gt.y[gi, :1]  # (b, 1) origin per pair
+        px = (pred.x[pi] - ox).astype(np.float32)
+        py = (pred.y[pi] - oy).astype(np.float32)
+        gx = (gt.x[gi] - ox).astype(np.float32)
+        gy = (gt.y[gi] - oy).astype(np.float32)
+        dx = px[:, :, None] - gx[:, None, :]  # (b, n, m) float32
+        dy = py[:, :, None] - gy[:, None, :]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        ab = np.sqrt(dx.min(axis=2)).mean(axis=1, dtype=np.float64)
+        ba = np.sqrt(dx.min(axis=1)).mean(axis=1, dtype=np.float64)
+        dist[s : s + block] = (ba + ab) / 2
+        mag = np.maximum(np.abs(px).max(axis=1), np.abs(py).max(axis=1))
+        mag = np.maximum(mag, np.maximum(np.abs(gx).max(axis=1), np.abs(gy).max(axis=1)))
+        bound[s : s + block] = 1e-6 * (mag.astype(np.float64) + 1.0)
+    return dist, bound
+
+
+def decisive_chamfer(
+    pred: Lines,
+    gt: Lines,
+    pred_idx: np.ndarray,
+    gt_idx: np.ndarray,
+    thresholds: tuple[float, ...],
+) -> np.ndarray:
+    """Chamfer distances that decide every comparison exactly as the exact values would.
+
+    The float32 estimate is kept where it is farther than its error bound from every
+    threshold and from the nearest competing pair of the same prediction; those pairs are
+    recomputed exactly (``chamfer_pairs``). So every ``dist <= threshold`` test and every
+    nearest-GT choice (ties included) comes out as with exact distances; the values kept
+    from the estimate are within ``1e-6 * (M + 1)`` metres of the exact ones.
+    """
+    dist, bound = chamfer_pairs_f32(pred, gt, pred_idx, gt_idx)
+    unsure = np.zeros(len(dist), dtype=bool)
+    for thr in thresholds:
+        unsure |= np.abs(dist - thr) <= bound
+    if len(dist) > 1:
+        # Pairs of one prediction whose distances may be within the bounds of each other.
+        order = np.lexsort((dist, pred_idx))
+        d, b, p = dist[order], bound[order], pred_idx[order]
+        close = (p[1:] == p[:-1]) & (d[1:] - d[:-1] <= b[1:] + b[:-1])
+        unsure[order[1:][close]] = True
+        unsure[order[:-1][close]] = True
+    redo = np.flatnonzero(unsure)
+    if len(redo):
+        dist[redo] = chamfer_pairs(pred, gt, pred_idx[redo], gt_idx[redo])
+    return dist
 
 
 def buffers_intersect(
-    pred_lines: np.ndarray,
-    gt_lines: np.ndarray,
+    pred: Lines,
+    gt: Lines,
     pred_idx: np.ndarray,
     gt_idx: np.ndarray,
     width: float = BUFFER_WIDTH,
@@ -137,28 +261,29 @@ def buffers_intersect(
     intersect (shapely/GEOS, as the reference). A fast sufficient test settles most pairs:
     an interior point of the prediction (inside its own buffer) whose nearest GT point is an
     interior GT point closer than ``width`` (less a margin for GEOS's simplification) lies
-    inside the GT's buffer too. The remaining pairs are buffered with shapely.
+    inside the GT's buffer too: the nearest point of the GT's polyline to it is then not an
+    end point, so it lies in a segment's rectangle or a join's wedge. The remaining pairs
+    are buffered with shapely.
     """
     result = np.zeros(len(pred_idx), dtype=bool)
     if len(pred_idx) == 0:
         return result
-    n_pred, n_gt = pred_lines.shape[1], gt_lines.shape[1]
-    probes = pred_lines[pred_idx][:, [n_pred // 4, n_pred // 2, (3 * n_pred) // 4]]  # (k, 3, 2)
-    gts = gt_lines[gt_idx]  # (k, m, 2)
-    d2 = np.sum((probes[:, :, None, :] - gts[:, None, :, :]) ** 2, axis=-1)  # (k, 3, m)
+    n_pred, n_gt = pred.x.shape[1], gt.x.shape[1]
+    probes = np.array([n_pred // 4, n_pred // 2, (3 * n_pred) // 4])
+    px = pred.x[pred_idx][:, probes][:, :, None]  # (k, 3, 1)
+    py = pred.y[pred_idx][:, probes][:, :, None]
+    d2 = (px - gt.x[gt_idx][:, None, :]) ** 2 + (py - gt.y[gt_idx][:, None, :]) ** 2  # (k, 3, m)
     nearest = d2.argmin(axis=2)
     near_d = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
     interior = (nearest > 0) & (nearest < n_gt - 1)
     fast = np.any(interior & (near_d < width - _BUFFER_MARGIN), axis=1)
-    long_enough = (_lengths(pred_lines[pred_idx]) > _MIN_FAST_LENGTH) & (
-        _lengths(gts) > _MIN_FAST_LENGTH
-    )
-    fast &= long_enough
+    # Degenerate (near zero-length) lines have odd or empty buffers: leave them to shapely.
+    fast &= (pred.extent[pred_idx] > _MIN_FAST_LENGTH) & (gt.extent[gt_idx] > _MIN_FAST_LENGTH)
     result[fast] = True
     slow = np.flatnonzero(~fast)
     if len(slow):
         result[slow] = shapely_buffers_intersect(
-            pred_lines[pred_idx[slow]], gt_lines[gt_idx[slow]], width
+            pred.points(pred_idx[slow]), gt.points(gt_idx[slow]), width
         )
     return result
 

@@ -6,7 +6,9 @@ reference implementation.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,13 +18,14 @@ from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.ap import average_precision, pr_curve
 from maptr_ros.evaluation.chamfer import (
+    Lines,
     all_pairs,
     buffers_intersect,
     candidate_pairs,
-    chamfer_pairs,
+    decisive_chamfer,
 )
 from maptr_ros.evaluation.matching import nearest_gt, sample_ranks, tp_fp
-from maptr_ros.geometry import resample_polylines_batch
+from maptr_ros.geometry import resample_polylines_xy
 
 #: Chamfer thresholds of the reference protocol, metres.
 THRESHOLDS: tuple[float, ...] = (0.5, 1.0, 1.5)
@@ -122,10 +125,10 @@ class EvalResult:
 class _ClassData:
     """One class over all samples: resampled lines, sample ids (ascending), scores."""
 
-    pred_lines: np.ndarray  # (Np, 100, 2) metres
+    pred: Lines
     pred_sample: np.ndarray  # (Np,) int64
     pred_scores: np.ndarray  # (Np,) float64
-    gt_lines: np.ndarray  # (Ng, 100, 2) metres
+    gt: Lines
     gt_sample: np.ndarray  # (Ng,) int64
 
 
@@ -139,6 +142,20 @@ def _check_tokens(
             f"(first: {extra[0]!r}); results pair with ground truth by sample_token"
         )
         raise EvalError(msg)
+
+
+def _resampled_xy(lines: list[np.ndarray], num_points: int, keep_exact: bool) -> tuple:
+    """x, y ``(N, num_points)``; with ``keep_exact``, lines of num_points points are kept."""
+    x = np.empty((len(lines), num_points))
+    y = np.empty((len(lines), num_points))
+    as_is = np.array([keep_exact and len(p) == num_points for p in lines], dtype=bool)
+    if as_is.any():
+        kept = np.stack([p for p, a in zip(lines, as_is, strict=True) if a])
+        x[as_is], y[as_is] = kept[:, :, 0], kept[:, :, 1]
+    if (~as_is).any():
+        rest = [p for p, a in zip(lines, as_is, strict=True) if not a]
+        x[~as_is], y[~as_is] = resample_polylines_xy(rest, num_points)
+    return x, y
 
 
 def _gather(
@@ -163,15 +180,8 @@ def _gather(
             pred_meta.append((int(e.class_id), s, float(e.score)))
     # The reference resamples every GT, but uses a prediction that already has
     # num_points points as it is.
-    as_is = np.array([len(p) == num_points for p in pred_pts], dtype=bool)
-    pred_lines = np.empty((len(pred_pts), num_points, 2))
-    if as_is.any():
-        pred_lines[as_is] = np.stack([p for p, a in zip(pred_pts, as_is, strict=True) if a])
-    if (~as_is).any():
-        pred_lines[~as_is] = resample_polylines_batch(
-            [p for p, a in zip(pred_pts, as_is, strict=True) if not a], num_points
-        )
-    gt_lines = resample_polylines_batch(gt_pts, num_points)
+    pred_x, pred_y = _resampled_xy(pred_pts, num_points, keep_exact=True)
+    gt_x, gt_y = _resampled_xy(gt_pts, num_points, keep_exact=False)
     p_meta = np.array(pred_meta, dtype=np.float64).reshape(-1, 3)
     g_meta = np.array(gt_meta, dtype=np.int64).reshape(-1, 2)
     out = []
@@ -180,25 +190,29 @@ def _gather(
         gm = np.flatnonzero(g_meta[:, 0] == c)
         out.append(
             _ClassData(
-                pred_lines=pred_lines[pm],
+                pred=Lines.from_xy(pred_x[pm], pred_y[pm]),
                 pred_sample=p_meta[pm, 1].astype(np.int64),
                 pred_scores=p_meta[pm, 2],
-                gt_lines=gt_lines[gm],
+                gt=Lines.from_xy(gt_x[gm], gt_y[gm]),
                 gt_sample=g_meta[gm, 1],
             )
         )
     return out
 
 
-def _nearest_gt_of_class(data: _ClassData, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
-    """Each prediction's nearest GT (whose buffer meets its own) within ``max_dist``."""
+def _nearest_gt_of_class(
+    data: _ClassData, thresholds: tuple[float, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each prediction's nearest GT (whose buffer meets its own) within the largest threshold."""
+    pred, gt = data.pred, data.gt
+    max_dist = max(thresholds)
     pred_idx, gt_idx = all_pairs(data.pred_sample, data.gt_sample)
-    keep = candidate_pairs(data.pred_lines, data.gt_lines, pred_idx, gt_idx, max_dist)
+    keep = candidate_pairs(pred, gt, pred_idx, gt_idx, max_dist)
     pred_idx, gt_idx = pred_idx[keep], gt_idx[keep]
-    dist = chamfer_pairs(data.pred_lines, data.gt_lines, pred_idx, gt_idx)
+    dist = decisive_chamfer(pred, gt, pred_idx, gt_idx, thresholds)
     near = dist <= max_dist
     pred_idx, gt_idx, dist = pred_idx[near], gt_idx[near], dist[near]
-    meet = buffers_intersect(data.pred_lines, data.gt_lines, pred_idx, gt_idx)
+    meet = buffers_intersect(pred, gt, pred_idx, gt_idx)
     return nearest_gt(len(data.pred_scores), pred_idx[meet], gt_idx[meet], dist[meet])
 
 
@@ -225,16 +239,20 @@ def evaluate(
     """
     _check_tokens(preds, gts)
     thresholds = tuple(float(t) for t in thresholds)
-    max_dist = max(thresholds)
     per_class = _gather(preds, gts, num_points)
     ap = np.zeros((NUM_CLASSES, len(thresholds)))
     curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+    # The classes are independent and numpy releases the GIL in its array loops, so the
+    # distance work of the classes runs in threads, one per core.
+    workers = max(1, min(NUM_CLASSES, os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        nearest = list(pool.map(lambda d: _nearest_gt_of_class(d, thresholds), per_class))
     for c, data in enumerate(per_class):
-        best_gt, best_dist = _nearest_gt_of_class(data, max_dist)
+        best_gt, best_dist = nearest[c]
         rank = sample_ranks(data.pred_sample, data.pred_scores)
         for k, thr in enumerate(thresholds):
             tp, fp = tp_fp(best_gt, best_dist, rank, thr)
-            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt_lines))
+            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt))
             ap[c, k] = average_precision(recall, precision)
             curves[(c, thr)] = (recall, precision)
     class_ap = ap.mean(axis=1)
@@ -244,7 +262,7 @@ def evaluate(
         ap_pct=ap * 100.0,
         class_ap_pct=class_ap * 100.0,
         map_pct=float(class_ap.mean() * 100.0),
-        num_gt=np.array([len(d.gt_lines) for d in per_class]),
+        num_gt=np.array([len(d.gt) for d in per_class]),
         num_pred=np.array([len(d.pred_scores) for d in per_class]),
         num_samples=len(gts),
         curves=curves,
