@@ -196,7 +196,28 @@ def build_props(
                             )
                         )
                 s += float(rng.uniform(12.0, 40.0))
+    statics += _pedestrians(rng, net, sidewalk_width, road_zone)
     return Props(statics, _vehicles(rng, net))
+
+
+def _pedestrians(
+    rng: np.random.Generator, net: Network, sidewalk_width: float, road_zone
+) -> list[Prism]:
+    """People standing on the pavements (occluders without annotations)."""
+    out = []
+    for road in net.roads:
+        for side, curb in ((-1, road.right_width), (1, road.left_width)):
+            for _ in range(int(rng.poisson(road.line.length / 30.0))):
+                s = float(rng.uniform(0, road.line.length))
+                off = side * (curb + float(rng.uniform(0.4, max(0.5, sidewalk_width - 0.3))))
+                p = road.line.point_at(s, off)
+                if road_zone.contains(Point(p)):
+                    continue
+                h = float(rng.uniform(1.5, 1.9))
+                color = tuple(float(v) for v in rng.uniform(25, 150, 3))
+                foot = _box(p, road.line.heading_at(s) + rng.uniform(-1, 1), 0.45, 0.3)
+                out.append(Prism(foot, 0.0, h, color, "person"))
+    return out
 
 
 def _vehicles(rng: np.random.Generator, net: Network) -> list[Vehicle]:

@@ -10,14 +10,13 @@ compression make the pictures look like camera data.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
+from maptr_ros.data.synth.lighting import CameraSky, Lighting
 from maptr_ros.data.synth.props import Prism
 from maptr_ros.data.synth.sensors import CameraModel
-from maptr_ros.data.synth.texture import LEVELS, GroundPainter, Level, _smooth_tile
+from maptr_ros.data.synth.texture import LEVELS, GroundPainter, Level, smooth_tile
 from maptr_ros.data.synth.trajectory import EgoPose
 from maptr_ros.data.synth.world import World
 from maptr_ros.frames import invert_transform
@@ -25,128 +24,6 @@ from maptr_ros.frames import invert_transform
 _NEAR = 0.3  # near clipping plane, metres
 _FAR_OBJECTS = 260.0
 _SHADOW_RANGE = 70.0
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """Scene light: sun direction, shadows, exposure, low light, haze."""
-
-    sun: np.ndarray  # (3,) unit vector towards the sun
-    shadow: float
-    exposure: float
-    white_balance: np.ndarray  # (3,) RGB gains
-    gamma: float
-    night: bool
-    ambient: float
-    fog: float  # haze distance, metres
-    haze: np.ndarray  # (3,) RGB
-    zenith: np.ndarray
-    horizon: np.ndarray
-    noise: float
-
-
-def scene_lighting(rng: np.random.Generator, night: bool) -> Lighting:
-    """Random light for a scene; ``night`` gives a dark sky, street lights and headlights."""
-    az, el = rng.uniform(-np.pi, np.pi), np.deg2rad(rng.uniform(15.0, 70.0))
-    sun = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    overcast = rng.random() < 0.35
-    if night:
-        return Lighting(
-            sun,
-            0.0,
-            float(rng.uniform(0.95, 1.3)),
-            np.array([1.05, 0.97, 0.85]),
-            1.0,
-            True,
-            float(rng.uniform(0.12, 0.25)),
-            250.0,
-            np.array([25.0, 25.0, 32.0]),
-            np.array([8.0, 10.0, 20.0]),
-            np.array([35.0, 32.0, 38.0]),
-            7.0,
-        )
-    haze = np.array([200.0, 205.0, 212.0]) * rng.uniform(0.85, 1.05)
-    zenith = (
-        np.array([150.0, 150.0, 155.0])
-        if overcast
-        else np.array([70.0, 125.0, 205.0]) * rng.uniform(0.8, 1.1)
-    )
-    return Lighting(
-        sun,
-        float(rng.uniform(0.1, 0.25) if overcast else rng.uniform(0.35, 0.6)),
-        float(rng.uniform(0.85, 1.2)),
-        rng.uniform(0.95, 1.05, 3),
-        float(rng.uniform(0.9, 1.1)),
-        False,
-        1.0,
-        float(rng.uniform(250.0, 900.0)),
-        haze,
-        zenith,
-        haze * np.array([1.02, 1.0, 0.98]),
-        2.5,
-    )
-
-
-class _CameraSetup:
-    """What stays fixed for a camera during a scene: sky, haze, vignette, noise."""
-
-    def __init__(
-        self, cam: CameraModel, light: Lighting, clouds: np.ndarray, rng: np.random.Generator
-    ) -> None:
-        self.cam = cam
-        w, h = cam.width, cam.height
-        # Smooth per-pixel quantities are computed on a coarse grid, then resized.
-        step = max(1, round(4 * w / 1600))
-        wc, hc = -(-w // step), -(-h // step)
-        u, v = np.meshgrid(
-            np.arange(wc, dtype=np.float32) * step + (step - 1) / 2,
-            np.arange(hc, dtype=np.float32) * step + (step - 1) / 2,
-        )
-        T = cam.T_ego_from_cam
-        d = np.stack([u, v, np.ones_like(u)], -1) @ (T[:3, :3] @ np.linalg.inv(cam.K)).T.astype(
-            np.float32
-        )
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        below = d[..., 2] < -1e-4
-        with np.errstate(divide="ignore"):
-            rng_m = np.where(below, -T[2, 3] / d[..., 2], np.inf)
-        ground = rng_m[..., None] * d[..., :2] + T[:2, 3].astype(np.float32)  # ego frame
-        dist = np.where(
-            below, np.linalg.norm(np.where(below[..., None], ground, 0), axis=-1), np.inf
-        )
-        self.first_rows = {}
-        for half in sorted({half for _, half in LEVELS}):
-            rows = np.nonzero((dist < half * 1.42 + 1.0).any(axis=1))[0]
-            self.first_rows[half] = max(0, int(rows[0]) * step - step) if len(rows) else h
-        weight = np.maximum(
-            1.0 - np.exp(-rng_m / light.fog), np.clip((rng_m - 120.0) / 75.0, 0, 1)
-        )
-        weight[~below] = 1.0
-        elev = np.arcsin(np.clip(d[..., 2], -1, 1))
-        t = np.clip(elev / 0.6, 0.0, 1.0) ** 0.6
-        sky = light.horizon * (1 - t[..., None]) + light.zenith * t[..., None]
-        if not light.night:
-            az = np.arctan2(d[..., 1], d[..., 0])
-            cl = cv2.remap(
-                clouds,
-                (az / np.pi * 128 + 128).astype(np.float32),
-                (np.clip(elev, 0, 1) * 600).astype(np.float32),
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_WRAP,
-            )
-            cover = (np.clip(cl * 1.4 - 0.2, 0, 1) * (elev > 0))[..., None]
-            sky = sky * (1 - 0.7 * cover) + 235.0 * 0.7 * cover
-        sky = np.where((below & (rng_m < 195.0))[..., None], light.haze, sky)
-        r2 = ((u - w / 2) ** 2 + (v - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-        vig = 1.0 - float(rng.uniform(0.15, 0.35)) * r2
-
-        def up(a: np.ndarray) -> np.ndarray:
-            return cv2.resize(a.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-
-        self.sky = np.clip(up(sky), 0, 255).astype(np.uint8)
-        self.w_ground = up((1.0 - weight) * vig)
-        self.w_sky = up(weight * vig)
-        self.gain = float(rng.uniform(0.9, 1.1))
 
 
 class SceneRenderer:
@@ -165,8 +42,8 @@ class SceneRenderer:
         world.style["shadow"] = light.shadow
         world.style["ambient"] = light.ambient
         self.painter = GroundPainter(world, rng, image_scale)
-        clouds = (_smooth_tile(rng, 256, (3, 6, 12, 24)) + 1) / 2
-        self.cameras = {n: _CameraSetup(c, light, clouds, rng) for n, c in cameras.items()}
+        clouds = (smooth_tile(rng, 256, (3, 6, 12, 24)) + 1) / 2
+        self.cameras = {n: CameraSky(c, light, clouds, rng) for n, c in cameras.items()}
         any_cam = next(iter(cameras.values()))
         noise = rng.standard_normal((any_cam.height + 32, any_cam.width + 32, 3), dtype=np.float32)
         self.noise_pos = np.clip(noise * light.noise, 0, 255).astype(np.uint8)
@@ -252,7 +129,7 @@ class SceneRenderer:
         return out
 
     def _ground(
-        self, setup: _CameraSetup, levels: list[Level], T_cam_from_global: np.ndarray
+        self, setup: CameraSky, levels: list[Level], T_cam_from_global: np.ndarray
     ) -> np.ndarray:
         cam = setup.cam
         img = np.zeros((cam.height, cam.width, 3), np.uint8)
@@ -278,7 +155,7 @@ class SceneRenderer:
     def _objects(
         self,
         img: np.ndarray,
-        setup: _CameraSetup,
+        setup: CameraSky,
         prisms: list[Prism],
         T: np.ndarray,
         bounds: tuple[np.ndarray, np.ndarray],
@@ -403,7 +280,7 @@ class SceneRenderer:
                     r = max(1, int(K[0, 0] * 0.15 / pt[2]))
                     cv2.circle(img, (int(uv[0]), int(uv[1])), r, color, -1, cv2.LINE_AA)
 
-    def _finish(self, img: np.ndarray, setup: _CameraSetup) -> np.ndarray:
+    def _finish(self, img: np.ndarray, setup: CameraSky) -> np.ndarray:
         light = self.light
         gain = light.exposure * setup.gain
         x = np.arange(256, dtype=np.float64) / 255.0
@@ -436,6 +313,9 @@ def _bounding_spheres(prisms: list[Prism]) -> tuple[np.ndarray, np.ndarray]:
 
 def _project(poly_cam: np.ndarray, K: np.ndarray) -> np.ndarray | None:
     """Clip a camera-frame polygon ``(K, 3)`` at the near plane; project it (3 sub-pixel bits)."""
+    if poly_cam[:, 2].min() >= _NEAR:  # the common case: nothing to clip
+        uv = poly_cam[:, :2] / poly_cam[:, 2:3] * (K[0, 0], K[1, 1]) + K[:2, 2]
+        return np.round(np.clip(uv, -1e5, 1e5) * 8).astype(np.int32)
     pts = []
     n = len(poly_cam)
     for i in range(n):

@@ -56,7 +56,7 @@ def _poly_rings(geom) -> list[list[np.ndarray]]:
     return out
 
 
-def _smooth_tile(rng: np.random.Generator, size: int, octaves: tuple[int, ...]) -> np.ndarray:
+def smooth_tile(rng: np.random.Generator, size: int, octaves: tuple[int, ...]) -> np.ndarray:
     """Tileable smooth noise in about [-1, 1], ``(size, size)`` float32."""
     tile = np.zeros((size, size), np.float32)
     for i, cells in enumerate(octaves):
@@ -77,7 +77,13 @@ class GroundPainter:
         self.levels = [(res / min(1.0, max(image_scale, 0.25)), half) for res, half in LEVELS]
         st = world.style
         self.sidewalk = [_shape(r, st["sidewalk"]) for r in _poly_rings(world.sidewalk)]
-        self.road = [_shape(r, st["asphalt"]) for r in _poly_rings(world.surface)]
+        # Each road and junction has its own pavement tone (seams show where they meet).
+        base = np.array(st["asphalt"])
+        self.road = [
+            _shape(r, base * rng.uniform(0.92, 1.08))
+            for poly in world.road_polygons + world.junction_polygons
+            for r in _poly_rings(poly)
+        ]
         med = (70.0, 100.0, 50.0) if st["median"] == "grass" else st["sidewalk"]
         self.medians = [_shape(r, med) for m in world.medians for r in _poly_rings(m)]
         # The kerb's top just outside the road edge, a dirty gutter just inside it.
@@ -99,8 +105,8 @@ class GroundPainter:
         self.paint = [_shape([p.outline], p.color) for p in paint]
         self.yellow = [sh for sh in self.paint if sh.color != WHITE]
         self.patches_under, self.patches_over = self._patches(rng)
-        self.tone = _smooth_tile(rng, 256, (4, 8, 16))  # 40 m period: asphalt tone
-        self.wear = _smooth_tile(rng, 256, (16, 32, 64))  # 8 m period: paint wear
+        self.tone = smooth_tile(rng, 256, (4, 8, 16))  # 40 m period: asphalt tone
+        self.wear = smooth_tile(rng, 256, (16, 32, 64))  # 8 m period: paint wear
         self.grain = (rng.normal(size=(256, 256)) * 1.0).astype(np.float32)  # 6.4 m period
 
     def _patches(self, rng: np.random.Generator) -> tuple[list[_Shape], list[_Shape]]:
@@ -116,6 +122,14 @@ class GroundPainter:
             ring = road.line.strip(off + width / 2, off - width / 2, s, s + length)
             tone = base * rng.uniform(0.7, 1.2)
             (over if rng.random() < 0.35 else under).append(_shape([ring], tone))
+        for _ in range(self.style["patches"] // 3):  # manhole and drain covers
+            road = roads[int(rng.integers(len(roads)))]
+            s = float(rng.uniform(0, road.line.length))
+            off = float(rng.uniform(-road.right_width + 0.5, road.left_width - 0.5))
+            centre = road.line.point_at(s, off)
+            ang = np.linspace(0, 2 * np.pi, 14, endpoint=False)
+            ring = centre + 0.35 * np.stack([np.cos(ang), np.sin(ang)], 1)
+            under.append(_shape([ring], base * rng.uniform(0.45, 0.7)))
         for _ in range(self.style["patches"] // 2):
             road = roads[int(rng.integers(len(roads)))]
             s = float(rng.uniform(0, road.line.length))
