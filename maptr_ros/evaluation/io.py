@@ -61,6 +61,9 @@ def _vector_to_dict(
 
 
 def _class_and_score(vec: Mapping[str, Any], with_score: bool, where: str) -> tuple[int, float]:
+    if "type" not in vec and "cls_name" not in vec:
+        msg = f"{where}: vector has neither 'type' (class id) nor 'cls_name'"
+        raise EvalFormatError(msg)
     try:
         name = vec.get("cls_name")
         class_id = int(vec["type"]) if "type" in vec else class_id_from_name(str(name))
@@ -230,9 +233,11 @@ def _fast_samples(text: str, key: str, with_score: bool, source: str) -> Element
     pts_all = values.reshape(-1, 2)
     counts = np.diff(starts)
     # Closed rings (first vertex equals last, >= 4 vertices), for all vectors at once.
-    first = pts_all[np.minimum(starts[:-1], max(len(pts_all) - 1, 0))]
-    last = pts_all[np.maximum(starts[1:] - 1, 0)]
-    closed = (counts >= 4) & np.all(np.abs(first - last) <= 1e-6, axis=1)
+    closed = np.zeros(len(counts), dtype=bool)
+    if len(pts_all):
+        first = pts_all[np.minimum(starts[:-1], len(pts_all) - 1)]
+        last = pts_all[np.maximum(starts[1:] - 1, 0)]
+        closed = (counts >= 4) & np.all(np.abs(first - last) <= 1e-6, axis=1)
     out: ElementsByToken = {}
     k = 0
     for i, sample in enumerate(data[key]):
