@@ -88,7 +88,20 @@ def test_ddp_two_processes_equal_one_process_on_the_global_batch(tiny_root, tmp_
     ]  # fmt: skip
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    one, two = load_checkpoint(single / "last.pt"), load_checkpoint(ddp / "last.pt")
+    _assert_same_first_step(single / "last.pt", ddp / "last.pt")
+
+
+def test_gradient_accumulation_equals_the_large_batch(tiny_root, tmp_path):
+    common = ("--epochs", "1", "--dropout", "0", "--freeze-bn")
+    big, accum = tmp_path / "big", tmp_path / "accum"
+    assert main(_args(tiny_root, big, *common, "--batch-size", "2")) == 0
+    assert main(_args(tiny_root, accum, *common, "--batch-size", "1", "--accum", "2")) == 0
+    _assert_same_first_step(big / "last.pt", accum / "last.pt")
+
+
+def _assert_same_first_step(path_one: Path, path_two: Path) -> None:
+    """Two runs after one AdamW step: same gradients, same parameters (to 1e-5)."""
+    one, two = load_checkpoint(path_one), load_checkpoint(path_two)
     assert one["state"]["step"] == two["state"]["step"] == 1
     model = build_model(MapTRConfig.from_dict(one["config"]))
     groups = param_groups(model, 1e-3, 0.01)
@@ -105,7 +118,8 @@ def test_ddp_two_processes_equal_one_process_on_the_global_batch(tiny_root, tmp_
         # the parameters are compared where the gradient is above that level.
         sure = grad_one.abs() > 1e-7
         diff = (one["model"][name] - two["model"][name]).abs()
-        assert diff[sure].max().item() < 1e-5 if sure.any() else True, name
+        if sure.any():
+            assert diff[sure].max().item() < 1e-5, name
         assert diff.max().item() <= 2.1e-3, name  # never more than two lr steps apart
         checked += int(sure.sum())
         nonzero += int((grad_one != 0).sum())

@@ -247,18 +247,16 @@ def predict_loader(
 
 def evaluate_map(
     preds: dict[str, list[MapElement]], gts: dict[str, list[MapElement]]
-) -> tuple[float | None, dict[str, float]]:
-    """Chamfer mAP (percent) and per-class AP with ``maptr_ros.evaluation``.
+) -> tuple[float, dict[str, float]]:
+    """Chamfer mAP and per-class AP (percent) with ``maptr_ros.evaluation.evaluate``.
 
-    Returns ``(None, {})`` when the evaluation package is not available.
+    Returns ``(mAP, {"AP_<class>": AP})``.
     """
-    try:
-        from maptr_ros.evaluation import evaluate
-    except ImportError:
-        return None, {}
+    from maptr_ros.evaluation import evaluate
+
     result = evaluate(preds, gts)
-    return _to_percent_map(result)
-
-
-def _to_percent_map(result: Any) -> tuple[float, dict[str, float]]:
-    return float(result.mAP), {}
+    per_class = {
+        f"AP_{name}": float(ap)
+        for name, ap in zip(result.class_names, result.class_ap_pct, strict=True)
+    }
+    return float(result.map_pct), per_class

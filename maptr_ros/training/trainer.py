@@ -386,8 +386,7 @@ def _validate(
         return
     m_ap, per_class = evaluate_map(preds, gts)
     log.write("val", step=state.step, epoch=state.epoch, mAP=m_ap, **per_class)
-    if m_ap is not None:
-        print(f"epoch {state.epoch}: val mAP {m_ap:.2f}", file=sys.stderr)
-        if state.best_map is None or m_ap > state.best_map:
-            state.best_map = m_ap
-            save(BEST, [])
+    print(f"epoch {state.epoch}: val mAP {m_ap:.2f}", file=sys.stderr)
+    if state.best_map is None or m_ap > state.best_map:
+        state.best_map = m_ap
+        save(BEST, [])
