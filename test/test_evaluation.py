@@ -11,6 +11,7 @@ from maptr_ros.evaluation import EvalError, evaluate
 from maptr_ros.evaluation.bench import random_dataset
 from maptr_ros.evaluation.chamfer import (
     Lines,
+    all_pairs,
     buffers_intersect,
     chamfer_distance,
     chamfer_pairs,
@@ -116,14 +117,16 @@ def test_buffer_prefilter_and_zero_length_predictions():
 
 def test_fast_buffer_test_agrees_with_shapely():
     preds, gts = random_dataset(8, seed=5)
-    p = resample_polylines_batch([e.pts_bev for v in preds.values() for e in v], 100)
-    g = resample_polylines_batch([e.pts_bev for v in gts.values() for e in v], 100)
-    rng = np.random.default_rng(0)
-    pi, gi = rng.integers(0, len(p), 400), rng.integers(0, len(g), 400)
+    p_pts = [e.pts_bev for v in preds.values() for e in v]
+    g_pts = [e.pts_bev for v in gts.values() for e in v]
+    p_sample = np.repeat(np.arange(len(preds)), [len(v) for v in preds.values()])
+    g_sample = np.repeat(np.arange(len(gts)), [len(v) for v in gts.values()])
+    p, g = resample_polylines_batch(p_pts, 100), resample_polylines_batch(g_pts, 100)
     lp, lg = Lines.from_points(p), Lines.from_points(g)
-    near = chamfer_pairs(lp, lg, pi, gi) <= 3.0  # the fast test settles near pairs
+    pi, gi = all_pairs(p_sample, g_sample)
+    near = chamfer_pairs(lp, lg, pi, gi) <= 3.0  # the fast test is meant for near pairs
     pi, gi = pi[near], gi[near]
-    assert len(pi) > 5
+    assert len(pi) > 50
     fast = buffers_intersect(lp, lg, pi, gi)
     assert np.array_equal(fast, shapely_buffers_intersect(p[pi], g[gi]))
 

@@ -75,7 +75,7 @@ def random_sample_preds(
     preds: list[MapElement] = []
     for e in gt:
         base = resample_polyline(e.pts_bev, NUM_POINTS)
-        for sigma, p_keep, lo, hi in ((0.25, 0.8, 0.4, 1.0), (0.7, 0.35, 0.05, 0.5)):
+        for sigma, p_keep, lo, hi in ((0.4, 0.75, 0.3, 1.0), (0.8, 0.35, 0.05, 0.6)):
             if rng.random() < p_keep:
                 pts = base + rng.normal(0, sigma, 2) + rng.normal(0, sigma / 2, base.shape)
                 if e.closed:

@@ -112,10 +112,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> st
     return "model"
 
 
-def run_checkpoint(
-    args: argparse.Namespace,
-) -> tuple[ElementsByToken, ElementsByToken, list[Any], Any]:
-    """Run the checkpoint over the split: ``(preds, gts, records, dataset)``."""
+def run_checkpoint(args: argparse.Namespace) -> tuple[ElementsByToken, ElementsByToken, list[Any]]:
+    """Run the checkpoint over the split: ``(preds, gts, records)`` in dataset order."""
     import torch
     from torch.utils.data import DataLoader, Subset
     from tqdm import tqdm
@@ -150,14 +148,14 @@ def run_checkpoint(
     gts: ElementsByToken = {}
     with torch.inference_mode():
         for batch in tqdm(loader, desc="inference", unit="batch"):
-            out = predictor.predict_batch(batch)
+            out = predictor.predict_batch(batch, score_threshold=args.score_threshold)
             for token, elements, gt in zip(
                 batch["sample_token"], out, batch["gt_elements"], strict=True
             ):
-                preds[token] = [e for e in elements if e.score >= args.score_threshold]
+                preds[token] = list(elements)
                 gts[token] = list(gt)
     records = [dataset.records[i] for i in indices]
-    return preds, gts, records, dataset
+    return preds, gts, records
 
 
 def _vis_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
@@ -176,7 +174,6 @@ def _pictures(
     preds: ElementsByToken,
     gts: ElementsByToken,
     records: list[Any] | None,
-    dataset: Any,
 ) -> None:
     from maptr_ros.evaluation import plots
 
@@ -217,16 +214,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     route = _check_args(parser, args)
-    records = dataset = None
+    records = None
     try:
         if route == "files":
             preds, gts = load_results_json(args.pred), load_gt_json(args.gt)
         else:
             from maptr_ros.data.nuscenes import DatasetError
+            from maptr_ros.predictor import CheckpointError, PredictorError
 
             try:
-                preds, gts, records, dataset = run_checkpoint(args)
-            except DatasetError as err:
+                preds, gts, records = run_checkpoint(args)
+            except (DatasetError, CheckpointError, PredictorError) as err:
                 raise EvalError(str(err)) from None
             if args.save_results is not None:
                 save_results_json(args.save_results, preds, {"checkpoint": str(args.checkpoint)})
@@ -237,9 +235,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json is not None:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        _pictures(args, result, preds, gts, records, dataset)
+        _pictures(args, result, preds, gts, records)
     except (EvalError, EvalFormatError, FileNotFoundError, OSError) as err:
-        print(f"maptr-eval: error: {err}", file=sys.stderr)
+        first_line = (str(err).splitlines() or [type(err).__name__])[0]
+        print(f"maptr-eval: error: {first_line}", file=sys.stderr)
         return 2
     return 0
 

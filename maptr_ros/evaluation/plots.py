@@ -57,8 +57,43 @@ def save_pr_curves(path: str | Path, result: EvalResult) -> Path:
     return path
 
 
-def _above(elements: Sequence[MapElement], score_threshold: float) -> list[MapElement]:
-    return [e for e in elements if e.score >= score_threshold]
+def bev_picture(
+    preds: Sequence[MapElement], gts: Sequence[MapElement], score_threshold: float = 0.3
+) -> np.ndarray:
+    """BEV ``(H, W, 3)`` RGB of predictions (class colours, scores) over the ground truth."""
+    from maptr_ros import visualization as vis
+
+    return vis.draw_bev(
+        pred=preds, gt=gts, score_threshold=score_threshold, show_scores=True, px_per_m=10.0
+    )
+
+
+def camera_picture(
+    record: Any, preds: Sequence[MapElement], score_threshold: float = 0.3
+) -> np.ndarray:
+    """The sample's camera images with the predictions projected, as one RGB mosaic.
+
+    Args:
+        record: a ``maptr_ros.data.nuscenes.SampleRecord`` (image paths, intrinsics,
+            ``T_camera_from_bev``, ``T_ego_from_bev``).
+        preds: predictions, metres BEV.
+        score_threshold: predictions below this score are not drawn.
+    """
+    from maptr_ros import visualization as vis
+    from maptr_ros.data.image_cache import read_rgb
+
+    images = [
+        vis.draw_elements_on_image(
+            read_rgb(path),
+            preds,
+            vis.lidar2img_from(record.intrinsics[i], record.T_camera_from_bev[i]),
+            T_ego_from_bev=record.T_ego_from_bev,
+            thickness=3,
+            score_threshold=score_threshold,
+        )
+        for i, path in enumerate(record.image_paths)
+    ]
+    return vis.camera_mosaic(images, record.camera_names)
 
 
 def save_sample_pictures(
@@ -69,47 +104,20 @@ def save_sample_pictures(
     record: Any = None,
     score_threshold: float = 0.3,
 ) -> list[Path]:
-    """BEV of predictions over GT, and (given the sample's record) the camera mosaic.
+    """``<token>_bev.png`` (predictions over GT) and, given the record, ``<token>_cameras.jpg``.
 
-    Args:
-        out_dir: folder for ``<token>_bev.png`` and ``<token>_cameras.jpg``.
-        token: the sample token (file names).
-        preds: predictions, metres BEV.
-        gts: ground truth, metres BEV.
-        record: a ``maptr_ros.data.nuscenes.SampleRecord`` (image paths, intrinsics,
-            ``T_camera_from_bev``); None draws the BEV only.
-        score_threshold: predictions below this score are not drawn.
-
-    Returns:
-        The files written.
+    Returns the files written.
     """
     from maptr_ros import visualization as vis
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    shown = _above(preds, score_threshold)
-    bev = vis.render_bev(gts=gts, preds=shown, title=token[:12])
     written = [out_dir / f"{token}_bev.png"]
-    _write_rgb(written[0], bev)
+    vis.save_png(written[0], bev_picture(preds, gts, score_threshold))
     if record is not None:
-        mosaic = camera_mosaic(record, shown)
         written.append(out_dir / f"{token}_cameras.jpg")
-        _write_rgb(written[-1], mosaic)
+        _write_jpeg(written[-1], camera_picture(record, preds, score_threshold))
     return written
-
-
-def camera_mosaic(record: Any, preds: Sequence[MapElement]) -> np.ndarray:
-    """The sample's camera images with the predictions projected, as one RGB mosaic."""
-    from maptr_ros import visualization as vis
-    from maptr_ros.data.image_cache import read_rgb
-
-    images = []
-    for i, path in enumerate(record.image_paths):
-        img = read_rgb(path)
-        images.append(
-            vis.draw_on_camera(img, preds, record.intrinsics[i], record.T_camera_from_bev[i])
-        )
-    return vis.camera_mosaic(images, record.camera_names)
 
 
 def save_scene_video(
@@ -119,34 +127,34 @@ def save_scene_video(
     gts: dict[str, list[MapElement]],
     fps: float = 2.0,
     score_threshold: float = 0.3,
+    cameras: bool = True,
 ) -> Path:
-    """An MP4 of one scene: per key frame, the BEV of predictions over GT."""
+    """An MP4 of one scene's key frames: camera mosaic (optional) beside the BEV."""
     import imageio.v2 as imageio
 
     from maptr_ros import visualization as vis
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=16) as writer:
+    with imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=1) as writer:
         for rec in records:
             token = rec.sample_token
-            frame = vis.render_bev(
-                gts=gts.get(token, []),
-                preds=_above(preds.get(token, []), score_threshold),
-                title=f"{rec.scene_name} {token[:8]}",
-            )
+            frame = bev_picture(preds.get(token, []), gts.get(token, []), score_threshold)
+            if cameras:
+                mosaic = camera_picture(rec, preds.get(token, []), score_threshold)
+                frame = vis.side_by_side(mosaic, frame)
             writer.append_data(_even(frame))
     return path
 
 
 def _even(img: np.ndarray) -> np.ndarray:
-    """Pad an RGB image to multiples of 16 pixels (what the H.264 encoder wants)."""
+    """Pad an RGB image to even sides (what the H.264 encoder's yuv420p wants)."""
     h, w = img.shape[:2]
-    ph, pw = (-h) % 16, (-w) % 16
+    ph, pw = h % 2, w % 2
     return np.pad(img, ((0, ph), (0, pw), (0, 0)), constant_values=255) if ph or pw else img
 
 
-def _write_rgb(path: Path, rgb: np.ndarray) -> None:
+def _write_jpeg(path: Path, rgb: np.ndarray) -> None:
     import cv2
 
     cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
