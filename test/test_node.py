@@ -30,7 +30,7 @@ from maptr_ros.predictor import Predictor
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
 from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
-IMAGE_SIZE = (480, 270)
+IMAGE_SIZE = (320, 180)
 SET_PERIOD_NS = 83_333_333  # 12 Hz cameras
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -55,8 +55,15 @@ def camera_sample(tmp_path_factory: pytest.TempPathFactory) -> dict:
 class CameraPublisher:
     """Publishes camera sets (CameraInfo + Image or CompressedImage) from the test process."""
 
-    def __init__(self, graph, sample: dict, compressed: bool) -> None:
+    def __init__(self, graph, sample: dict, compressed: bool, scale: float = 1.0) -> None:
         self.graph, self.sample, self.compressed = graph, sample, compressed
+        self.last_stamp = 1_500_000_000_000_000_000
+        self.images = [
+            im
+            if scale == 1.0
+            else cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            for im in sample["images"]
+        ]
         self.cameras = sample["record"].camera_names
         msg_type = CompressedImage if compressed else Image
         suffix = "image_raw/compressed" if compressed else "image_raw"
@@ -69,9 +76,15 @@ class CameraPublisher:
             for c in self.cameras
         }
 
+    def wait_matched(self, timeout: float = 20.0) -> CameraPublisher:
+        """Block until the node subscribes to every publisher (else messages are lost)."""
+        pubs = [*self.image_pubs.values(), *self.info_pubs.values()]
+        wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout, "match")
+        return self
+
     def image_msg(self, index: int, stamp_ns: int, frame_id: str | None = None):
         camera = self.cameras[index]
-        rgb = self.sample["images"][index]
+        rgb = self.images[index]
         if self.compressed:
             _, jpeg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
             msg = CompressedImage(format="jpeg", data=jpeg.tobytes())
@@ -90,7 +103,12 @@ class CameraPublisher:
         info.header.frame_id = self.cameras[index]
         return info
 
+    def next_stamp(self) -> int:
+        """A stamp one camera period after the last set published."""
+        return self.last_stamp + SET_PERIOD_NS
+
     def publish_set(self, stamp_ns: int, skip: tuple[str, ...] = ()) -> None:
+        self.last_stamp = max(self.last_stamp, stamp_ns)
         for i, camera in enumerate(self.cameras):
             if camera in skip:
                 continue
@@ -121,7 +139,7 @@ def raw_node(ros_graph, checkpoint: Path, tmp_path_factory) -> Iterator[dict]:
     command = [
         console_script("mapper"), "--ros-args", "-p", f"checkpoint:={checkpoint}",
         "-p", "score_threshold:=0.0", "-p", "device:=cpu", "-p", "precision:=fp32",
-        "-p", "camera_timeout:=0.4", "-p", "diagnostics_period:=0.2",
+        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
         "-p", "input_qos:=reliable",
     ]  # fmt: skip
     with launched(command, log) as process:
@@ -130,6 +148,25 @@ def raw_node(ros_graph, checkpoint: Path, tmp_path_factory) -> Iterator[dict]:
             "process": process, "outputs": outputs, "markers": markers,
             "diagnostics": diagnostics, "log": log,
         }  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def cameras(ros_graph, raw_node, camera_sample) -> CameraPublisher:
+    """One set of camera publishers for the module, primed: the node has answered a set.
+
+    New DDS connections can hold their first large messages back for seconds; priming
+    keeps that start-up delay out of the tests' timing.
+    """
+    publisher = CameraPublisher(ros_graph, camera_sample, compressed=False).wait_matched()
+    stamp = publisher.next_stamp()
+    deadline = time.monotonic() + 60.0
+    while not any(len(m.cameras) == 6 for m in raw_node["outputs"].messages):
+        assert time.monotonic() < deadline, "the node never answered a full camera set"
+        publisher.publish_set(stamp)
+        stamp += SET_PERIOD_NS
+        time.sleep(0.25)
+    time.sleep(1.0)  # let the priming sets drain
+    return publisher
 
 
 def last_diagnostics(node: dict) -> dict[str, str]:
@@ -143,14 +180,17 @@ def counter(node: dict, key: str) -> int:
 
 
 def wait_outputs(node: dict, count: int, timeout: float = 30.0) -> list:
-    return node["outputs"].wait_for(count, timeout=timeout)
+    try:
+        return node["outputs"].wait_for(count, timeout=timeout)
+    except TimeoutError as exc:
+        diagnostics = last_diagnostics(node) if node["diagnostics"].messages else {}
+        raise TimeoutError(f"{exc}; node diagnostics: {diagnostics}") from None
 
 
-def test_node_publishes_what_the_predictor_returns(ros_graph, raw_node, camera_sample, checkpoint):
-    publisher = CameraPublisher(ros_graph, camera_sample, compressed=False)
-    time.sleep(0.5)
+def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sample, checkpoint):
+    publisher = cameras
     before = len(raw_node["outputs"].messages)
-    stamp_ns = 1_600_000_000_123_456_789
+    stamp_ns = publisher.next_stamp() + 123_456_789
     publisher.publish_set(stamp_ns)
     received = wait_outputs(raw_node, before + 1)[before]
     assert (received.header.stamp.sec, received.header.stamp.nanosec) == divmod(stamp_ns, 10**9)
@@ -169,3 +209,140 @@ def test_node_publishes_what_the_predictor_returns(ros_graph, raw_node, camera_s
     wait_until(lambda: counter(raw_node, "sets_processed") >= 1, 10.0, "diagnostics")
     values = last_diagnostics(raw_node)
     assert "inference_ms_p50" in values and "end_to_end_ms_p99" in values
+
+
+def publish_stream(
+    publisher: CameraPublisher, start_ns: int, seconds: float, rate_hz: float, skip=()
+) -> int:
+    """Camera sets at ``rate_hz`` for ``seconds`` (wall clock); returns the next stamp."""
+    period = 1.0 / rate_hz
+    stamp_ns = start_ns
+    deadline = time.monotonic() + seconds
+    next_time = time.monotonic()
+    while time.monotonic() < deadline:
+        publisher.publish_set(stamp_ns, skip)
+        stamp_ns += int(period * 1e9)
+        next_time += period
+        time.sleep(max(0.0, next_time - time.monotonic()))
+    return stamp_ns
+
+
+def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, cameras):
+    publisher = cameras
+    stamp = publisher.next_stamp()
+
+    def bad_encoding():
+        msg = publisher.image_msg(0, stamp + 1000)
+        msg.encoding = "yuv422"
+        publisher.image_pubs["CAM_FRONT"].publish(msg)
+
+    def bad_step():
+        msg = publisher.image_msg(1, stamp + 1000)
+        msg.step = msg.step + 16  # claims padding the data does not have
+        publisher.image_pubs["CAM_FRONT_RIGHT"].publish(msg)
+
+    def zero_camera_info():
+        info = publisher.info_msg(2, stamp)
+        info.k = [0.0] * 9
+        publisher.info_pubs["CAM_FRONT_LEFT"].publish(info)
+
+    def nan_camera_info():
+        info = publisher.info_msg(3, stamp)
+        info.k = [float("nan")] * 9
+        publisher.info_pubs["CAM_BACK"].publish(info)
+
+    def unknown_camera():
+        msg = publisher.image_msg(4, stamp + 1000, frame_id="CAM_ROOF")
+        publisher.image_pubs["CAM_BACK_LEFT"].publish(msg)
+
+    def stamp_backwards():
+        publisher.image_pubs["CAM_FRONT"].publish(publisher.image_msg(0, stamp - 10**9))
+
+    def stamp_far_away():
+        publisher.image_pubs["CAM_BACK"].publish(publisher.image_msg(3, stamp + 100 * 10**9))
+
+    def wrong_size():
+        msg = publisher.image_msg(5, stamp + 1000)
+        h, w = 100, 300  # not the aspect of its CameraInfo
+        msg.height, msg.width, msg.step = h, w, w * 3
+        msg.data = bytes(h * w * 3)
+        publisher.image_pubs["CAM_BACK_RIGHT"].publish(msg)
+
+    cases = [
+        (bad_encoding, "bad_encoding"), (bad_step, "bad_size"),
+        (zero_camera_info, "bad_camera_info"), (nan_camera_info, "bad_camera_info"),
+        (unknown_camera, "unknown_camera"), (stamp_backwards, "stamp_backwards"),
+        (stamp_far_away, "stamp_skew"), (wrong_size, "bad_size"),
+    ]  # fmt: skip
+    wait_until(lambda: bool(raw_node["diagnostics"].messages), 10.0, "diagnostics")
+    before = {kind: counter(raw_node, kind) for _, kind in cases}
+    outputs_before = len(raw_node["outputs"].messages)
+    publisher.publish_set(stamp)
+    wait_outputs(raw_node, outputs_before + 1)
+    for i, (send_bad, _) in enumerate(cases):
+        send_bad()
+        time.sleep(0.1)
+        stamp += SET_PERIOD_NS
+        publisher.publish_set(stamp)
+        wait_outputs(raw_node, outputs_before + i + 2)
+    assert raw_node["process"].poll() is None, "the node died"
+    expected = {}
+    for _, kind in cases:
+        expected[kind] = expected.get(kind, 0) + 1
+    time.sleep(0.6)  # a diagnostics period or two
+    for kind, n in expected.items():
+        assert counter(raw_node, kind) - before[kind] >= n, kind
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+              for m in raw_node["outputs"].messages[outputs_before:]]  # fmt: skip
+    assert len(stamps) == len(cases) + 1 and stamps == sorted(stamps)
+    answered = raw_node["outputs"].messages[outputs_before:]
+    assert all(len(m.cameras) == 6 for m in answered), [list(m.cameras) for m in answered]
+    log = raw_node["log"].read_text()
+    assert "Traceback" not in log
+    assert "unsupported encoding 'yuv422'" in log
+
+
+def test_silent_camera_is_left_out_then_rejoins(raw_node, cameras):
+    publisher = cameras
+    start = len(raw_node["outputs"].messages)
+    stamp = publish_stream(publisher, publisher.next_stamp(), 1.0, 12.0)
+    mid = len(raw_node["outputs"].messages)
+    # the camera timeout is 4 s (generous: a loaded machine can hold messages back)
+    stamp = publish_stream(publisher, stamp, 6.0, 12.0, skip=("CAM_BACK",))
+    time.sleep(0.5)
+    back = len(raw_node["outputs"].messages)
+    publish_stream(publisher, stamp, 1.5, 12.0)
+    time.sleep(1.0)
+    outputs = raw_node["outputs"].messages
+    assert mid > start
+    five = [m for m in outputs[mid:back] if len(m.cameras) == 5]
+    assert five and all("CAM_BACK" not in m.cameras for m in five)
+    assert any(len(m.cameras) == 6 for m in outputs[back:])
+    assert raw_node["process"].poll() is None
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_flood_drops_old_sets_and_keeps_latency_and_memory_bounded(raw_node, cameras):
+    publisher = cameras
+    pid = raw_node["process"].pid
+    stamp = publish_stream(publisher, publisher.next_stamp(), 1.5, 30.0)
+    rss_start = _rss_mb(pid)
+    dropped_start = counter(raw_node, "sets_dropped")
+    publish_stream(publisher, stamp, 4.0, 30.0)  # several times what the node can do
+    rss_end = _rss_mb(pid)
+    time.sleep(1.5)  # drain and report
+    values = last_diagnostics(raw_node)
+    assert int(values["sets_dropped"]) > dropped_start
+    formed, processed = int(values["sets_formed"]), int(values["sets_processed"])
+    assert formed == processed + int(values["sets_dropped"])  # nothing silently lost
+    assert rss_end - rss_start < 100.0, (rss_start, rss_end)
+    inference_p99 = float(values["inference_ms_p99"])
+    # one set may wait for the one in progress: never a growing queue
+    assert float(values["end_to_end_ms_p99"]) < 2.5 * inference_p99 + 500.0
+    assert raw_node["process"].poll() is None

@@ -124,6 +124,16 @@ class CameraSynchronizer:
             if c in self._latest and now_ns - self._latest[c].received_ns <= timeout_ns
         ]
 
+    def latest_offsets_ms(self, now_ns: int) -> dict[str, tuple[float, float]]:
+        """Per camera: its latest stamp relative to the newest camera's (ms), and its age (ms)."""
+        if not self._latest:
+            return {}
+        newest = max(f.stamp_ns for f in self._latest.values())
+        return {
+            c: ((f.stamp_ns - newest) * 1e-6, (now_ns - f.received_ns) * 1e-6)
+            for c, f in self._latest.items()
+        }
+
     def _try_complete(self, now_ns: int) -> CameraSet | None:
         assert self._first_received_ns is not None
         starting = now_ns - self._first_received_ns <= int(self.timeout_s * 1e9)

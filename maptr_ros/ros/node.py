@@ -268,16 +268,21 @@ class MapperNode(Node):
 
     def _publish_diagnostics(self) -> None:
         values = self.stats.snapshot()
-        now_ns = self.get_clock().now().nanoseconds
+        stamp_ns = self.get_clock().now().nanoseconds
         with self._sync_lock:
-            active = self.sync.active_cameras(time.monotonic_ns())
+            now_ns = time.monotonic_ns()
+            active = self.sync.active_cameras(now_ns)
+            offsets = self.sync.latest_offsets_ms(now_ns)
+        for camera, (offset_ms, age_ms) in offsets.items():
+            values[f"stamp_offset_ms_{camera}"] = round(offset_ms, 1)
+            values[f"age_ms_{camera}"] = round(age_ms, 1)
         missing = [c for c in self.cameras if c not in active]
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
         level = DiagnosticStatus.OK if not missing else DiagnosticStatus.WARN
         text = "ok" if not missing else f"missing cameras: {', '.join(missing)}"
         self.diagnostics_pub.publish(
-            diagnostics_msg(now_ns, f"{NODE_NAME}: map inference", values, level, text)
+            diagnostics_msg(stamp_ns, f"{NODE_NAME}: map inference", values, level, text)
         )
 
     def destroy_node(self) -> None:
