@@ -246,7 +246,7 @@ def build_network(rng: np.random.Generator, route_length: float, drive_left: boo
 
     heading = float(rng.uniform(-np.pi, np.pi))
     start = np.zeros(2)
-    first_len = float(rng.uniform(90.0, 130.0))
+    first_len = float(rng.uniform(100.0, 150.0))
     road = add_road(
         _road_points(rng, start, heading, first_len, 0.5), _profile(rng, drive_left, True)
     )

@@ -17,7 +17,7 @@ from maptr_ros.data.synth.paint import WHITE
 from maptr_ros.data.synth.world import World
 
 #: (metres per texel at full image scale, half size of the window in metres) per level.
-LEVELS: tuple[tuple[float, float], ...] = ((0.03, 13.5), (0.08, 41.0), (0.3, 205.0))
+LEVELS: tuple[tuple[float, float], ...] = ((0.03, 13.5), (0.08, 41.0), (0.4, 205.0))
 _SHIFT = 4  # sub-pixel bits of cv2 polygon coordinates
 
 
@@ -105,9 +105,14 @@ class GroundPainter:
         self.paint = [_shape([p.outline], p.color) for p in paint]
         self.yellow = [sh for sh in self.paint if sh.color != WHITE]
         self.patches_under, self.patches_over = self._patches(rng)
-        self.tone = smooth_tile(rng, 256, (4, 8, 16))  # 40 m period: asphalt tone
-        self.wear = smooth_tile(rng, 256, (16, 32, 64))  # 8 m period: paint wear
-        self.grain = (rng.normal(size=(256, 256)) * 1.0).astype(np.float32)  # 6.4 m period
+        # Tileable noise as uint8 factors (128 = 1 for light, 255 = 1 for paint cover).
+        tone = smooth_tile(rng, 256, (4, 8, 16))  # 40 m period: asphalt tone
+        self.tone8 = np.clip(128.0 * (1.0 + 0.12 * tone), 0, 255).astype(np.uint8)
+        wear = smooth_tile(rng, 256, (16, 32, 64))  # 8 m period: paint wear
+        cover = np.clip(1.15 - st["wear"] * (1.0 + wear), 0.15, 1.0)
+        self.wear8 = np.round(255.0 * cover).astype(np.uint8)
+        grain = rng.normal(size=(256, 256))  # 6.4 m period: fine grain
+        self.grain8 = np.clip(128.0 + 4.5 * grain, 0, 255).astype(np.uint8)
 
     def _patches(self, rng: np.random.Generator) -> tuple[list[_Shape], list[_Shape]]:
         """Repair patches, darker and lighter asphalt; some lie over the paint."""
@@ -215,20 +220,21 @@ class GroundPainter:
                 colors = np.empty_like(img)
                 colors[:] = WHITE
                 self._draw(colors, self.yellow, lv)
-                wear = 1.15 - st["wear"] * (1.0 + self._noise(self.wear, 8.0, lv))
-                a = np.clip(wear, 0.15, 1.0) * mask * np.float32(1.0 / 255.0)
+                a8 = cv2.multiply(self._noise(self.wear8, 8.0, lv), mask, scale=1.0 / 255.0)
+                a = a8.astype(np.float32) * np.float32(1.0 / 255.0)
                 img = cv2.blendLinear(img, colors, 1.0 - a, a)
             self._draw(img, self.patches_over, lv)
-            light = 1.0 + 0.12 * self._noise(self.tone, 40.0, lv)
+            # Light as uint8 (128 = 1.0): asphalt tone, fine grain, shadows, lamps by night.
+            lu = self._noise(self.tone8, 40.0, lv)
             if res < 0.05:
-                light += 0.035 * self._noise(self.grain, 6.4, lv)
+                lu = cv2.addWeighted(lu, 1.0, self._noise(self.grain8, 6.4, lv), 1.0, -128.0)
             if shadows:
-                smask = np.zeros((n, n), np.uint8)
-                self._draw(smask, [_shape([s], (255,)) for s in shadows], lv)
-                light *= 1.0 - (st["shadow"] / 255.0) * smask.astype(np.float32)
+                keep = np.full((n, n), 255, np.uint8)
+                dark = (round(255 * (1.0 - st["shadow"])),)
+                self._draw(keep, [_shape([s], dark) for s in shadows], lv)
+                lu = cv2.multiply(lu, keep, scale=1.0 / 255.0)
             if lights:
-                light *= self._lighting(lv, lights)
-            lu = np.clip(light * 128.0, 0, 255).astype(np.uint8)
+                lu = np.clip(lu * self._lighting(lv, lights), 0, 255).astype(np.uint8)
             img = cv2.multiply(img, cv2.merge([lu, lu, lu]), scale=1.0 / 128.0)
             out.append(Level(img, res, x_left, y_top))
         return out

@@ -58,7 +58,8 @@ def drive(
     """Path and key-frame poses of a drive of ``seconds`` sampled at ``hz``."""
     path = route_path(net, rng)
     first = net.roads[net.route[0]]
-    s_start = min(MARGIN_BEHIND + float(rng.uniform(0, 15)), 0.4 * first.line.length)
+    s_start = MARGIN_BEHIND + float(rng.uniform(0, 15))
+    s_start = min(s_start, first.line.length - first.end_trim - 8.0)
     room = path.length - MARGIN_AHEAD - s_start
     cruise = float(min(rng.uniform(3.5, 12.0), max(room, 5.0) / seconds))
     ds, dt, acc, dec = 0.5, 0.05, 1.5, 2.5
