@@ -32,6 +32,35 @@ PRECISION_DTYPES: dict[str, torch.dtype | None] = {
 }
 
 
+#: File name of the model shipped in ``models/`` (the node's default checkpoint).
+DEFAULT_CHECKPOINT_NAME = "maptr_default.pt"
+
+
+def default_checkpoint() -> Path:
+    """The shipped model: ``models/`` of the source tree, else the installed share folder."""
+    source = Path(__file__).resolve().parents[1] / "models" / DEFAULT_CHECKPOINT_NAME
+    if source.exists():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("maptr_ros")) / "models" / DEFAULT_CHECKPOINT_NAME
+        if share.exists():
+            return share
+    except Exception:  # no ROS install: only the source tree can hold it
+        pass
+    return source
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto``: bf16 on CUDA devices that support it, else fp32; other values unchanged."""
+    if precision != "auto":
+        return precision
+    if device.type == "cuda" and torch.cuda.is_bf16_supported():
+        return "bf16"
+    return "fp32"
+
+
 class PredictorError(ValueError):
     """Inputs that do not fit the predictor (camera count, image or matrix shapes)."""
 
@@ -48,7 +77,8 @@ class Predictor:
     Args:
         checkpoint: path of a checkpoint written by ``maptr-train``.
         device: ``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``.
-        precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network.
+        precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network, or
+            ``auto`` (see ``resolve_precision``).
         config: if given, the config name the checkpoint must have been trained with.
         top_k: elements kept per sample before the score threshold (reference 50).
 
@@ -67,10 +97,12 @@ class Predictor:
         config: str | None = None,
         top_k: int = DEFAULT_TOP_K,
     ) -> None:
-        if precision not in PRECISION_DTYPES:
-            msg = f"precision must be one of {', '.join(PRECISION_DTYPES)}, got {precision!r}"
-            raise PredictorError(msg)
         self.device = _device(device)
+        precision = resolve_precision(precision, self.device)
+        if precision not in PRECISION_DTYPES:
+            choices = ", ".join(["auto", *PRECISION_DTYPES])
+            msg = f"precision must be one of {choices}, got {precision!r}"
+            raise PredictorError(msg)
         if precision == "fp16" and self.device.type != "cuda":
             msg = "fp16 inference needs a CUDA device; use fp32 or bf16 on the CPU"
             raise PredictorError(msg)
@@ -102,6 +134,16 @@ class Predictor:
             raise CheckpointError(msg) from None
         self.model.to(self.device).eval()
         self.step = int(ckpt.get("state", {}).get("step", 0))
+
+    @property
+    def model_id(self) -> str:
+        """Config name and the first 8 hex digits of the checkpoint file's SHA-256."""
+        import hashlib
+
+        if not hasattr(self, "_model_id"):
+            digest = hashlib.sha256(self.checkpoint_path.read_bytes()).hexdigest()[:8]
+            self._model_id = f"{self.config.name}-{digest}"
+        return self._model_id
 
     @property
     def camera_names(self) -> tuple[str, ...]:
