@@ -153,7 +153,7 @@ def test_painted_elements_are_where_their_vectors_project(small):
             ]
             beside.append(ok[0] if ok else None)
         samples = [s for s in t["sample"].values() if s["scene_token"] == sc["token"]]
-        for sample in sorted(samples, key=lambda s: s["timestamp"])[:2]:
+        for sample in sorted(samples, key=lambda s: s["timestamp"]):
             for sd in t["sample_data"].values():
                 if sd["sample_token"] != sample["token"] or sd["fileformat"] != "jpg":
                     continue
@@ -185,7 +185,7 @@ def test_painted_elements_are_where_their_vectors_project(small):
                     if pc is not None and pb is not None:
                         paint_v.append(pc)
                         asphalt_v.append(pb)
-    assert len(paint_v) >= 20
+    assert len(paint_v) >= 30
     diff = np.array(paint_v) - np.array(asphalt_v)
     assert np.median(diff) > 40, (len(diff), np.median(paint_v), np.median(asphalt_v))
     assert np.mean(diff > 15) > 0.75, (len(diff), np.mean(diff > 15))
