@@ -97,7 +97,8 @@ class CameraPublisher:
 
     def info_msg(self, index: int, stamp_ns: int) -> CameraInfo:
         record = self.sample["record"]
-        info = CameraInfo(width=IMAGE_SIZE[0], height=IMAGE_SIZE[1])
+        height, width = self.sample["images"][index].shape[:2]  # what the intrinsics describe
+        info = CameraInfo(width=width, height=height)
         info.k = [float(v) for v in record.intrinsics[index].reshape(-1)]
         info.header.stamp = ns_to_stamp(stamp_ns)
         info.header.frame_id = self.cameras[index]

@@ -297,7 +297,12 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     try:
         node = MapperNode()
+    except KeyboardInterrupt:  # interrupted while loading the model
+        rclpy.try_shutdown()
+        return
     except Exception as exc:  # start-up errors: one clear line, no traceback
+        if not rclpy.ok():  # SIGTERM while starting: a shutdown, not an error
+            return
         print(f"[mapper] error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(1)

@@ -1,0 +1,120 @@
+"""The mapper node's start-up errors, shutdown, and compressed input, as a user runs it."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import cv2
+import pytest
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from maptr_msgs.msg import MapElementArray
+from nuscenes_tiny import VERSION, write_dataset
+from ros_harness import console_script, launched, wait_until
+from sensor_msgs.msg import CompressedImage
+from test_node import RELIABLE, CameraPublisher
+
+from maptr_ros.data.image_cache import read_rgb
+from maptr_ros.data.nuscenes import NuScenesReader
+from maptr_ros.model import build_model, get_config
+from maptr_ros.training.checkpoint import model_payload, save_checkpoint
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(1)
+    config = get_config("small")
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    save_checkpoint(path, model_payload(build_model(config), config))
+    return path
+
+
+def run_mapper(*params: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    command = [console_script("mapper"), "--ros-args"]
+    for param in params:
+        command += ["-p", param]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        (["checkpoint:=/nonexistent/model.pt"], "/nonexistent/model.pt"),
+        (["calibration_file:=/nonexistent/rig.yaml"], "calibration file /nonexistent/rig.yaml"),
+        (["input_type:=h264"], "input_type"),
+    ],
+)
+def test_start_up_errors_are_one_clear_line(params, message, checkpoint, tmp_path):
+    if not any(p.startswith("checkpoint") for p in params):
+        params = [*params, f"checkpoint:={checkpoint}"]
+    result = run_mapper(*params)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr + result.stdout
+    errors = [line for line in result.stderr.splitlines() if "error" in line.lower()]
+    assert len(errors) == 1 and message in errors[0], result.stderr
+
+
+def test_corrupt_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(b"not a checkpoint at all")
+    result = run_mapper(f"checkpoint:={bad}")
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert str(bad) in result.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signals_shut_the_node_down_within_two_seconds(ros_graph, checkpoint, tmp_path, sig):
+    command = [console_script("mapper"), "--ros-args", "-p", f"checkpoint:={checkpoint}"]
+    with launched(command, tmp_path / "mapper.log") as process:
+        ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
+        start = time.monotonic()
+        process.send_signal(sig)
+        process.wait(timeout=10)
+        elapsed = time.monotonic() - start
+    assert elapsed < 2.0
+    assert process.returncode in (0, -sig, 128 + sig)
+    assert "Traceback" not in (tmp_path / "mapper.log").read_text()
+
+
+def test_compressed_input_and_corrupt_jpeg(ros_graph, checkpoint, tmp_path):
+    root = write_dataset(tmp_path / "tiny", num_samples=1, image_size=(640, 360))
+    record = NuScenesReader(root, VERSION)[0]
+    sample = {"record": record, "images": [read_rgb(p) for p in record.image_paths]}
+    outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
+    diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
+    command = [
+        console_script("mapper"), "--ros-args", "-p", f"checkpoint:={checkpoint}",
+        "-p", "input_type:=compressed", "-p", "input_qos:=reliable", "-p", "score_threshold:=0.0",
+        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
+    ]  # fmt: skip
+    with launched(command, tmp_path / "mapper.log") as process:
+        ros_graph.wait_for_subscriber("/CAM_FRONT/image_raw/compressed", timeout=120.0)
+        publisher = CameraPublisher(ros_graph, sample, compressed=True)
+        publisher.wait_matched()
+        deadline = time.monotonic() + 60.0
+        while not outputs.messages:
+            assert time.monotonic() < deadline, "no answer to compressed camera sets"
+            publisher.publish_set(publisher.next_stamp())
+            time.sleep(0.3)
+        answered = len(outputs.messages)
+        _, jpeg = cv2.imencode(".jpg", sample["images"][0][..., ::-1])
+        corrupt = CompressedImage(format="jpeg", data=jpeg.tobytes()[: len(jpeg) // 3])
+        corrupt.header.stamp = publisher.image_msg(0, publisher.next_stamp()).header.stamp
+        corrupt.header.frame_id = "CAM_FRONT"
+        publisher.image_pubs["CAM_FRONT"].publish(corrupt)
+        time.sleep(0.2)
+        publisher.publish_set(publisher.next_stamp())
+        outputs.wait_for(answered + 1, timeout=30.0)
+
+        def corrupt_counted() -> bool:
+            if not diagnostics.messages:
+                return False
+            values = {kv.key: kv.value for kv in diagnostics.messages[-1].status[0].values}
+            return int(values.get("corrupt_image", 0)) >= 1
+
+        wait_until(corrupt_counted, 10.0, "corrupt_image in diagnostics")
+        assert len(outputs.messages[-1].elements) == 50
+        assert process.poll() is None
