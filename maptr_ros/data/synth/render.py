@@ -115,10 +115,7 @@ class SceneRenderer:
         shadows = self._shadows(prisms, pose.xy) if self.light.shadow > 0 else []
         levels = self.painter.render(pose.xy, shadows, self._lights(pose, dynamic))
         bounds = _bounding_spheres(prisms)
-        c, s = np.cos(pose.yaw), np.sin(pose.yaw)
-        T_global_from_ego = np.eye(4)
-        T_global_from_ego[:2, :2] = [[c, -s], [s, c]]
-        T_global_from_ego[:2, 3] = pose.xy
+        T_global_from_ego = pose.T_global_from_ego()
         out = {}
         for name, setup in self.cameras.items():
             T_cam_from_global = invert_transform(T_global_from_ego @ setup.cam.T_ego_from_cam)

@@ -129,7 +129,12 @@ class SceneTables:
             )
 
     def add_sample(
-        self, k: int, t: float, xy: np.ndarray, yaw: float, files: dict[str, tuple[str, int, int]]
+        self,
+        k: int,
+        t: float,
+        xy: np.ndarray,
+        rotation_wxyz: list[float],
+        files: dict[str, tuple[str, int, int]],
     ) -> str:
         """A key frame: ``sample``, one ego pose and ``sample_data`` per sensor.
 
@@ -155,7 +160,7 @@ class SceneTables:
                 {
                     "token": pose_tok,
                     "timestamp": ts,
-                    "rotation": yaw_quaternion(yaw),
+                    "rotation": rotation_wxyz,
                     "translation": [
                         float(xy[0] + self.offset[0]),
                         float(xy[1] + self.offset[1]),

@@ -16,11 +16,27 @@ MARGIN_AHEAD = 60.0
 
 @dataclass(frozen=True)
 class EgoPose:
-    """Ego pose on flat ground: position ``(2,)`` global metres and yaw (radians, from +x)."""
+    """Ego pose on flat ground: position ``(2,)`` global metres, yaw (radians, from +x), and the
+    small pitch and roll of the body on its suspension (radians)."""
 
     t: float
     xy: np.ndarray
     yaw: float
+    pitch: float = 0.0
+    roll: float = 0.0
+
+    def T_global_from_ego(self) -> np.ndarray:
+        """4x4 ego pose: R = Rz(yaw) Ry(pitch) Rx(roll), origin on the ground."""
+        cy, sy = np.cos(self.yaw), np.sin(self.yaw)
+        cp, sp = np.cos(self.pitch), np.sin(self.pitch)
+        cr, sr = np.cos(self.roll), np.sin(self.roll)
+        rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        out = np.eye(4)
+        out[:3, :3] = rz @ ry @ rx
+        out[:2, 3] = self.xy
+        return out
 
 
 def route_path(net: Network, rng: np.random.Generator) -> Centerline:
@@ -83,17 +99,23 @@ def drive(
     s, v, t, stopped_for = s_start, cruise * float(rng.uniform(0.6, 1.0)), 0.0, 0.0
     s = max(s, 0.0)
     times = np.arange(0.0, seconds - 1e-9, 1.0 / hz)
-    out, k = [], 0
+    out, k, accel = [], 0, 0.0
     while k < len(times):
         if t >= times[k] - 1e-9:
-            out.append(EgoPose(float(times[k]), path.point_at(s), path.heading_at(s)))
+            # Braking dips the nose, turning leans the body: a few tenths of a degree.
+            h0, h1 = path.heading_at(max(s - 1.0, 0.0)), path.heading_at(s + 1.0)
+            lateral = v * v * float(np.angle(np.exp(1j * (h1 - h0)))) / 2.0
+            pitch = float(np.clip(0.0025 * accel + rng.normal(0.0, 0.0012), -0.005, 0.005))
+            roll = float(np.clip(0.0015 * lateral + rng.normal(0.0, 0.0008), -0.004, 0.004))
+            out.append(EgoPose(float(times[k]), path.point_at(s), path.heading_at(s), pitch, roll))
             k += 1
             continue
         prof = v_stop if stop_at is not None and stopped_for < dwell else v_go
         target = float(np.interp(s, grid, prof))
         if stop_at is not None and v < 0.05 and s > stop_at - 8.0 and target < 0.1:
             stopped_for += dt
-        v = min(v + acc * dt, target) if target >= v else max(v - dec * 1.5 * dt, target)
+        v_new = min(v + acc * dt, target) if target >= v else max(v - dec * 1.5 * dt, target)
+        accel, v = (v_new - v) / dt, v_new
         s = min(s + v * dt, path.length)
         t += dt
     return path, out

@@ -37,6 +37,7 @@ from maptr_ros.data.synth.tables import (
 from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, EgoPose, drive
 from maptr_ros.data.synth.truth import save_truth, truth_path
 from maptr_ros.data.synth.world import World, build_world
+from maptr_ros.frames import matrix_to_quaternion
 from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
 
 #: Spacing of the scenes' worlds inside a location's map, metres.
@@ -170,7 +171,9 @@ def make_scene(
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_bytes(lidar_bytes)
         files[LIDAR_NAME] = (rel, 0, 0)
-        sample_tok = st.add_sample(k, pose.t, pose.xy, pose.yaw, files)
+        T_global_from_ego = pose.T_global_from_ego()
+        rotation = [float(v) for v in matrix_to_quaternion(T_global_from_ego[:3, :3])]
+        sample_tok = st.add_sample(k, pose.t, pose.xy, rotation, files)
         for vi, veh in enumerate(world.props.vehicles):
             at = veh.pose(net, pose.t)
             if at is None or np.linalg.norm(at[0] - pose.xy) > _ANNOTATION_RANGE:
