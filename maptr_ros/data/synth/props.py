@@ -186,15 +186,15 @@ def build_props(
                         )
                         c = np.array([50.0, 85.0, 40.0]) * rng.uniform(0.7, 1.2)
                         r = float(rng.uniform(1.5, 3.0))
-                        statics.append(
-                            Prism(
-                                _ngon(p, r, 10),
-                                2.8,
-                                3.0 + 1.5 * r,
-                                tuple(float(v) for v in c),
-                                "canopy",
-                            )
-                        )
+                        col = tuple(float(v) for v in c)
+                        # A rounded crown: narrow, wide and narrow tiers (bottom tier last,
+                        # so equal-distance sorting draws it over the others).
+                        z1, z2 = 2.6 + 0.5 * r, 2.6 + 1.4 * r
+                        statics += [
+                            Prism(_ngon(p, 0.6 * r, 10), z2, z2 + 0.5 * r, col, "canopy"),
+                            Prism(_ngon(p, r, 12), z1, z2, col, "canopy"),
+                            Prism(_ngon(p, 0.75 * r, 10), 2.6, z1, col, "canopy"),
+                        ]
                 s += float(rng.uniform(12.0, 40.0))
     statics += _pedestrians(rng, net, sidewalk_width, road_zone)
     return Props(statics, _vehicles(rng, net))

@@ -56,9 +56,6 @@ class SceneRenderer:
             else np.zeros((0, 2))
         )
         self.static_centers = cen
-        self.windows = {
-            i: rng.random() for i, p in enumerate(self.statics) if p.kind == "building"
-        }
 
     def _dynamic(self, pose: EgoPose) -> list[Prism]:
         net = self.world.network
@@ -214,24 +211,30 @@ class SceneRenderer:
                 if pts is not None:
                     cv2.fillPoly(img, [pts], tuple(float(v) for v in color), cv2.LINE_AA, 3)
                 if p.kind == "building" and normal is not None and dist < 110.0:
-                    self._windows(img, K, T, p, j, normal, haze, shade, i)
+                    self._windows(img, K, T, p, j, normal, haze, shade)
             if light.night and p.kind == "body":
                 self._lamps(img, K, T, p, cam_pos)
 
-    def _windows(
-        self, img, K, T, p: Prism, j: int, normal, haze: float, shade: float, seed: int
-    ) -> None:
+    def _windows(self, img, K, T, p: Prism, j: int, normal, haze: float, shade: float) -> None:
         a, b = p.footprint[j], p.footprint[(j + 1) % len(p.footprint)]
         width = float(np.linalg.norm(b - a))
-        cols, floors = int(width // 3.2), int((p.z1 - 1.0) // 3.3)
+        # The building's own window style, from a hash of where it stands.
+        style = np.random.default_rng(abs(int(p.footprint[0, 0] * 97 + p.footprint[0, 1] * 13)))
+        glassy = style.random() < 0.12
+        pitch, floor = style.uniform(2.6, 4.0), style.uniform(3.0, 3.6)
+        win_w = pitch * (0.92 if glassy else style.uniform(0.45, 0.8))
+        win_h = floor * (0.85 if glassy else style.uniform(0.4, 0.6))
+        cols, floors = int(width // pitch), int((p.z1 - 1.0) // floor)
         if cols < 1 or floors < 1:
             return
         t = (b - a) / width
-        u0 = (width - cols * 3.2) / 2
+        u0 = (width - cols * pitch) / 2
         ii, ff = np.meshgrid(np.arange(cols), np.arange(floors))
-        x0 = u0 + ii.ravel() * 3.2 + 0.6
-        z0 = 1.0 + ff.ravel() * 3.3 + 0.9
-        corners = [(0.0, 0.0), (2.0, 0.0), (2.0, 1.6), (0.0, 1.6)]
+        x0 = u0 + ii.ravel() * pitch + (pitch - win_w) / 2
+        z0 = 1.0 + ff.ravel() * floor + (floor - win_h) / 2
+        corners = [(0.0, 0.0), (win_w, 0.0), (win_w, win_h), (0.0, win_h)]
+        seed = int(style.integers(1 << 30))
+        tint = style.uniform(0.8, 1.2)
         pts = np.stack(
             [
                 np.column_stack(
@@ -252,7 +255,7 @@ class SceneRenderer:
         cam = cam[ok]
         uv = cam[..., :2] / cam[..., 2:3] * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
         light = self.light
-        glass = np.array([45.0, 55.0, 68.0]) * (0.8 + 0.4 * self.windows.get(seed, 0.5)) * shade
+        glass = np.array([45.0, 55.0, 68.0]) * (1.4 if glassy else 1.0) * tint * shade
         if light.night:
             glass = np.array([200.0, 170.0, 110.0]) * 0.8
         glass = glass * (1 - haze) + light.haze * haze
