@@ -100,7 +100,10 @@ class MapTR(nn.Module):
         """Predict map elements.
 
         Args:
-            images: ``(B, N_cam, 3, H, W)`` normalised RGB, padded to multiples of 32.
+            images: ``(B, N_cam, 3, H, W)`` normalised RGB, padded to multiples of 32. Camera
+                ``i`` gets the camera embedding of ``config.camera_names[i]``: pass the trained
+                cameras in that order and mask the missing ones (a shorter camera dimension
+                means its first ``N_cam`` cameras).
             lidar2img: ``(B, N_cam, 4, 4)`` BEV frame to padded-image pixels.
             camera_mask: ``(B, N_cam)`` bool, True where the camera is present; None = all.
 
