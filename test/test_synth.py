@@ -80,6 +80,13 @@ def test_devkit_loads_tables_and_maps(small):
     geoms = dict(m.get_map_geom((x, y, 60.0, 30.0), 0.0, layers))
     assert len(geoms["lane"]) > 0 and len(geoms["road_segment"]) > 0
     assert m.layers_on_point(x, y)["road_segment"] or m.layers_on_point(x, y)["lane"]
+    # Lane centres (arcline paths): the ego starts on one, heading along it.
+    lane = m.get_closest_lane(x, y)
+    centre = np.array(m.discretize_lanes([lane], 0.5)[lane])
+    nearest = centre[np.argmin(np.linalg.norm(centre[:, :2] - [x, y], axis=1))]
+    assert np.linalg.norm(nearest[:2] - [x, y]) < 0.6
+    ego_yaw = 2 * np.arctan2(pose["rotation"][3], pose["rotation"][0])
+    assert abs(np.angle(np.exp(1j * (nearest[2] - ego_yaw)))) < 0.05
 
 
 def _truth_layers(world) -> dict:

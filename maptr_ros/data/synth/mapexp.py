@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from itertools import pairwise
 from pathlib import Path
 
 import cv2
@@ -17,6 +18,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from maptr_ros.data.synth.polyline import Centerline
 from maptr_ros.data.synth.world import World
 
 MAP_VERSION = "1.3"
@@ -43,6 +45,30 @@ DICT_LAYERS: tuple[str, ...] = ("arcline_path_3", "connectivity")
 def make_token(*parts: object) -> str:
     """A 32-hex-digit token, a pure function of its parts (deterministic datasets)."""
     return hashlib.md5("/".join(str(p) for p in parts).encode()).hexdigest()
+
+
+def _arclines(
+    line: Centerline, off: float, s0: float, s1: float, backwards: bool, offset: np.ndarray
+) -> list[dict]:
+    """A lane centre as ``arcline_path_3`` records: straight pieces of about 2 m."""
+    s = np.linspace(s0, s1, max(2, int(np.ceil((s1 - s0) / 2.0)) + 1))
+    if backwards:
+        s = s[::-1]
+    pts = line.point_at(s, np.full_like(s, off)) + offset
+    out = []
+    for a, b in pairwise(pts):
+        d = b - a
+        yaw = float(np.arctan2(d[1], d[0]))
+        out.append(
+            {
+                "start_pose": [float(a[0]), float(a[1]), yaw],
+                "end_pose": [float(b[0]), float(b[1]), yaw],
+                "shape": "LSR",
+                "radius": 999.0,
+                "segment_length": [0.0, float(np.hypot(*d)), 0.0],
+            }
+        )
+    return out
 
 
 class MapBuilder:
@@ -128,12 +154,16 @@ class MapBuilder:
                 np.stack([road.line.point_at(s, lane.inner), road.line.point_at(s, lane.outer)])
                 for s in (s0, s1)
             ]
-            backwards = (lane.inner > 0) != world.network.drive_left
+            backwards = (lane.outer > 0) != world.network.drive_left
             if backwards:
                 ends = [e[::-1] for e in ends[::-1]]
+            lane_tok = self._token("lane")
+            mid = (lane.inner + lane.outer) / 2
+            L["arcline_path_3"][lane_tok] = _arclines(road.line, mid, s0, s1, backwards, offset)
+            L["connectivity"][lane_tok] = {"incoming": [], "outgoing": []}
             L["lane"].append(
                 {
-                    "token": self._token("lane"),
+                    "token": lane_tok,
                     "polygon_token": self._polygon(lane.polygon, offset),
                     "lane_type": "CAR",
                     "from_edge_line_token": self._line(ends[0], offset)[0],

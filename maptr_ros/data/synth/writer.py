@@ -243,6 +243,8 @@ def _write_dataset_files(out: Path, config: SynthConfig, results: list[SceneResu
             for layer, recs in r.map_layers.items():
                 if isinstance(recs, list):
                     builder.layers[layer].extend(recs)
+                else:
+                    builder.layers[layer].update(recs)
             builder.extent = np.maximum(builder.extent, r.map_extent)
         builder.write(out)
         map_tok = make_token(key, "map", loc)
