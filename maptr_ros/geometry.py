@@ -155,18 +155,24 @@ def resample_polylines_xy(
     y_out = np.empty((len(polylines), num_points), dtype=np.float64)
     if len(polylines) == 0:
         return x_out, y_out
-    arrays = [np.asarray(p, dtype=np.float64) for p in polylines]
-    counts = np.array([a.shape[0] if a.ndim == 2 and a.shape[1] == 2 else -1 for a in arrays])
-    if np.any(counts < 1):
-        bad = int(np.flatnonzero(counts < 1)[0])
-        msg = f"polyline {bad}: expected shape (K, 2) with K >= 1, got {arrays[bad].shape}"
-        raise ValueError(msg)
+    counts = np.fromiter(map(len, polylines), dtype=np.int64, count=len(polylines))
+    try:
+        flat = np.concatenate([np.asarray(p, dtype=np.float64) for p in polylines])
+    except ValueError:
+        flat = np.zeros((0, 0))
+    if flat.ndim != 2 or flat.shape[1] != 2 or np.any(counts < 1):
+        for i, p in enumerate(polylines):
+            a = np.asarray(p, dtype=np.float64)
+            if a.ndim != 2 or a.shape[1] != 2 or len(a) < 1:
+                msg = f"polyline {i}: expected shape (K, 2) with K >= 1, got {a.shape}"
+                raise ValueError(msg)
+    starts = np.cumsum(counts) - counts
     for k in np.unique(counts):
         idx = np.flatnonzero(counts == k)
-        pts = np.stack([arrays[i] for i in idx])  # (B, k, 2)
         for s in range(0, len(idx), 8192):  # row blocks keep the temporaries in cache
             rows = idx[s : s + 8192]
-            x_out[rows], y_out[rows] = _resample_same_count(pts[s : s + 8192], num_points)
+            pts = flat[starts[rows][:, None] + np.arange(k)]  # (B, k, 2)
+            x_out[rows], y_out[rows] = _resample_same_count(pts, num_points)
     return x_out, y_out
 
 

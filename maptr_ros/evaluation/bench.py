@@ -12,6 +12,7 @@ val size (6019 samples x 50 predictions) and the loop reference on a subset.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -105,6 +106,13 @@ def random_dataset(
     return preds, gts
 
 
+def _children_cpu() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def main(argv: list[str] | None = None) -> int:
     """Time ``maptr-eval --pred --gt`` at val size and the loop reference on a subset."""
     from maptr_ros.evaluation.evaluator import evaluate
@@ -118,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
 
+    load = os.getloadavg()[0]
+    print(f"{os.cpu_count()} CPU cores, load average {load:.1f} (other work slows every figure)")
     t0 = time.perf_counter()
     preds, gts = random_dataset(args.samples, args.preds, args.seed)
     print(
@@ -142,19 +152,22 @@ def main(argv: list[str] | None = None) -> int:
                 "--json",
                 str(Path(tmp) / "metrics.json"),
             ]
+            cpu0 = _children_cpu()
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
             t_cli = time.perf_counter() - t0
+            cpu = _children_cpu() - cpu0
             digits = "full precision" if decimals is None else f"{decimals} decimals"
             print(
                 f"maptr-eval --pred --gt, {args.samples} samples, {mb:.0f} MB of JSON "
-                f"({digits}): {t_cli:.2f} s wall (interpreter start, JSON parsing, evaluation)"
+                f"({digits}): {t_cli:.2f} s wall, {cpu:.2f} s CPU (interpreter start, JSON "
+                "parsing, evaluation)"
             )
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fast_all = evaluate(preds, gts)
-    t_fast = time.perf_counter() - t0
-    print(f"evaluate() in memory, {args.samples} samples: {t_fast:.2f} s")
+    t_fast, c_fast = time.perf_counter() - t0, time.process_time() - c0
+    print(f"evaluate() in memory, {args.samples} samples: {t_fast:.2f} s wall, {c_fast:.2f} s CPU")
 
     subset = list(gts)[: args.loop_samples]
     sub_gts = {t: gts[t] for t in subset}

@@ -150,7 +150,9 @@ def _resampled_xy(lines: list[np.ndarray], num_points: int, keep_exact: bool) ->
     y = np.empty((len(lines), num_points))
     as_is = np.array([keep_exact and len(p) == num_points for p in lines], dtype=bool)
     if as_is.any():
-        kept = np.stack([p for p, a in zip(lines, as_is, strict=True) if a])
+        kept = np.stack(
+            [np.asarray(p, np.float64) for p, a in zip(lines, as_is, strict=True) if a]
+        )
         x[as_is], y[as_is] = kept[:, :, 0], kept[:, :, 1]
     if (~as_is).any():
         rest = [p for p, a in zip(lines, as_is, strict=True) if not a]
@@ -164,37 +166,46 @@ def _gather(
     num_points: int,
 ) -> list[_ClassData]:
     """Resample every element once and split by class, samples in ground-truth order."""
-    pred_pts: list[np.ndarray] = []
-    pred_meta: list[tuple[int, int, float]] = []  # (class, sample, score)
     gt_pts: list[np.ndarray] = []
-    gt_meta: list[tuple[int, int]] = []
+    gt_cls: list[int] = []
+    gt_sample: list[int] = []
+    pred_pts: list[np.ndarray] = []
+    pred_cls: list[int] = []
+    pred_sample: list[int] = []
+    pred_score: list[float] = []
     for s, (token, gt_elements) in enumerate(gts.items()):
-        for e in gt_elements:
-            gt_pts.append(np.asarray(e.pts_bev, dtype=np.float64).reshape(-1, 2))
-            gt_meta.append((int(e.class_id), s))
-        for e in preds.get(token, ()):
-            pts = np.asarray(e.pts_bev, dtype=np.float64).reshape(-1, 2)
-            if len(pts) < 2:  # the reference skips these predictions
-                continue
-            pred_pts.append(pts)
-            pred_meta.append((int(e.class_id), s, float(e.score)))
+        gt_pts += [e.pts_bev for e in gt_elements]
+        gt_cls += [e.class_id for e in gt_elements]
+        gt_sample += [s] * len(gt_elements)
+        elements = preds.get(token, ())
+        pred_pts += [e.pts_bev for e in elements]
+        pred_cls += [e.class_id for e in elements]
+        pred_sample += [s] * len(elements)
+        pred_score += [e.score for e in elements]
+    # The reference skips predictions of fewer than 2 points.
+    usable = np.fromiter(map(len, pred_pts), dtype=np.int64, count=len(pred_pts)) >= 2
+    if not usable.all():
+        pred_pts = [p for p, u in zip(pred_pts, usable, strict=True) if u]
+    p_cls = np.array(pred_cls, dtype=np.int64)[usable]
+    p_sample = np.array(pred_sample, dtype=np.int64)[usable]
+    p_score = np.array(pred_score, dtype=np.float64)[usable]
+    g_cls = np.array(gt_cls, dtype=np.int64)
+    g_sample = np.array(gt_sample, dtype=np.int64)
     # The reference resamples every GT, but uses a prediction that already has
     # num_points points as it is.
     pred_x, pred_y = _resampled_xy(pred_pts, num_points, keep_exact=True)
     gt_x, gt_y = _resampled_xy(gt_pts, num_points, keep_exact=False)
-    p_meta = np.array(pred_meta, dtype=np.float64).reshape(-1, 3)
-    g_meta = np.array(gt_meta, dtype=np.int64).reshape(-1, 2)
     out = []
     for c in range(NUM_CLASSES):
-        pm = np.flatnonzero(p_meta[:, 0] == c)
-        gm = np.flatnonzero(g_meta[:, 0] == c)
+        pm = np.flatnonzero(p_cls == c)
+        gm = np.flatnonzero(g_cls == c)
         out.append(
             _ClassData(
                 pred=Lines.from_xy(pred_x[pm], pred_y[pm]),
-                pred_sample=p_meta[pm, 1].astype(np.int64),
-                pred_scores=p_meta[pm, 2],
+                pred_sample=p_sample[pm],
+                pred_scores=p_score[pm],
                 gt=Lines.from_xy(gt_x[gm], gt_y[gm]),
-                gt_sample=g_meta[gm, 1],
+                gt_sample=g_sample[gm],
             )
         )
     return out
