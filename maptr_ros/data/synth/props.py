@@ -39,6 +39,10 @@ _CARS = (
 )
 
 
+#: Vehicles closer than this (plus half their length) to the ego's origin are left out, metres.
+EGO_CLEARANCE = 6.5
+
+
 @dataclass(frozen=True)
 class Prism:
     """A footprint ``(K, 2)`` (global metres, counter-clockwise) extruded from ``z0`` to ``z1``."""
@@ -73,6 +77,10 @@ class Vehicle:
             return None
         yaw = road.line.heading_at(s) + (np.pi if self.backwards else 0.0)
         return road.line.point_at(s, self.offset), float(yaw)
+
+    def clear_of_ego(self, center: np.ndarray, ego_xy: np.ndarray) -> bool:
+        """False where the vehicle would be in the ego's own space (then it is left out)."""
+        return float(np.linalg.norm(center - ego_xy)) >= EGO_CLEARANCE + self.length / 2
 
     def prisms(self, center: np.ndarray, yaw: float) -> list[Prism]:
         """Body and cabin prisms at a pose."""

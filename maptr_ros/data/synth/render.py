@@ -65,8 +65,8 @@ class SceneRenderer:
             if at is None:
                 continue
             center, yaw = at
-            if np.linalg.norm(center - pose.xy) < 6.5 + veh.length / 2:
-                continue  # keep the ego's own space free
+            if not veh.clear_of_ego(center, pose.xy):
+                continue
             out.extend(veh.prisms(center, yaw))
         return out
 

@@ -129,78 +129,72 @@ def plan_scene(config: SynthConfig, index: int) -> ScenePlan:
     return ScenePlan(index, location, offset, world, poses, cameras, night, rng)
 
 
+def _write_images(
+    out: Path, st: SceneTables, images: dict, cameras: dict, ts: int, quality: int
+) -> dict:
+    files = {}
+    for ch in CAMERA_NAMES:
+        rel = f"samples/{ch}/{st.logfile}__{ch}__{ts}.jpg"
+        ok, buf = cv2.imencode(".jpg", images[ch][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            msg = f"JPEG encoding failed for {rel}"
+            raise RuntimeError(msg)
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_bytes(buf.tobytes())
+        files[ch] = (rel, cameras[ch].width, cameras[ch].height)
+    return files
+
+
+def _annotate(st: SceneTables, sample_tok: str, world: World, pose: EgoPose) -> None:
+    """Boxes of the vehicles near the ego (those the renderer draws)."""
+    net = world.network
+    for vi, veh in enumerate(world.props.vehicles):
+        at = veh.pose(net, pose.t)
+        if at is None or not veh.clear_of_ego(at[0], pose.xy):
+            continue
+        if np.linalg.norm(at[0] - pose.xy) > _ANNOTATION_RANGE:
+            continue
+        road = net.roads[veh.road]
+        parked = abs(veh.offset) > (road.left_width if veh.offset > 0 else road.right_width)
+        size = (veh.width, veh.length, veh.height)
+        st.add_box(sample_tok, vi, at[0], at[1], size, veh.speed != 0.0, parked)
+
+
 def make_scene(
     out: Path, config: SynthConfig, index: int, on_sample: Callable[[], None] | None = None
 ) -> SceneResult:
     """Generate, render and write the files of one scene; return its records."""
     plan = plan_scene(config, index)
-    location, offset, world, poses, cameras, rng = (
-        plan.location,
-        plan.offset,
-        plan.world,
-        plan.poses,
-        plan.cameras,
-        plan.rng,
-    )
-    night = plan.night
-    light = scene_lighting(rng, night)
-    renderer = SceneRenderer(world, cameras, light, rng, config.image_scale)
+    world = plan.world
+    light = scene_lighting(plan.rng, plan.night)
+    renderer = SceneRenderer(world, plan.cameras, light, plan.rng, config.image_scale)
     key = f"synth/{config.seed}"
     name = scene_name(index)
-    st = SceneTables(key, index, name, location, offset)
-    st.add_calibration(cameras, *lidar_calibration())
+    st = SceneTables(key, index, name, plan.location, plan.offset)
+    st.add_calibration(plan.cameras, *lidar_calibration())
     lidar_bytes = _lidar_points().tobytes()
-    net = world.network
-    for k, pose in enumerate(poses):
-        images = renderer.render(pose)
+    for k, pose in enumerate(plan.poses):
         ts = timestamp_us(index, pose.t)
-        files = {}
-        for ch in CAMERA_NAMES:
-            rel = f"samples/{ch}/{st.logfile}__{ch}__{ts}.jpg"
-            path = out / rel
-            path.parent.mkdir(parents=True, exist_ok=True)
-            ok, buf = cv2.imencode(
-                ".jpg", images[ch][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
-            )
-            if not ok:
-                msg = f"JPEG encoding failed for {rel}"
-                raise RuntimeError(msg)
-            path.write_bytes(buf.tobytes())
-            files[ch] = (rel, cameras[ch].width, cameras[ch].height)
+        images = renderer.render(pose)
+        files = _write_images(out, st, images, plan.cameras, ts, config.jpeg_quality)
         rel = f"samples/{LIDAR_NAME}/{st.logfile}__{LIDAR_NAME}__{ts}.pcd.bin"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_bytes(lidar_bytes)
         files[LIDAR_NAME] = (rel, 0, 0)
-        T_global_from_ego = pose.T_global_from_ego()
-        rotation = [float(v) for v in matrix_to_quaternion(T_global_from_ego[:3, :3])]
+        rotation = [float(v) for v in matrix_to_quaternion(pose.T_global_from_ego()[:3, :3])]
         sample_tok = st.add_sample(k, pose.t, pose.xy, rotation, files)
-        for vi, veh in enumerate(world.props.vehicles):
-            at = veh.pose(net, pose.t)
-            if at is None or np.linalg.norm(at[0] - pose.xy) > _ANNOTATION_RANGE:
-                continue
-            if np.linalg.norm(at[0] - pose.xy) < 6.5 + veh.length / 2:
-                continue  # not rendered either: the ego's own space
-            road = net.roads[veh.road]
-            parked = abs(veh.offset) > (road.left_width if veh.offset > 0 else road.right_width)
-            st.add_box(
-                sample_tok,
-                vi,
-                at[0],
-                at[1],
-                (veh.width, veh.length, veh.height),
-                veh.speed != 0.0,
-                parked,
-            )
+        _annotate(st, sample_tok, world, pose)
         if on_sample is not None:
             on_sample()
-    light_name = "night" if night else "day"
-    desc = f"synthetic {location}: {len(net.roads)} roads, {len(net.junctions)} junctions"
-    desc += f", {light_name}"
-    st.finish(desc)
-    builder = MapBuilder(location)
-    builder.add_world(world, offset, f"{key}/{index}")
-    save_truth(truth_path(out, config.version, name), world.truth(), offset)
-    return SceneResult(st.rec, location, builder.layers, builder.extent, world.surface, offset)
+    net = world.network
+    desc = f"synthetic {plan.location}: {len(net.roads)} roads, {len(net.junctions)} junctions"
+    st.finish(desc + (", night" if plan.night else ", day"))
+    builder = MapBuilder(plan.location)
+    builder.add_world(world, plan.offset, f"{key}/{index}")
+    save_truth(truth_path(out, config.version, name), world.truth(), plan.offset)
+    return SceneResult(
+        st.rec, plan.location, builder.layers, builder.extent, world.surface, plan.offset
+    )
 
 
 def _scene_job(args: tuple) -> SceneResult:
