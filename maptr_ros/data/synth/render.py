@@ -39,9 +39,7 @@ class SceneRenderer:
     ) -> None:
         self.world = world
         self.light = light
-        world.style["shadow"] = light.shadow
-        world.style["ambient"] = light.ambient
-        self.painter = GroundPainter(world, rng, image_scale)
+        self.painter = GroundPainter(world, rng, image_scale, light.shadow, light.ambient)
         clouds = (smooth_tile(rng, 256, (3, 6, 12, 24)) + 1) / 2
         self.cameras = {n: CameraSky(c, light, clouds, rng) for n, c in cameras.items()}
         any_cam = next(iter(cameras.values()))

@@ -71,11 +71,27 @@ def smooth_tile(rng: np.random.Generator, size: int, octaves: tuple[int, ...]) -
 class GroundPainter:
     """Rasterises a world's ground (verge, pavement, asphalt, curbs, paint, shadows)."""
 
-    def __init__(self, world: World, rng: np.random.Generator, image_scale: float) -> None:
+    def __init__(
+        self,
+        world: World,
+        rng: np.random.Generator,
+        image_scale: float,
+        shadow: float = 0.0,
+        ambient: float = 1.0,
+    ) -> None:
+        """Prepare the world's shapes.
+
+        Args:
+            world: what to draw.
+            rng: the scene's generator (patches and noise tiles).
+            image_scale: smaller images get coarser textures (down to 4x at scale 0.25).
+            shadow: how much shadows darken the ground (0: none, 1: black).
+            ambient: light where no lamp shines, for low light (1 by day).
+        """
         self.world = world
-        self.style = world.style
+        self.style = {**world.style, "shadow": shadow, "ambient": ambient}
         self.levels = [(res / min(1.0, max(image_scale, 0.25)), half) for res, half in LEVELS]
-        st = world.style
+        st = self.style
         self.sidewalk = [_shape(r, st["sidewalk"]) for r in _poly_rings(world.sidewalk)]
         # Each road and junction has its own pavement tone (seams show where they meet).
         base = np.array(st["asphalt"])
