@@ -129,13 +129,21 @@ def candidate_pairs(
 ) -> np.ndarray:
     """Mask ``(num_pairs,)`` of the pairs whose Chamfer distance may be ``<= max_dist``.
 
-    Two exact lower bounds: the gap between the lines' bounding boxes (every point distance
-    is at least that), then the Chamfer distance of the chunk boxes (each point is at least
-    as far from the other line as its chunk's box is from the nearest chunk box of the other
-    line). No pair with a distance ``<= max_dist`` is dropped.
+    Three exact lower bounds, each on the pairs the previous one kept: the gap between the
+    lines' bounding boxes (every point distance is at least that); the mean gap between each
+    line's chunk boxes and the other line's box; the Chamfer distance of the chunk boxes
+    (each point is at least as far from the other line as its chunk's box is from the
+    nearest chunk box of the other line). No pair with a distance ``<= max_dist`` is dropped.
     """
     keep = _box_dist(pred.lo[pred_idx], pred.hi[pred_idx], gt.lo[gt_idx], gt.hi[gt_idx])
     keep = keep <= max_dist + _SLACK
+    wp = _chunk_weights(pred.x.shape[1], pred.chunk_lo.shape[1])
+    wg = _chunk_weights(gt.x.shape[1], gt.chunk_lo.shape[1])
+    sel = np.flatnonzero(keep)
+    pi, gi = pred_idx[sel], gt_idx[sel]
+    ab = _box_dist(pred.chunk_lo[pi], pred.chunk_hi[pi], gt.lo[gi, None], gt.hi[gi, None]) @ wp
+    ba = _box_dist(gt.chunk_lo[gi], gt.chunk_hi[gi], pred.lo[pi, None], pred.hi[pi, None]) @ wg
+    keep[sel] = (ab + ba) / 2 <= max_dist + _SLACK
     sel = np.flatnonzero(keep)
     for s in range(0, len(sel), 2048):
         block = sel[s : s + 2048]
@@ -146,9 +154,6 @@ def candidate_pairs(
             gt.chunk_lo[gi][:, None],
             gt.chunk_hi[gi][:, None],
         )
-        # Chunks hold (almost) equal point counts; weight them by their counts exactly.
-        wp = _chunk_weights(pred.x.shape[1], d.shape[1])
-        wg = _chunk_weights(gt.x.shape[1], d.shape[2])
         lower = (d.min(axis=2) @ wp + d.min(axis=1) @ wg) / 2
         keep[block] = lower <= max_dist + _SLACK
     return keep
