@@ -3,19 +3,19 @@
 Protocol (MapTR's reference evaluator, reproduced number for number):
 
 - Per class and sample, every prediction and GT element is resampled to 100 points evenly
-  spaced by arc length (``maptr_ros.geometry.resample_polylines_batch``). As in the
-  reference, a prediction that already has exactly 100 points is used as it is, and a
-  prediction with fewer than 2 points is dropped (it is not counted as a detection).
-  A GT element with a single point counts as GT but can never be matched (the reference
-  fails on it).
+  spaced by arc length (``maptr_ros.geometry.resample_polylines_xy``, bit for bit
+  ``resample_polyline``). As in the reference, a prediction that already has exactly 100
+  points is used as it is, and a prediction with fewer than 2 points is dropped (not counted
+  as a detection). A GT element with a single point counts as GT but can never be matched
+  (the reference fails on it).
 - Chamfer distance of a pair: the mean over the prediction's points of the distance to the
   nearest GT point, plus the same the other way round, halved (point sets, as ``cdist``).
 - The 2 m buffer pre-filter is implemented, not skipped: a pair is scored only if the
   flat-capped, mitre-joined 2 m buffers of the two resampled lines intersect; otherwise it is
-  unmatched. A Chamfer distance under 1.5 m does NOT imply that the buffers meet (two short
-  collinear segments end to end, 1.2 m apart, have a Chamfer distance of 0.7 m and disjoint
+  unmatched. A Chamfer distance under 1.5 m does NOT imply that these buffers meet (two 1 m
+  collinear segments end to end with a 0.2 m gap: Chamfer distance 0.7 m, disjoint
   flat-capped buffers), and a zero-length line has an empty buffer, so the filter can change
-  results. Most pairs are settled by an exact geometric sufficient condition; the rest are
+  results. An exact geometric sufficient condition settles almost every pair; the rest are
   buffered with shapely 2 (``maptr_ros.evaluation.chamfer.buffers_intersect``).
 - Matching per sample and class, at thresholds 0.5 / 1.0 / 1.5 m: predictions by descending
   score (numpy's default sort of ``-score`` per sample, so tied scores fall as in the
@@ -29,6 +29,12 @@ Protocol (MapTR's reference evaluator, reproduced number for number):
 - Pairing: the reference pairs results with ground truth by list position; here they are
   paired by ``sample_token``. Samples are taken in the ground truth's order; a GT sample
   without results has no predictions; results for a token absent from the GT are an error.
+
+Speed: pairs are pruned by exact lower bounds of the Chamfer distance (bounding boxes, then
+boxes of runs of 10 points); the rest get a float32 distance with a rigorous error bound,
+recomputed exactly (float64, bit for bit the reference's) wherever the bound touches a
+threshold or a competing GT, so every decision is the exact one. ``reference_loop`` holds a
+plain loop implementation of the same protocol that the tests compare against.
 """
 
 from __future__ import annotations

@@ -1,16 +1,17 @@
 """Chamfer distances between resampled map elements, for the pairs that can matter.
 
 All lines here are resampled to the same number of points, metres (BEV frame), held as
-``Lines`` (x and y arrays apart). The
-evaluator needs, for every prediction, the Chamfer distance to the ground-truth elements of
-the same sample and class that lie within the largest threshold; farther pairs can only be
-false positives, whatever their exact distance. So the work is:
+``Lines`` (x and y arrays apart). The evaluator needs, for every prediction, the Chamfer
+distance to the ground-truth elements of the same sample and class that lie within the
+largest threshold; farther pairs can only be false positives, whatever their exact
+distance. So the work is:
 
-1. ``candidate_pairs``: every (prediction, GT) pair of a sample, pruned by two exact lower
-   bounds of the Chamfer distance (the gap between bounding boxes, and the mean distance of
-   each side's points to the other's bounding box);
-2. ``chamfer_pairs``: the exact distance of the pairs left, as the reference computes it
-   (``cdist`` of the point sets, mean of row minima and of column minima, halved), in blocks;
+1. ``all_pairs`` then ``candidate_pairs``: every (prediction, GT) pair of a sample, pruned by
+   exact lower bounds of the Chamfer distance (bounding boxes, then boxes of runs of points);
+2. ``decisive_chamfer``: a float32 distance with an error bound for the pairs left,
+   recomputed exactly (``chamfer_pairs``: ``cdist`` of the point sets, mean of row minima
+   and of column minima, halved, bit for bit the reference's value) wherever the bound
+   touches a threshold or a competing pair;
 3. ``buffers_intersect``: the reference's 2 m buffer test (flat caps, mitre joins) for the
    pairs within the threshold; see ``maptr_ros.evaluation`` for why it is kept.
 """
