@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -291,3 +292,22 @@ def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
     main(["--configs", "small", "nano"])
     out = capsys.readouterr().out
     assert "| small | R18 |" in out and "| nano | R18 | 6 x 192 x 320 |" in out
+
+
+def test_onnx_export_matches_torch(small: torch.nn.Module, tmp_path: Path) -> None:
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    from maptr_ros.model.export import export_onnx
+
+    path = export_onnx(small, tmp_path / "small.onnx")
+    small.eval()
+    images, lidar2img = random_inputs(small.config, seed=3)
+    lidar2img[..., :3, 3] += torch.tensor([2.0, -1.0, 0.1])  # not the export-time rig
+    mask = torch.tensor([[True, False, True, True, False, True]])
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds = {"images": images.numpy(), "lidar2img": lidar2img.numpy(), "camera_mask": mask.numpy()}
+    outputs = session.run(None, feeds)
+    with torch.no_grad():
+        expected = small(images, lidar2img, mask)
+    for got, want in zip(outputs, expected, strict=True):
+        np.testing.assert_allclose(got, want.numpy(), atol=1e-4)
