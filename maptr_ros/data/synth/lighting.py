@@ -54,6 +54,12 @@ def scene_lighting(rng: np.random.Generator, night: bool) -> Lighting:
             np.array([35.0, 32.0, 38.0]),
             7.0,
         )
+    if not overcast and rng.random() < 0.2:  # low, warm sun: long shadows
+        el = np.deg2rad(rng.uniform(5.0, 15.0))
+        sun = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        warm = np.array([1.08, 1.0, 0.86])
+    else:
+        warm = np.ones(3)
     haze = np.array([200.0, 205.0, 212.0]) * rng.uniform(0.85, 1.05)
     zenith = (
         np.array([150.0, 150.0, 155.0])
@@ -64,7 +70,7 @@ def scene_lighting(rng: np.random.Generator, night: bool) -> Lighting:
         sun,
         float(rng.uniform(0.1, 0.25) if overcast else rng.uniform(0.35, 0.6)),
         float(rng.uniform(0.85, 1.2)),
-        rng.uniform(0.95, 1.05, 3),
+        rng.uniform(0.95, 1.05, 3) * warm,
         float(rng.uniform(0.9, 1.1)),
         False,
         1.0,

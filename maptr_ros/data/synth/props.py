@@ -205,7 +205,7 @@ def build_props(
                         ]
                 s += float(rng.uniform(12.0, 40.0))
     statics += _pedestrians(rng, net, sidewalk_width, road_zone)
-    return Props(statics, _vehicles(rng, net))
+    return Props(statics, _vehicles(rng, net, style["traffic"]))
 
 
 def _pedestrians(
@@ -228,14 +228,14 @@ def _pedestrians(
     return out
 
 
-def _vehicles(rng: np.random.Generator, net: Network) -> list[Vehicle]:
+def _vehicles(rng: np.random.Generator, net: Network, traffic: float) -> list[Vehicle]:
     out: list[Vehicle] = []
     fwd_side = 1 if net.drive_left else -1
     for road in net.roads:
         length = road.line.length
         for side in (-1, 1):
             for inner, outer in road.lane_offsets(side):
-                n = int(rng.poisson(length / 45.0))
+                n = int(rng.poisson(traffic * length / 45.0))
                 for _ in range(n):
                     big = rng.random() < 0.12
                     dims = (

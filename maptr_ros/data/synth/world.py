@@ -217,7 +217,14 @@ def _style(rng: np.random.Generator) -> dict:
     asphalt = float(rng.uniform(70, 120))
     return {
         "asphalt": (asphalt, asphalt * rng.uniform(0.98, 1.02), asphalt * rng.uniform(0.98, 1.05)),
-        "sidewalk": tuple(float(v) for v in rng.uniform(150, 190) * rng.uniform(0.93, 1.05, 3)),
+        "sidewalk": tuple(
+            float(v)
+            for v in (
+                rng.uniform(150, 190) * rng.uniform(0.93, 1.05, 3)
+                if rng.random() < 0.8
+                else rng.uniform(0.8, 1.0) * np.array([150.0, 95.0, 80.0])  # brick
+            )
+        ),
         "curb": tuple(float(v) for v in rng.uniform(165, 205) * np.ones(3)),
         "verge": (
             (float(rng.uniform(70, 100)), float(rng.uniform(95, 125)), float(rng.uniform(50, 70)))
@@ -228,4 +235,5 @@ def _style(rng: np.random.Generator) -> dict:
         "wear": float(rng.uniform(0.0, 0.6)),
         "patches": int(rng.integers(5, 40)),
         "tall": float(rng.uniform(0.3, 1.0)),
+        "traffic": float(rng.uniform(0.3, 1.6)),
     }
