@@ -41,10 +41,24 @@ def nano() -> torch.nn.Module:
     return build_model("nano").eval()
 
 
+#: The small config shrunk further, so that the tests stay fast: a 3x5 feature map per camera,
+#: a 20x10 BEV grid of 64 channels, 10 queries.
+MICRO = get_config("small").replace(
+    name="micro",
+    image_scale=0.1,
+    input_size=(96, 160),
+    bev_h=20,
+    bev_w=10,
+    embed_dims=64,
+    ffn_dims=128,
+    num_queries=10,
+)
+
+
 @pytest.fixture(scope="module")
-def small() -> torch.nn.Module:
+def micro() -> torch.nn.Module:
     torch.manual_seed(0)
-    model = build_model("small").eval()
+    model = build_model(MICRO).eval()
     # Non-zero GKT and decoder attention weights, so that the tests see their effect.
     for module in model.modules():
         if hasattr(module, "attention_weights"):
@@ -66,31 +80,31 @@ def test_nano_forward_shapes(nano: torch.nn.Module) -> None:
     assert params > 1_000_000
 
 
-def test_masked_camera_image_does_not_matter(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
+def test_masked_camera_image_does_not_matter(micro: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(micro.config)
     mask = torch.tensor([[True, False, True, False, True, False]])
     with torch.no_grad():
-        ref = small(images, lidar2img, mask)
+        ref = micro(images, lidar2img, mask)
         changed = images.clone()
         changed[:, 1] = 100.0 * torch.randn_like(changed[:, 1])
         changed[:, 3] = float("nan")
-        out = small(changed, lidar2img, mask)
+        out = micro(changed, lidar2img, mask)
         visible = images.clone()
         visible[:, 0] = torch.randn_like(visible[:, 0])
-        out_visible = small(visible, lidar2img, mask)
+        out_visible = micro(visible, lidar2img, mask)
     for a, b in zip(ref, out, strict=True):
         assert torch.equal(a, b)
     assert torch.isfinite(ref[0]).all()
     assert not torch.allclose(ref[1], out_visible[1])
 
 
-def test_camera_subset_runs(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
+def test_camera_subset_runs(micro: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(micro.config)
     with torch.no_grad():
         # Only the front three cameras given, as a shorter camera dimension.
-        cls_logits, pts = small(images[:, :3], lidar2img[:, :3])
-        cls_none, _ = small(images, lidar2img, torch.zeros(1, 6, dtype=torch.bool))
-    assert cls_logits.shape == (2, 1, 50, 3)
+        cls_logits, pts = micro(images[:, :3], lidar2img[:, :3])
+        cls_none, _ = micro(images, lidar2img, torch.zeros(1, 6, dtype=torch.bool))
+    assert cls_logits.shape == (2, 1, 10, 3)
     assert torch.isfinite(pts).all() and torch.isfinite(cls_none).all()
 
 
@@ -136,9 +150,9 @@ def gkt_by_gather(
     return query + attn.output_proj(out)
 
 
-def test_gkt_matches_direct_gather(small: torch.nn.Module) -> None:
-    config = small.config
-    attn = small.encoder.layers[0].cross_attn
+def test_gkt_matches_direct_gather(micro: torch.nn.Module) -> None:
+    config = micro.config
+    attn = micro.encoder.layers[0].cross_attn
     gen = torch.Generator().manual_seed(1)
     cells = config.bev_h * config.bev_w
     query = torch.randn(2, cells, config.embed_dims, generator=gen)
@@ -162,24 +176,24 @@ def test_gkt_matches_direct_gather(small: torch.nn.Module) -> None:
     assert (seen.float().mean((0, 1, 2)) < 0.5).all()
 
 
-def test_bf16_autocast_close_to_fp32(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
-    model = small.to(memory_format=torch.channels_last)
+def test_bf16_autocast_close_to_fp32(micro: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(micro.config)
+    model = micro.to(memory_format=torch.channels_last)
     try:
         with torch.no_grad():
             _, pts32 = model(images, lidar2img)
             with torch.autocast("cpu", dtype=torch.bfloat16):
                 cls16, pts16 = model(images, lidar2img)
     finally:
-        small.to(memory_format=torch.contiguous_format)
+        micro.to(memory_format=torch.contiguous_format)
     assert cls16.dtype == torch.float32 and pts16.dtype == torch.float32
     assert torch.isfinite(cls16).all()
     assert (pts16 - pts32).abs().max() < 0.1
 
 
-def test_training_mode_backward(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
-    model = small.train()
+def test_training_mode_backward(micro: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(micro.config)
+    model = micro.train()
     try:
         cls_logits, pts = model(images, lidar2img)
         (cls_logits.sum() + pts.sum()).backward()
@@ -266,17 +280,17 @@ def test_config_round_trip() -> None:
         MapTRConfig(input_size=(180, 320))
 
 
-def test_torch_export_follows_inputs(small: torch.nn.Module) -> None:
-    images, lidar2img = random_inputs(small.config)
+def test_torch_export_follows_inputs(micro: torch.nn.Module) -> None:
+    images, lidar2img = random_inputs(micro.config)
     mask = torch.ones(1, 6, dtype=torch.bool)
     with torch.no_grad():
-        program = torch.export.export(small, (images, lidar2img, mask))
+        program = torch.export.export(micro, (images, lidar2img, mask))
         # Other extrinsics and another camera subset than at export time.
         moved = lidar2img.clone()
         moved[..., :3, 3] -= torch.tensor([3.0, 1.0, 0.2])
         mask2 = torch.tensor([[True, True, False, True, False, True]])
         exported = program.module()(images, moved, mask2)
-        for a, b in zip(exported, small(images, moved, mask2), strict=True):
+        for a, b in zip(exported, micro(images, moved, mask2), strict=True):
             torch.testing.assert_close(a, b)
 
 
@@ -294,20 +308,20 @@ def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
     assert "| small | R18 |" in out and "| nano | R18 | 6 x 192 x 320 |" in out
 
 
-def test_onnx_export_matches_torch(small: torch.nn.Module, tmp_path: Path) -> None:
+def test_onnx_export_matches_torch(micro: torch.nn.Module, tmp_path: Path) -> None:
     pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
     from maptr_ros.model.export import export_onnx
 
-    path = export_onnx(small, tmp_path / "small.onnx")
-    small.eval()
-    images, lidar2img = random_inputs(small.config, seed=3)
+    path = export_onnx(micro, tmp_path / "small.onnx")
+    micro.eval()
+    images, lidar2img = random_inputs(micro.config, seed=3)
     lidar2img[..., :3, 3] += torch.tensor([2.0, -1.0, 0.1])  # not the export-time rig
     mask = torch.tensor([[True, False, True, True, False, True]])
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     feeds = {"images": images.numpy(), "lidar2img": lidar2img.numpy(), "camera_mask": mask.numpy()}
     outputs = session.run(None, feeds)
     with torch.no_grad():
-        expected = small(images, lidar2img, mask)
+        expected = micro(images, lidar2img, mask)
     for got, want in zip(outputs, expected, strict=True):
         np.testing.assert_allclose(got, want.numpy(), atol=1e-4)
