@@ -325,3 +325,37 @@ def test_onnx_export_matches_torch(micro: torch.nn.Module, tmp_path: Path) -> No
         expected = micro(images, lidar2img, mask)
     for got, want in zip(outputs, expected, strict=True):
         np.testing.assert_allclose(got, want.numpy(), atol=1e-4)
+
+
+def test_gkt_geometry_matches_the_rig() -> None:
+    config = get_config("nano")
+    attn = build_model(config).encoder.layers[0].cross_attn
+    lidar2img = nuscenes_lidar2img(config.image_scale)
+    _, valid = attn.kernel_taps(lidar2img, config.input_size, config.feature_size, None)
+    seen = valid.any(-1)[0, 0]  # (cells, N) for the lowest anchor
+    from maptr_ros.model.bev_encoder import bev_cell_centres
+
+    xy, _ = bev_cell_centres(config.bev_h, config.bev_w, config.pc_range)
+    mean_xy = {name: xy[seen[:, i]].mean(0) for i, name in enumerate(CAMERA_NAMES)}
+    assert mean_xy["CAM_FRONT"][1] > 10 and abs(mean_xy["CAM_FRONT"][0]) < 3
+    assert mean_xy["CAM_BACK"][1] < -10
+    assert mean_xy["CAM_FRONT_LEFT"][0] < -5 and mean_xy["CAM_FRONT_RIGHT"][0] > 5
+    assert mean_xy["CAM_BACK_LEFT"][0] < -5 and mean_xy["CAM_BACK_RIGHT"][0] > 5
+
+
+def test_deformable_attention_samples_the_reference_cell() -> None:
+    from maptr_ros.model.attention import DeformableAttention
+
+    attn = DeformableAttention(16, num_heads=2, num_points=4, dropout=0.0).eval()
+    with torch.no_grad():
+        attn.sampling_offsets.bias.zero_()  # all points on the reference
+        attn.value_proj.weight.copy_(torch.eye(16))
+        attn.output_proj.weight.copy_(torch.eye(16))
+    bev_h, bev_w, row, col = 8, 4, 6, 1
+    value = torch.zeros(1, 16, bev_h, bev_w)
+    value[0, :, row, col] = 1.0
+    ref = torch.tensor([[[(col + 0.5) / bev_w, (row + 0.5) / bev_h], [0.1, 0.1]]])
+    with torch.no_grad():
+        out = attn(torch.zeros(1, 2, 16), None, value, ref)
+    torch.testing.assert_close(out[0, 0], torch.ones(16))
+    torch.testing.assert_close(out[0, 1], torch.zeros(16))
