@@ -114,8 +114,8 @@ class GroundPainter:
             mid = (lane.inner + lane.outer) / 2
             s0, s1 = road.start_trim, road.line.length - road.end_trim
             for d in (-0.8, 0.8):
-                tracks.append(road.line.offset_line(mid + d, s0, s1))
-        self.tracks = [_shape([t], np.array(st["asphalt"]) * 0.94, 0.45) for t in tracks]
+                tracks.append(road.line.strip(mid + d + 0.22, mid + d - 0.22, s0, s1))
+        self.tracks = [_shape([t], np.array(st["asphalt"]) * 0.94) for t in tracks]
         paint = [p for d in world.dividers for p in d.paint]
         paint += [p for c in world.crossings for p in c.paint] + list(world.paint)
         self.paint = [_shape([p.outline], p.color) for p in paint]
@@ -182,9 +182,18 @@ class GroundPainter:
             else:
                 cv2.fillPoly(img, pts, c, cv2.LINE_AA, _SHIFT)
 
-    def _noise(self, tile: np.ndarray, period: float, lv: tuple) -> np.ndarray:
-        """A tileable noise ``tile`` of ``period`` metres sampled on a level's texels."""
+    def _noise(self, tile: np.ndarray, period: float, lv: tuple, coarse: int = 1) -> np.ndarray:
+        """A tileable noise ``tile`` of ``period`` metres sampled on a level's texels.
+
+        ``coarse`` > 1 samples every ``coarse``-th texel and interpolates (smooth noise).
+        """
         res, x_left, y_top, n = lv
+        if coarse > 1:
+            m = -(-n // coarse)
+            small = self._noise(tile, period, (res * coarse, x_left, y_top, m))
+            return cv2.resize(small, (m * coarse, m * coarse), interpolation=cv2.INTER_LINEAR)[
+                :n, :n
+            ]
         size = tile.shape[0]
         k = size / period  # tile pixels per metre
         if res * k >= 1.0:  # coarser than the tile: pick the nearest tile pixels
@@ -236,12 +245,12 @@ class GroundPainter:
                 colors = np.empty_like(img)
                 colors[:] = WHITE
                 self._draw(colors, self.yellow, lv)
-                a8 = cv2.multiply(self._noise(self.wear8, 8.0, lv), mask, scale=1.0 / 255.0)
+                a8 = cv2.multiply(self._noise(self.wear8, 8.0, lv, 2), mask, scale=1.0 / 255.0)
                 a = a8.astype(np.float32) * np.float32(1.0 / 255.0)
                 img = cv2.blendLinear(img, colors, 1.0 - a, a)
             self._draw(img, self.patches_over, lv)
             # Light as uint8 (128 = 1.0): asphalt tone, fine grain, shadows, lamps by night.
-            lu = self._noise(self.tone8, 40.0, lv)
+            lu = self._noise(self.tone8, 40.0, lv, 4)
             if res < 0.05:
                 lu = cv2.addWeighted(lu, 1.0, self._noise(self.grain8, 6.4, lv), 1.0, -128.0)
             if shadows:
