@@ -104,16 +104,27 @@ class BagWriter:
         self.write_cdr(topic, msgtype_of(msg), serialize_message(msg), stamp_ns, qos)
 
     def write_cdr(
-        self, topic: str, msgtype: str, data: bytes, stamp_ns: int, qos: Any = None
+        self,
+        topic: str,
+        msgtype: str,
+        data: bytes,
+        stamp_ns: int,
+        qos: Any = None,
+        msgdef: tuple[str, str] | None = None,
     ) -> None:
-        """Append already serialised CDR bytes of type ``msgtype`` to ``topic``."""
+        """Append already serialised CDR bytes of type ``msgtype`` to ``topic``.
+
+        ``msgdef`` (definition text, RIHS01 hash) is needed for types outside the typestore.
+        """
         connection = self._connections.get(topic)
         if connection is None:
+            definition = {"msgdef": msgdef[0], "rihs01": msgdef[1]} if msgdef else {}
             connection = self._writer.add_connection(
                 topic,
                 msgtype,
                 typestore=typestore(),
                 offered_qos_profiles=list(qos) if qos else [],
+                **definition,
             )
             self._connections[topic] = connection
         elif connection.msgtype != msgtype:

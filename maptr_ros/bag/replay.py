@@ -98,7 +98,7 @@ def replay(
     summary = ReplaySummary()
     report = ReadReport(bag)
     topics = _topic_types(bag)
-    compressed = any(t.endswith("/compressed") for t in topics)
+    compressed = any(t.endswith("/compressed") for t in topics.counts)
     context = Context()
     rclpy.init(context=context)
     node = rclpy.create_node("maptr_bag_replay", context=context)
@@ -140,20 +140,29 @@ def replay(
         if start_node:
             calibration = Path(tmpdir.name) / "rig.yaml"
             save_calibration(calibration, rig_from_bag(bag))
-            command = _mapper_command(checkpoint, calibration, compressed, node_params or {})
+            # a camera counts as silent after three of the bag's camera periods
+            timeout = max(0.5, 3.0 * _camera_period_s(topics) / rate)
+            params = {"camera_timeout": round(timeout, 3), **(node_params or {})}
+            command = _mapper_command(checkpoint, calibration, compressed, params)
             log = open(node_log or Path(tmpdir.name) / "mapper.log", "wb")  # noqa: SIM115
             process = subprocess.Popen(
                 command, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ)
             )
-            cameras = [t for t in topics if t.endswith(("/image_raw", "/compressed"))]
+            cameras = [t for t in topics.counts if t.endswith(("/image_raw", "/compressed"))]
             first_camera = cameras[0] if cameras else None
             _wait_for_subscriber(node, first_camera, process, wait_for_node_s)
         publishers: dict[str, Any] = {}
+        for topic, msgtype in topics.types.items():
+            qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            if topic == TF_STATIC_TOPIC:
+                qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            publishers[topic] = node.create_publisher(message_class(msgtype), topic, qos)
+        _wait_for_matches(node, publishers, timeout_s=10.0 if start_node else 2.0)
         clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
         messages = read_bag(bag, report=report)
         first = True
         last_clock = -1
-        total = sum(topics.values())
+        total = sum(topics.counts.values())
         bar = tqdm(total=total, desc=f"replay x{rate:g}", unit="msg", disable=not progress)
         for message in messages:
             if first:
@@ -163,16 +172,7 @@ def replay(
             delay = due_ns - (time.monotonic_ns() - timeline["wall0"])
             if delay > 0:
                 time.sleep(delay * 1e-9)
-            publisher = publishers.get(message.topic)
-            if publisher is None:
-                qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-                if message.topic == TF_STATIC_TOPIC:
-                    qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-                msg_class = message_class(message.msgtype)
-                publisher = node.create_publisher(msg_class, message.topic, qos)
-                publishers[message.topic] = publisher
-                time.sleep(0.05)  # let discovery match the new publisher before its first message
-            publisher.publish(message.data)
+            publishers[message.topic].publish(message.data)
             summary.published[message.topic] += 1
             if message.log_time_ns - last_clock >= 10_000_000:
                 stamp = Clock()
@@ -211,18 +211,50 @@ def _decode(msgtype: str, data: bytes) -> Any:
     return deserialize_message(data, message_class(msgtype))
 
 
-def _topic_types(bag: Path) -> Counter[str]:
-    """Message counts per topic (from the bag's metadata where it can be read)."""
+@dataclass(frozen=True)
+class _BagTopics:
+    counts: Counter[str]
+    types: dict[str, str]
+    duration_s: float
+
+
+def _topic_types(bag: Path) -> _BagTopics:
+    """Message counts and types per topic, and the bag's duration."""
     from rosbags.rosbag2 import Reader
 
     try:
         with Reader(bag) as reader:
-            return Counter({c.topic: c.msgcount for c in reader.connections})
+            counts = Counter({c.topic: c.msgcount for c in reader.connections})
+            types = {c.topic: c.msgtype for c in reader.connections}
+            return _BagTopics(counts, types, reader.duration * 1e-9)
     except Exception:  # a damaged bag: count while reading instead
-        counts: Counter[str] = Counter()
+        counts = Counter()
+        types = {}
+        first = last = None
         for message in read_bag(bag):
             counts[message.topic] += 1
-        return counts
+            types[message.topic] = message.msgtype
+            first = message.log_time_ns if first is None else first
+            last = message.log_time_ns
+        return _BagTopics(counts, types, ((last or 0) - (first or 0)) * 1e-9)
+
+
+def _camera_period_s(topics: _BagTopics) -> float:
+    """Seconds between two images of one camera (the bag's camera rate)."""
+    images = [n for t, n in topics.counts.items() if t.endswith(("/image_raw", "/compressed"))]
+    if not images or max(images) < 2:
+        return 0.5
+    return topics.duration_s / (max(images) - 1)
+
+
+def _wait_for_matches(node: Any, publishers: dict[str, Any], timeout_s: float) -> None:
+    """Give subscribers of the camera topics time to match (a message before is lost)."""
+    cameras = [p for t, p in publishers.items() if t.endswith(("/image_raw", "/compressed"))]
+    wanted = [p for p in cameras if node.count_subscribers(p.topic_name) > 0]
+    deadline = time.monotonic() + timeout_s
+    while any(p.get_subscription_count() == 0 for p in wanted) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # new connections deliver their first large messages late
 
 
 def _wait_for_subscriber(node: Any, topic: str | None, process: Any, timeout_s: float) -> None:

@@ -80,10 +80,11 @@ class CameraInput:
             _, width, height = self._full_size(camera)
         except InvalidMessageError:
             return 1
-        need_w = min(self.input_size[1], width * self.image_scale)
-        need_h = min(self.input_size[0], height * self.image_scale)
+        # the predictor scales an image by s to fit the input; decoding at 1/r loses nothing
+        # the network sees while r <= 1/s
+        scale = min(self.input_size[1] / width, self.input_size[0] / height)
         for reduction in (8, 4, 2):
-            if width / reduction >= need_w and height / reduction >= need_h:
+            if reduction * scale <= 1.0:
                 return reduction
         return 1
 
@@ -91,7 +92,7 @@ class CameraInput:
         """The camera matrix for an image of ``width`` x ``height`` pixels."""
         k, full_w, full_h = self._full_size(camera)
         sx, sy = width / full_w, height / full_h
-        if abs(sx - sy) > 0.02 * max(sx, sy):
+        if abs(height - full_h * sx) > 1.5 + 0.01 * height:  # reduced JPEGs round up a pixel
             msg = (
                 f"{camera}: image {width}x{height} does not match the aspect of its "
                 f"CameraInfo ({full_w}x{full_h})"

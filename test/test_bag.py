@@ -1,0 +1,226 @@
+"""Bag tools: convert, independent readers, offline, replay through the live node, regress,
+and damaged bags."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import torch
+
+from maptr_ros.bag.convert import convert
+from maptr_ros.bag.errors import BagError
+from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
+from maptr_ros.bag.offline import run_offline
+from maptr_ros.bag.regress import regress
+from maptr_ros.bag.replay import replay
+from maptr_ros.model import build_model, get_config
+from maptr_ros.predictor import Predictor
+from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.training.checkpoint import model_payload, save_checkpoint
+
+SYNTH_VERSION = "v1.0-synth"
+NUM_SAMPLES = 6  # a 3 s scene at 2 Hz
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("synth") / "data"
+    command = [
+        str(Path(sys.prefix) / "bin" / "maptr-synth"), "--out", str(root), "--scenes", "1",
+        "--val-scenes", "0", "--seed", "5", "--image-scale", "0.2", "--scene-seconds", "3",
+        "--quiet",
+    ]  # fmt: skip
+    subprocess.run(command, check=True)
+    return root
+
+
+@pytest.fixture(scope="module")
+def bag(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bags") / "scene"
+    assert convert(dataset, SYNTH_VERSION, out, progress=False) == NUM_SAMPLES
+    return out
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(2)
+    config = get_config("small")
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    save_checkpoint(path, model_payload(build_model(config), config))
+    return path
+
+
+@pytest.fixture(scope="module")
+def golden(bag: Path, checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("golden") / "golden"
+    predictor = Predictor(checkpoint, device="cpu", precision="fp32")
+    summary = run_offline(bag, predictor, out, score_threshold=0.0, progress=False)
+    assert summary["sets_processed"] == NUM_SAMPLES and not summary["problems"]
+    return out
+
+
+def expected_counts() -> dict[str, int]:
+    counts = {"/tf_static": 1, "/tf": NUM_SAMPLES, "/hd_map/gt": NUM_SAMPLES}
+    for camera in CAMERA_NAMES:
+        counts[f"/{camera}/image_raw/compressed"] = NUM_SAMPLES
+        counts[f"/{camera}/camera_info"] = NUM_SAMPLES
+    return counts
+
+
+def test_converted_bag_reads_back_with_independent_readers(bag: Path) -> None:
+    from mcap_ros2.reader import read_ros2_messages
+
+    mcap_counts: Counter[str] = Counter()
+    for message in read_ros2_messages(str(next(bag.glob("*.mcap")))):
+        mcap_counts[message.channel.topic] += 1
+        assert message.ros_msg is not None  # decoded from the bag's own schema
+        if message.channel.topic == "/hd_map/gt":
+            assert message.ros_msg.header.frame_id == "base_link"
+    assert dict(mcap_counts) == expected_counts()
+
+    report = ReadReport(bag)
+    messages = list(read_bag(bag, report=report))
+    assert report.ok and report.counts == expected_counts() and report.out_of_order == 0
+    for message in messages:
+        message.decode()  # every message decodes with the ROS classes too
+    gts = [m.decode() for m in messages if m.topic == "/hd_map/gt"]
+    assert all(g.elements for g in gts) and all(g.model_id == "ground_truth" for g in gts)
+
+
+def test_sqlite3_storage(dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sqlite"
+    convert(dataset, SYNTH_VERSION, out, storage="sqlite3", raw_images=True, progress=False)
+    assert list(out.glob("*.db3"))
+    counts = ReadReport(out)
+    list(read_bag(out, report=counts))
+    assert counts.counts[f"/{CAMERA_NAMES[0]}/image_raw"] == NUM_SAMPLES
+
+
+def test_offline_is_deterministic_and_regress_catches_a_shift(
+    bag: Path, checkpoint: Path, golden: Path, tmp_path: Path
+) -> None:
+    predictor = Predictor(checkpoint, device="cpu", precision="fp32")
+    again = tmp_path / "again"
+    run_offline(bag, predictor, again, score_threshold=0.0, progress=False)
+    same = regress(again, bag, golden, tolerance_m=1e-4)
+    assert same.passed and len(same.frame_diffs) == NUM_SAMPLES
+    assert max(d.max_shift_m for d in same.frame_diffs) < 1e-5
+
+    shifted = tmp_path / "shifted"
+    run_offline(bag, predictor, shifted, score_threshold=0.0, progress=False, debug_offset_m=1.0)
+    report = regress(shifted, bag, golden, tolerance_m=0.1)
+    assert not report.passed
+    assert len(report.regressed_frames) == NUM_SAMPLES
+    text = report.format()
+    assert "regressed" in text and "FAIL" in text
+    stamp = report.regressed_frames[0].stamp_ns * 1e-9
+    assert f"{stamp:.3f}" in text  # the frames are named by their stamps
+
+
+def test_regress_command_exit_codes_and_report(bag: Path, golden: Path, tmp_path: Path) -> None:
+    script = str(Path(sys.prefix) / "bin" / "maptr-bag")
+    report = tmp_path / "report.json"
+    ok = subprocess.run(
+        [script, "regress", str(golden), "--gt", str(bag), "--golden", str(golden),
+         "--json", str(report)], capture_output=True, text=True,
+    )  # fmt: skip
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "PASS" in ok.stdout and report.exists()
+    too_high = subprocess.run(
+        [script, "regress", str(golden), "--gt", str(bag), "--min-map", "101"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert too_high.returncode == 1 and "BELOW" in too_high.stdout
+    missing = subprocess.run(
+        [script, "regress", str(golden), "--gt", str(golden)], capture_output=True, text=True
+    )
+    assert missing.returncode == 2 and f"bag {golden} has no /" in missing.stderr
+
+
+def test_replay_through_the_live_node_matches_golden(
+    bag: Path, checkpoint: Path, golden: Path, tmp_path: Path
+) -> None:
+    recorded = tmp_path / "live"
+    summary = replay(
+        bag, rate=1.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
+        node_params={"score_threshold": 0.0, "input_qos": "reliable", "device": "cpu",
+                     "precision": "fp32", "diagnostics_period": 0.2},
+        linger_s=3.0, progress=False, node_log=tmp_path / "mapper.log",
+    )  # fmt: skip
+    assert summary.published["/hd_map/gt"] == NUM_SAMPLES
+    assert summary.recorded["/hd_map/elements"] == NUM_SAMPLES, (
+        tmp_path / "mapper.log"
+    ).read_text()
+    report = regress(recorded, bag, golden, tolerance_m=1e-3)
+    assert report.passed, report.format()
+
+
+def test_fast_replay_answers_or_counts_every_set(
+    bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    summary = replay(
+        bag, rate=5.0, record=tmp_path / "fast", start_node=True, checkpoint=str(checkpoint),
+        node_params={"input_qos": "reliable", "device": "cpu", "precision": "fp32",
+                     "diagnostics_period": 0.2},
+        linger_s=3.0, progress=False,
+    )  # fmt: skip
+    values = summary.diagnostics
+    answered = summary.recorded["/hd_map/elements"]
+    dropped = int(values.get("sets_dropped", 0))
+    assert int(values["sets_formed"]) == NUM_SAMPLES
+    assert answered + dropped == NUM_SAMPLES
+    assert int(values["sets_processed"]) == answered
+
+
+def test_truncated_bag_names_the_file_and_keeps_what_it_can(
+    bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    source = next(bag.glob("*.mcap"))
+    data = source.read_bytes()
+    (damaged / source.name).write_bytes(data[: int(len(data) * 0.6)])
+    (damaged / "metadata.yaml").write_text((bag / "metadata.yaml").read_text())
+    report = ReadReport(damaged)
+    messages = list(read_bag(damaged, report=report))
+    assert 0 < len(messages) < sum(expected_counts().values())
+    assert report.problems and source.name in " ".join(report.problems)
+
+    predictor = Predictor(checkpoint, device="cpu", precision="fp32")
+    summary = run_offline(damaged, predictor, tmp_path / "out", progress=False)
+    assert 0 < summary["sets_processed"] < NUM_SAMPLES
+    assert summary["problems"]
+
+    script = str(Path(sys.prefix) / "bin" / "maptr-bag")
+    result = subprocess.run(
+        [script, "offline", str(damaged), "--checkpoint", str(checkpoint), "--out",
+         str(tmp_path / "out2")], capture_output=True, text=True,
+    )  # fmt: skip
+    assert result.returncode == 1 and source.name in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_bad_bags_give_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(BagError, match="does not exist"):
+        list(read_bag(tmp_path / "nothing"))
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
+    with pytest.raises(BagError, match=r"garbage\.mcap"):
+        list(read_bag(garbage))
+    out = tmp_path / "unordered"
+    from std_msgs.msg import String
+
+    with BagWriter(out) as writer:
+        for t in (3, 1, 2):
+            writer.write("/chatter", String(data=str(t)), t * 1_000_000_000)
+        widget = ("int32 value", "RIHS01_" + "0" * 64)
+        writer.write_cdr("/custom", "acme_msgs/msg/Widget", bytes(8), 4 * 10**9, msgdef=widget)
+    report = ReadReport(out)
+    messages = list(read_bag(out, report=report))
+    assert [m.decode().data for m in messages if m.topic == "/chatter"] == ["1", "2", "3"]
+    with pytest.raises(BagError, match="acme_msgs/msg/Widget"):
+        next(m for m in messages if m.topic == "/custom").decode()
