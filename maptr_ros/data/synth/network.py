@@ -34,7 +34,7 @@ class Road:
     right: tuple[float, ...]
     left: tuple[float, ...]
     half_median: float
-    center: str  # "single", "double", "dashed", "painted_median", "raised_median"
+    center: str  # "single", "double", "dashed", "painted_median", "raised_median", "none"
     center_color: str  # "yellow" | "white"
     dash: tuple[float, float]  # lane-divider dash and gap lengths, metres
     paint_width: float
@@ -166,6 +166,8 @@ def _profile(rng: np.random.Generator, drive_left: bool, major: bool) -> dict:
         half_median = float(
             rng.uniform(0.9, 2.5) if center == "raised_median" else rng.uniform(0.5, 1.2)
         )
+    elif lanes == 1 and not major and rng.random() < 0.2:
+        center = "none"  # a narrow street without a centre line
     dash_choices = [(3.0, 6.0), (3.0, 9.0), (2.0, 4.0), (1.5, 3.0), (4.5, 7.5)]
     dash = dash_choices[int(rng.integers(len(dash_choices)))]
     edge_line, shoulder = "none", 0.0
