@@ -68,7 +68,11 @@ def _synth_parser() -> argparse.ArgumentParser:
     out.add_argument(
         "--version", default=d.version, help="table folder name (default %(default)s)"
     )
-    out.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    out.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write over an existing dataset (in place; nothing is deleted)",
+    )
     out.add_argument("--quiet", action="store_true", help="no progress output")
     gen = parser.add_argument_group("generation")
     gen.add_argument("--scenes", type=int, default=d.scenes, help="number of scenes")
@@ -97,6 +101,21 @@ def _synth_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _synth_args_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``maptr-synth``'s arguments, or None."""
+    checks = (
+        (args.scenes >= 1, "--scenes must be at least 1"),
+        (0 <= args.val_scenes <= args.scenes, "--val-scenes must be in [0, --scenes]"),
+        (0.05 <= args.image_scale <= 1.0, "--image-scale must be in [0.05, 1]"),
+        (args.scene_seconds > 0, "--scene-seconds must be positive"),
+        (1 <= args.jpeg_quality <= 100, "--jpeg-quality must be in [1, 100]"),
+        (0.0 <= args.night_fraction <= 1.0, "--night-fraction must be in [0, 1]"),
+        (args.workers >= 1, "--workers must be at least 1"),
+        (bool(args.preview) or not args.preview_only, "--preview-only needs --preview DIR"),
+    )
+    return next((msg for ok, msg in checks if not ok), None)
+
+
 def synth_main(argv: Sequence[str] | None = None) -> int:
     """``maptr-synth``: generate a synthetic nuScenes-format dataset and/or its previews."""
     from pathlib import Path
@@ -106,16 +125,9 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
     parser = _synth_parser()
     args = parser.parse_args(argv)
     prog = "maptr-synth: error:"
-    if args.scenes < 1 or not 0 <= args.val_scenes <= args.scenes:
-        print(f"{prog} need --scenes >= 1 and 0 <= --val-scenes <= --scenes", file=sys.stderr)
-        return 2
-    if not 0.05 <= args.image_scale <= 1.0 or args.scene_seconds <= 0:
-        print(
-            f"{prog} --image-scale must be in [0.05, 1] and --scene-seconds > 0", file=sys.stderr
-        )
-        return 2
-    if args.preview_only and not args.preview:
-        print(f"{prog} --preview-only needs --preview DIR", file=sys.stderr)
+    problem = _synth_args_problem(args)
+    if problem:
+        print(f"{prog} {problem}", file=sys.stderr)
         return 2
     root = Path(args.out)
     try:
