@@ -177,8 +177,10 @@ def test_fast_replay_answers_or_counts_every_set(
 
 
 def test_truncated_bag_names_the_file_and_keeps_what_it_can(
-    bag: Path, checkpoint: Path, tmp_path: Path
+    dataset: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    bag = tmp_path / "raw"  # raw images: a bag of several chunks, so that some survive
+    convert(dataset, SYNTH_VERSION, bag, raw_images=True, progress=False)
     damaged = tmp_path / "damaged"
     damaged.mkdir()
     source = next(bag.glob("*.mcap"))
@@ -188,6 +190,7 @@ def test_truncated_bag_names_the_file_and_keeps_what_it_can(
     report = ReadReport(damaged)
     messages = list(read_bag(damaged, report=report))
     assert 0 < len(messages) < sum(expected_counts().values())
+    assert all(m.topic != "/CAM_FRONT/image_raw/compressed" for m in messages)
     assert report.problems and source.name in " ".join(report.problems)
 
     predictor = Predictor(checkpoint, device="cpu", precision="fp32")

@@ -65,9 +65,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _load_predictor(checkpoint: str | None, device: str, precision: str):
-    from maptr_ros.predictor import DEFAULT_CHECKPOINT, Predictor
+    from maptr_ros.predictor import Predictor, default_checkpoint
 
-    return Predictor(checkpoint or DEFAULT_CHECKPOINT, device=device, precision=precision)
+    return Predictor(checkpoint or default_checkpoint(), device=device, precision=precision)
 
 
 def _params(pairs: Sequence[str]) -> dict[str, str]:
@@ -137,9 +137,12 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``maptr-bag``."""
     args = _parser().parse_args(argv)
+    from maptr_ros.calibration import CalibrationError
+    from maptr_ros.predictor import CheckpointError, PredictorError
+
     try:
         return _run(args)
-    except BagError as exc:
+    except (BagError, CalibrationError, CheckpointError, PredictorError) as exc:
         print(f"maptr-bag {args.verb}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

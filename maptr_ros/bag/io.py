@@ -200,12 +200,17 @@ def read_bag(
     # rosbags gave up: read what the mcap stream still holds, skipping what was yielded
     report.problems.append(problem)
     skipped = 0
+    recovered = 0
     for message in _read_mcap_stream(mcap_files, wanted, report):
+        recovered += 1
         if skipped < yielded:
             skipped += 1
             continue
         last_ns = _account(report, message, last_ns)
         yield message
+    if recovered == 0 and yielded == 0:
+        msg = "; ".join(report.problems)
+        raise BagError(f"nothing readable in bag {path}: {msg}")
 
 
 def _account(report: ReadReport, message: BagMessage, last_ns: int) -> int:
