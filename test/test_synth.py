@@ -242,3 +242,26 @@ def test_cli_writes_dataset_and_previews(tmp_path, capsys):
         == 2
     )
     assert "maptr-synth: error:" in capsys.readouterr().err
+
+
+def test_worlds_are_valid_for_many_seeds():
+    """Every map polygon is valid and every divider lies on the road, for a range of seeds."""
+    from shapely.geometry import LineString, Polygon
+
+    for index in range(6):
+        plan = plan_scene(SynthConfig(scenes=6, seed=21), index)
+        world = plan.world
+        polygons = (
+            world.road_polygons + world.junction_polygons + [c.polygon for c in world.crossings]
+        )
+        polygons += [ln.polygon for ln in world.lanes]
+        for poly in polygons:
+            rebuilt = Polygon(poly.exterior.coords[:-1], [r.coords[:-1] for r in poly.interiors])
+            assert rebuilt.is_valid and rebuilt.area > 1.0
+        road = world.surface.buffer(0.05)
+        for _, line in world.truth().dividers:
+            assert line.length > 0.5 and road.contains(line)
+        # The drive stays on the road and moves forward.
+        xy = np.array([p.xy for p in plan.poses])
+        assert all(road.contains(Point(p)) for p in xy)
+        assert LineString(xy).length > 10.0
