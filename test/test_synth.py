@@ -14,7 +14,7 @@ from shapely.geometry import Point
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig
 from maptr_ros.data.synth.writer import generate_dataset, plan_scene
 from maptr_ros.frames import transform_from_pose
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS
 
 TABLE_NAMES = (
     "attribute",
@@ -61,7 +61,8 @@ def test_devkit_loads_tables_and_maps(small):
         k = np.array(
             nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])["camera_intrinsic"]
         )
-        assert 0.5 * 1240 < k[0, 0] < 0.5 * 1290 or ch == "CAM_BACK"
+        f_rig = NUSCENES_CAMERAS[ch].camera_matrix[0, 0]
+        assert abs(k[0, 0] / (0.5 * f_rig) - 1.0) < 0.015  # jittered, written at scale 0.5
     lidar = nusc.get("sample_data", sample["data"]["LIDAR_TOP"])
     assert np.fromfile(root / lidar["filename"], np.float32).size % 5 == 0
     for loc in LOCATIONS:

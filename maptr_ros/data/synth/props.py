@@ -67,6 +67,7 @@ class Vehicle:
     height: float
     color: tuple[float, float, float]
     backwards: bool
+    parked: bool = False
 
     def pose(self, net: Network, t: float) -> tuple[np.ndarray, float] | None:
         """Centre ``(2,)`` and yaw at time ``t``; None once it has left its road."""
@@ -258,23 +259,30 @@ def _vehicles(rng: np.random.Generator, net: Network, traffic: float) -> list[Ve
                             backwards,
                         )
                     )
+        # Parked cars: in the bays, and along parking strips wide enough for a car.
+        spots = []
         for side, b0, b1, depth in road.bays:
             curb = road.right_width if side < 0 else road.left_width
-            s = b0 + 3.5
-            while s < b1 - 3.5:
-                if rng.random() < 0.65:
-                    out.append(
-                        Vehicle(
-                            road.index,
-                            side * (curb + depth / 2),
-                            s,
-                            0.0,
-                            float(rng.uniform(3.9, 4.8)),
-                            float(rng.uniform(1.7, 1.9)),
-                            float(rng.uniform(1.4, 1.8)),
-                            tuple(float(v) for v in _CARS[int(rng.integers(len(_CARS)))]),
-                            rng.random() < 0.5,
-                        )
+            spots += [(side * (curb + depth / 2), s) for s in np.arange(b0 + 3.5, b1 - 3.5, 6.0)]
+        if road.shoulder >= 2.1:
+            s0, s1 = road.paint_range()
+            for side in (-1, 1):
+                inner, outer = road.shoulder_offsets(side)
+                spots += [((inner + outer) / 2, s) for s in np.arange(s0 + 6.0, s1 - 6.0, 7.0)]
+        for off, s in spots:
+            if rng.random() < 0.6 * min(traffic, 1.0):
+                out.append(
+                    Vehicle(
+                        road.index,
+                        float(off),
+                        float(s + rng.uniform(-0.8, 0.8)),
+                        0.0,
+                        float(rng.uniform(3.9, 4.8)),
+                        float(rng.uniform(1.7, 1.9)),
+                        float(rng.uniform(1.4, 1.8)),
+                        tuple(float(v) for v in _CARS[int(rng.integers(len(_CARS)))]),
+                        rng.random() < 0.5,
+                        parked=True,
                     )
-                s += 6.0
+                )
     return out

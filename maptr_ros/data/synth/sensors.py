@@ -54,7 +54,7 @@ def scene_cameras(rng: np.random.Generator, image_scale: float) -> dict[str, Cam
         t = np.asarray(cal.translation) + rng.normal(0.0, 0.015, 3)
         rot = _small_rotation(rng, np.deg2rad(0.3)) @ quaternion_to_matrix(cal.rotation_wxyz)
         k = cal.camera_matrix.copy()
-        k[0, 0] *= 1.0 + rng.normal(0.0, 0.005)
+        k[0, 0] *= 1.0 + float(np.clip(rng.normal(0.0, 0.005), -0.012, 0.012))
         k[1, 1] = k[0, 0]
         k[0, 2] += rng.normal(0.0, 3.0)
         k[1, 2] += rng.normal(0.0, 3.0)

@@ -154,10 +154,8 @@ def _annotate(st: SceneTables, sample_tok: str, world: World, pose: EgoPose) -> 
             continue
         if np.linalg.norm(at[0] - pose.xy) > _ANNOTATION_RANGE:
             continue
-        road = net.roads[veh.road]
-        parked = abs(veh.offset) > (road.left_width if veh.offset > 0 else road.right_width)
         size = (veh.width, veh.length, veh.height)
-        st.add_box(sample_tok, vi, at[0], at[1], size, veh.speed != 0.0, parked)
+        st.add_box(sample_tok, vi, at[0], at[1], size, veh.speed != 0.0, veh.parked)
 
 
 def make_scene(
