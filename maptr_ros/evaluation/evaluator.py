@@ -144,7 +144,9 @@ def _check_tokens(
         raise EvalError(msg)
 
 
-def _resampled_xy(lines: list[np.ndarray], num_points: int, keep_exact: bool) -> tuple:
+def _resampled_xy(
+    lines: list[np.ndarray], num_points: int, keep_exact: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """x, y ``(N, num_points)``; with ``keep_exact``, lines of num_points points are kept."""
     x = np.empty((len(lines), num_points))
     y = np.empty((len(lines), num_points))
