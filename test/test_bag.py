@@ -227,3 +227,17 @@ def test_bad_bags_give_clear_errors(tmp_path: Path) -> None:
     assert [m.decode().data for m in messages if m.topic == "/chatter"] == ["1", "2", "3"]
     with pytest.raises(BagError, match="acme_msgs/msg/Widget"):
         next(m for m in messages if m.topic == "/custom").decode()
+
+
+SAMPLE_BAG = Path(__file__).parent / "data" / "sample_scene"
+
+
+def test_shipped_sample_bag_is_complete() -> None:
+    report = ReadReport(SAMPLE_BAG)
+    messages = list(
+        read_bag(SAMPLE_BAG, ["/hd_map/gt", "/CAM_FRONT/image_raw/compressed"], report)
+    )
+    assert report.ok
+    assert report.counts == {"/hd_map/gt": 40, "/CAM_FRONT/image_raw/compressed": 40}
+    gts = [m.decode() for m in messages if m.topic == "/hd_map/gt"]
+    assert sum(len(g.elements) for g in gts) / len(gts) >= 5
