@@ -1,0 +1,56 @@
+"""Overfitting two samples: the losses, matcher, schedule and post-processing work together.
+
+The small config (dropout off, no augmentation) trains on the two samples of the tiny
+nuScenes-format fixture; the loss must fall by at least 80 % and the predictions must
+recover every ground-truth element within a Chamfer distance of 0.5 m.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from nuscenes_tiny import VERSION, write_dataset
+from torch.utils.data import ConcatDataset
+
+from maptr_ros.data.dataset import MapDataset, collate
+from maptr_ros.evaluation.chamfer import chamfer_distance
+from maptr_ros.geometry import resample_polyline
+from maptr_ros.model import get_config
+from maptr_ros.predictor import Predictor
+from maptr_ros.training.config import TrainConfig
+from maptr_ros.training.trainer import fit
+
+STEPS = 260
+MIN_SCORE = 0.3
+
+
+@pytest.mark.timeout(1800)  # about 2 minutes on 2 free cores; generous for loaded CI
+def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
+    monkeypatch.setenv("MAPTR_CACHE", str(tmp_path / "cache"))
+    root = write_dataset(tmp_path / "data", num_samples=2, image_size=(800, 450))
+    config = get_config("small").replace(dropout=0.0)
+    dataset = MapDataset(root, VERSION, image_scale=config.image_scale, use_cache=True)
+    cfg = TrainConfig(
+        model="small", dataroot=str(root), out=str(tmp_path / "run"), version=VERSION,
+        val_split="", epochs=1, batch_size=2, lr=4e-3, warmup_steps=10, precision="bf16",
+        num_workers=0, log_every=5, ckpt_every=0, device="cpu",
+    )  # fmt: skip
+    run = fit(cfg, train_set=ConcatDataset([dataset] * STEPS), model_config=config)
+
+    records = [json.loads(line) for line in (run / "metrics.jsonl").open()]
+    losses = [r["loss"] for r in records if r["kind"] == "train"]
+    assert len(losses) == STEPS // 5
+    assert losses[-1] <= 0.2 * losses[0], losses
+
+    predictor = Predictor(run / "last.pt", device="cpu")
+    preds = predictor.predict_batch(collate([dataset[0], dataset[1]]))
+    for index, elements in enumerate(preds):
+        for gt in dataset.ground_truth(index):
+            gt_pts = resample_polyline(gt.pts_bev[:, :2], 100)
+            distances = [
+                chamfer_distance(resample_polyline(p.pts_bev, 100), gt_pts)
+                for p in elements
+                if p.class_id == gt.class_id and p.score >= MIN_SCORE
+            ]
+            assert distances and min(distances) < 0.5, (index, gt.label, distances[:3])
