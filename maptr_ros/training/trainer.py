@@ -120,13 +120,22 @@ class _StopFlag:
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
     """The training (augmented) and validation ``MapDataset`` of a run."""
     from maptr_ros.data.dataset import MapDataset
+    from maptr_ros.rig import IMAGE_HEIGHT, IMAGE_WIDTH
+
+    # The network sees nuScenes-size images scaled by image_scale, whatever size they are
+    # stored at (synthetic datasets are often written smaller); the Predictor fits any
+    # image to the same size.
+    image_size = (
+        round(IMAGE_WIDTH * model_config.image_scale),
+        round(IMAGE_HEIGHT * model_config.image_scale),
+    )
 
     def make(split: str, train: bool) -> Dataset:
         return MapDataset(
             cfg.dataroot,
             cfg.version,
             split,
-            image_scale=model_config.image_scale,
+            image_size=image_size,
             pixel_mean=model_config.pixel_mean,
             pixel_std=model_config.pixel_std,
             camera_names=model_config.camera_names,
