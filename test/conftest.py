@@ -32,6 +32,21 @@ from ros_harness import RosTestGraph
 
 
 @pytest.fixture(scope="session")
+def small_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained ``small`` model saved as a checkpoint (seeded: the same every run)."""
+    import torch
+
+    from maptr_ros.model import build_model, get_config
+    from maptr_ros.training.checkpoint import model_payload, save_checkpoint
+
+    torch.manual_seed(0)
+    config = get_config("small")
+    path = tmp_path_factory.mktemp("checkpoint") / "small.pt"
+    save_checkpoint(path, model_payload(build_model(config), config))
+    return path
+
+
+@pytest.fixture(scope="session")
 def ros_graph() -> Iterator[RosTestGraph]:
     """rclpy initialised once for the session, with a spinning helper node; shut down after."""
     graph = RosTestGraph.start()

@@ -9,7 +9,6 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-import torch
 
 from maptr_ros.bag.convert import convert
 from maptr_ros.bag.errors import BagError
@@ -17,10 +16,8 @@ from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.bag.offline import run_offline
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
-from maptr_ros.model import build_model, get_config
 from maptr_ros.predictor import Predictor
 from maptr_ros.rig import CAMERA_NAMES
-from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 SYNTH_VERSION = "v1.0-synth"
 NUM_SAMPLES = 6  # a 3 s scene at 2 Hz
@@ -46,12 +43,8 @@ def bag(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(2)
-    config = get_config("small")
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    save_checkpoint(path, model_payload(build_model(config), config))
-    return path
+def checkpoint(small_checkpoint: Path) -> Path:
+    return small_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from maptr_msgs.msg import MapElementArray
 from nuscenes_tiny import VERSION, write_dataset
@@ -25,10 +24,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from maptr_ros.calibration import nuscenes_rig
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
-from maptr_ros.model import build_model, get_config
 from maptr_ros.predictor import Predictor
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
-from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 IMAGE_SIZE = (320, 180)
 SET_PERIOD_NS = 83_333_333  # 12 Hz cameras
@@ -36,12 +33,8 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(0)
-    config = get_config("small")
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    save_checkpoint(path, model_payload(build_model(config), config))
-    return path
+def checkpoint(small_checkpoint: Path) -> Path:
+    return small_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import cv2
 import pytest
-import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from maptr_msgs.msg import MapElementArray
 from nuscenes_tiny import VERSION, write_dataset
@@ -19,17 +18,11 @@ from test_node import RELIABLE, CameraPublisher
 
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
-from maptr_ros.model import build_model, get_config
-from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    torch.manual_seed(1)
-    config = get_config("small")
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    save_checkpoint(path, model_payload(build_model(config), config))
-    return path
+def checkpoint(small_checkpoint: Path) -> Path:
+    return small_checkpoint
 
 
 def run_mapper(*params: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
