@@ -117,6 +117,20 @@ def test_augmentations_keep_shapes_and_change_pixels(tiny_root, tmp_path):
     torch.testing.assert_close(train["gt_pts"], plain["gt_pts"])
 
 
+def test_reseed_makes_augmentation_repeatable(tiny_root, tmp_path):
+    aug = AugmentConfig(gridmask_prob=1.0, extrinsic_noise_rotation=0.02, camera_dropout=0.3)
+    dataset = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, train=True, augment=aug)
+    dataset.reseed(7)
+    first = dataset[0]
+    dataset[0]  # advances the generator
+    dataset.reseed(7)
+    again = dataset[0]
+    for key in ("images", "lidar2img", "camera_mask"):
+        torch.testing.assert_close(first[key], again[key])
+    dataset.reseed(8)
+    assert not torch.allclose(dataset[0]["images"], first["images"])
+
+
 def test_camera_dropout_zeroes_images_and_keeps_one(tiny_root, tmp_path):
     torch.manual_seed(1)
     ds = MapDataset(

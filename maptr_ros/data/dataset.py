@@ -175,6 +175,11 @@ class MapDataset(Dataset):
             self._gt[index] = self.reader.map_elements(self.reader[index], self.pc_range)
         return self._gt[index]
 
+    def reseed(self, seed: int) -> None:
+        """Seed the augmentation generator of this process (the trainer does it per sample,
+        so that augmentation, and so a resumed run, does not depend on the worker layout)."""
+        self._rng = (os.getpid(), np.random.default_rng(seed))
+
     def _generator(self) -> np.random.Generator:
         # One generator per process, seeded from torch so that workers differ and
         # torch.manual_seed makes runs repeatable.
