@@ -49,14 +49,18 @@ if [[ ! -x "$venv/bin/python" ]]; then
   step "creating $venv with $("$python" --version 2>&1)"
   "$python" -m venv "$venv"
 fi
-pip=("$venv/bin/python" -m pip --disable-pip-version-check)
+# pip warns about every package missing from this machine's local indexes: keep it quiet
+pip() {
+  "$venv/bin/python" -m pip --disable-pip-version-check "$@" 2>&1 \
+    | { grep -v -E "Location '.*' is ignored" || true; }
+}
 
 step "installing $torch_spec"
 # shellcheck disable=SC2086  # the spec may carry pip options such as --index-url
-"${pip[@]}" install -q $torch_spec
+pip install -q $torch_spec
 
 step "installing Python and ROS 2 dependencies (requirements.txt, constraints.txt)"
-"${pip[@]}" install -q -r "$root/requirements.txt" -c "$root/constraints.txt"
+pip install -q -r "$root/requirements.txt" -c "$root/constraints.txt"
 
 # Builds an ament_cmake interface package from source and installs it into the venv.
 build_interfaces() {
@@ -88,7 +92,7 @@ step "building maptr_msgs into the venv"
 build_interfaces "$root/maptr_msgs"
 
 step "installing maptr_ros (editable)"
-"${pip[@]}" install -q --no-deps --no-build-isolation -e "$root"
+pip install -q --no-deps --no-build-isolation -e "$root"
 
 step "checking the install"
 AMENT_PREFIX_PATH="$venv" "$venv/bin/python" -c \
