@@ -12,6 +12,8 @@ mapper:
     camera_info_topic: '/{camera}/camera_info'
     # 'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)
     input_type: raw
+    # 'sensor_data' (best effort, depth 5) or 'reliable'
+    input_qos: sensor_data
     # model checkpoint; empty: the model shipped in models/
     checkpoint: ''
     # 'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'
