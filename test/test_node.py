@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from maptr_msgs.msg import MapElementArray
-from nuscenes_tiny import VERSION, write_dataset
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import console_script, launched, wait_until
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -27,7 +26,6 @@ from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.predictor import Predictor
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
 
-IMAGE_SIZE = (320, 180)
 SET_PERIOD_NS = 83_333_333  # 12 Hz cameras
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -39,8 +37,13 @@ def checkpoint(small_checkpoint: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def camera_sample(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    root = write_dataset(tmp_path_factory.mktemp("tiny"), num_samples=1, image_size=IMAGE_SIZE)
-    record = NuScenesReader(root, VERSION)[0]
+    """One key frame of a synthetic scene (maptr-synth), images at 320x180."""
+    from maptr_ros.data.synth import SynthConfig, generate_dataset
+
+    root = tmp_path_factory.mktemp("synth") / "data"
+    config = SynthConfig(scenes=1, val_scenes=0, seed=3, image_scale=0.2, scene_seconds=1.0)
+    generate_dataset(root, config, progress=False)
+    record = NuScenesReader(root, config.version)[0]
     images = [read_rgb(p) for p in record.image_paths]
     return {"record": record, "images": images}
 
