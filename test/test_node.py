@@ -24,6 +24,7 @@ from maptr_ros.calibration import nuscenes_rig
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.predictor import Predictor
+from maptr_ros.rig import CAMERA_NAMES
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
 
 SET_PERIOD_NS = 83_333_333  # 12 Hz cameras
@@ -162,7 +163,11 @@ def cameras(ros_graph, raw_node, camera_sample) -> CameraPublisher:
         publisher.publish_set(stamp)
         stamp += SET_PERIOD_NS
         time.sleep(0.25)
-    time.sleep(1.0)  # let the priming sets drain
+    # let the priming sets drain: no new output for a second
+    count = -1
+    while count != len(raw_node["outputs"].messages):
+        count = len(raw_node["outputs"].messages)
+        time.sleep(1.0)
     return publisher
 
 
@@ -176,20 +181,30 @@ def counter(node: dict, key: str) -> int:
     return int(last_diagnostics(node).get(key, 0))
 
 
-def wait_outputs(node: dict, count: int, timeout: float = 30.0) -> list:
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def wait_for_stamp(node: dict, stamp_ns: int, timeout: float = 30.0):
+    """The node's output for the camera set stamped ``stamp_ns`` (late outputs of earlier
+    sets may arrive in between, so outputs are matched by stamp, not counted)."""
+
+    def found():
+        return next((m for m in node["outputs"].messages if stamp_of(m) == stamp_ns), None)
+
     try:
-        return node["outputs"].wait_for(count, timeout=timeout)
+        wait_until(lambda: found() is not None, timeout, f"the output stamped {stamp_ns}")
     except TimeoutError as exc:
         diagnostics = last_diagnostics(node) if node["diagnostics"].messages else {}
         raise TimeoutError(f"{exc}; node diagnostics: {diagnostics}") from None
+    return found()
 
 
 def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sample, checkpoint):
     publisher = cameras
-    before = len(raw_node["outputs"].messages)
     stamp_ns = publisher.next_stamp() + 123_456_789
     publisher.publish_set(stamp_ns)
-    received = wait_outputs(raw_node, before + 1)[before]
+    received = wait_for_stamp(raw_node, stamp_ns)
     assert (received.header.stamp.sec, received.header.stamp.nanosec) == divmod(stamp_ns, 10**9)
     assert received.header.frame_id == "base_link"
     assert list(received.cameras) == list(camera_sample["record"].camera_names)
@@ -273,15 +288,20 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
     ]  # fmt: skip
     wait_until(lambda: bool(raw_node["diagnostics"].messages), 10.0, "diagnostics")
     before = {kind: counter(raw_node, kind) for _, kind in cases}
-    outputs_before = len(raw_node["outputs"].messages)
+    # A warm-up set: after a pause longer than the camera timeout the first set may be
+    # formed before every camera's new frame is in (the rule for silent cameras).
     publisher.publish_set(stamp)
-    wait_outputs(raw_node, outputs_before + 1)
-    for i, (send_bad, _) in enumerate(cases):
+    wait_for_stamp(raw_node, stamp)
+    stamp += SET_PERIOD_NS
+    first_stamp = stamp
+    publisher.publish_set(stamp)
+    wait_for_stamp(raw_node, stamp)
+    for send_bad, _ in cases:
         send_bad()
         time.sleep(0.1)
         stamp += SET_PERIOD_NS
         publisher.publish_set(stamp)
-        wait_outputs(raw_node, outputs_before + i + 2)
+        wait_for_stamp(raw_node, stamp)
     assert raw_node["process"].poll() is None, "the node died"
     expected = {}
     for _, kind in cases:
@@ -289,11 +309,12 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
     time.sleep(0.6)  # a diagnostics period or two
     for kind, n in expected.items():
         assert counter(raw_node, kind) - before[kind] >= n, kind
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-              for m in raw_node["outputs"].messages[outputs_before:]]  # fmt: skip
-    assert len(stamps) == len(cases) + 1 and stamps == sorted(stamps)
-    answered = raw_node["outputs"].messages[outputs_before:]
-    assert all(len(m.cameras) == 6 for m in answered), [list(m.cameras) for m in answered]
+    answered = [m for m in raw_node["outputs"].messages if stamp_of(m) >= first_stamp]
+    stamps = [stamp_of(m) for m in answered]
+    assert stamps == [first_stamp + i * SET_PERIOD_NS for i in range(len(cases) + 1)]
+    # Every good set is answered; which cameras made it depends on delivery (a camera whose
+    # frame comes late after a pause longer than the timeout is left out of that set).
+    assert all(set(m.cameras) <= set(CAMERA_NAMES) and m.cameras for m in answered)
     log = raw_node["log"].read_text()
     assert "Traceback" not in log
     assert "unsupported encoding 'yuv422'" in log
