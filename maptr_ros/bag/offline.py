@@ -51,7 +51,7 @@ def run_offline(
     cameras = [c for c in inference.model_cameras if c in rig.cameras]
     inference.check_cameras(cameras)
     config = predictor.config
-    camera_input = CameraInput(rig, config.input_size, config.image_scale)
+    camera_input = CameraInput(rig, config.input_size)
     sync = CameraSynchronizer(cameras, slop_s=sync_slop, timeout_s=1.0, max_skew_s=2.0)
     report = ReadReport(Path(bag))
     bad: Counter[str] = Counter()

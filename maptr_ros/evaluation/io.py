@@ -131,6 +131,18 @@ def results_to_dict(
     }
 
 
+def _sample_token(sample: Any, seen: Mapping[str, Any], where: str) -> str:
+    """A sample's token; EvalFormatError when it is missing or already seen."""
+    if not isinstance(sample, Mapping) or "sample_token" not in sample:
+        msg = f"{where} lacks 'sample_token'"
+        raise EvalFormatError(msg)
+    token = str(sample["sample_token"])
+    if token in seen:
+        msg = f"{where}: sample_token {token!r} appears twice"
+        raise EvalFormatError(msg)
+    return token
+
+
 def _samples_from_dict(data: Any, key: str, with_score: bool, source: str) -> ElementsByToken:
     if not isinstance(data, Mapping) or key not in data:
         msg = f"{source}: expected a JSON object with the key {key!r}"
@@ -142,13 +154,7 @@ def _samples_from_dict(data: Any, key: str, with_score: bool, source: str) -> El
     out: ElementsByToken = {}
     for i, sample in enumerate(samples):
         where = f"{source}: {key}[{i}]"
-        if not isinstance(sample, Mapping) or "sample_token" not in sample:
-            msg = f"{where} lacks 'sample_token'"
-            raise EvalFormatError(msg)
-        token = str(sample["sample_token"])
-        if token in out:
-            msg = f"{where}: sample_token {token!r} appears twice"
-            raise EvalFormatError(msg)
+        token = _sample_token(sample, out, where)
         vectors = sample.get("vectors", [])
         out[token] = [
             _vector_from_dict(v, with_score, f"{where}.vectors[{j}]")
@@ -242,13 +248,7 @@ def _fast_samples(text: str, key: str, with_score: bool, source: str) -> Element
     k = 0
     for i, sample in enumerate(data[key]):
         where = f"{source}: {key}[{i}]"
-        if not isinstance(sample, Mapping) or "sample_token" not in sample:
-            msg = f"{where} lacks 'sample_token'"
-            raise EvalFormatError(msg)
-        token = str(sample["sample_token"])
-        if token in out:
-            msg = f"{where}: sample_token {token!r} appears twice"
-            raise EvalFormatError(msg)
+        token = _sample_token(sample, out, where)
         elements = []
         for j, v in enumerate(sample.get("vectors", [])):
             if counts[k] == 0:

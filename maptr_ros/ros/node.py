@@ -136,7 +136,7 @@ class MapperNode(Node):
         self.inference.check_cameras(self.cameras)
         self.model_id = self.inference.model_id
         config = self.predictor.config
-        self.camera_input = CameraInput(self.rig, config.input_size, config.image_scale)
+        self.camera_input = CameraInput(self.rig, config.input_size)
 
         self.stats = NodeStats(self.cameras)
         self.sync = CameraSynchronizer(

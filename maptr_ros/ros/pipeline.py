@@ -33,13 +33,11 @@ class CameraInput:
     Args:
         rig: the calibration (extrinsics, and intrinsics used until a CameraInfo arrives).
         input_size: the network's ``(H, W)`` input, to pick the JPEG decode reduction.
-        image_scale: the network's image scale for rig-size images.
     """
 
-    def __init__(self, rig: RigCalibration, input_size: Sequence[int], image_scale: float) -> None:
+    def __init__(self, rig: RigCalibration, input_size: Sequence[int]) -> None:
         self.rig = rig
         self.input_size = (int(input_size[0]), int(input_size[1]))
-        self.image_scale = float(image_scale)
         self._camera_info: dict[str, tuple[np.ndarray, int, int]] = {}
 
     def on_camera_info(self, camera: str, msg: Any) -> None:
