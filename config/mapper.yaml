@@ -20,6 +20,8 @@ mapper:
     device: auto
     # 'auto', 'fp32', 'bf16' or 'fp16'
     precision: auto
+    # 'auto', 'eager', 'compile', 'onnxruntime' or 'reference'
+    backend: auto
     # elements scoring below this are not published [0.0, 1.0]
     score_threshold: 0.3
     # largest stamp spread within a camera set, s [0.0, 1.0]

@@ -8,7 +8,6 @@ exactly as the dataset prepares training images.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,17 +19,11 @@ from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
 from maptr_ros.elements import MapElement
 from maptr_ros.model import MapTRConfig, build_model
+from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel, cpu_supports_bf16
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
 from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
 
 __all__ = ["CheckpointError", "Predictor", "PredictorError"]
-
-PRECISION_DTYPES: dict[str, torch.dtype | None] = {
-    "fp32": None,
-    "bf16": torch.bfloat16,
-    "fp16": torch.float16,
-}
-
 
 #: File name of the model shipped in ``models/`` (the node's default checkpoint).
 DEFAULT_CHECKPOINT_NAME = "maptr_default.pt"
@@ -53,12 +46,19 @@ def default_checkpoint() -> Path:
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:
-    """``auto``: bf16 on CUDA devices that support it, else fp32; other values unchanged."""
+    """``auto``: bf16 on CUDA devices and CPUs that compute it natively (AVX-512-BF16 or
+    AMX), else fp32 (fp16 on CUDA devices without bf16); other values unchanged."""
     if precision != "auto":
         return precision
-    if device.type == "cuda" and torch.cuda.is_bf16_supported():
-        return "bf16"
-    return "fp32"
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if cpu_supports_bf16() else "fp32"
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """``auto``: the optimised eager path (folded BatchNorm, channels-last, autocast) on every
+    device; other values unchanged. See ``maptr_ros.model.inference`` and ``maptr-bench``."""
+    return "eager" if backend == "auto" else backend
 
 
 class PredictorError(ValueError):
@@ -79,6 +79,9 @@ class Predictor:
         device: ``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``.
         precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network, or
             ``auto`` (see ``resolve_precision``).
+        backend: ``eager``, ``compile`` (torch.compile), ``onnxruntime`` (CPU, fp32) or
+            ``auto`` (see ``resolve_backend``); ``reference`` runs the unmodified eager
+            network (no BatchNorm folding, no channels-last), the baseline of the benchmark.
         config: if given, the config name the checkpoint must have been trained with.
         top_k: elements kept per sample before the score threshold (reference 50).
 
@@ -93,12 +96,23 @@ class Predictor:
         self,
         checkpoint: str | Path,
         device: str | torch.device = "auto",
-        precision: str = "fp32",
+        precision: str = "auto",
         config: str | None = None,
         top_k: int = DEFAULT_TOP_K,
+        backend: str = "auto",
     ) -> None:
         self.device = _device(device)
         precision = resolve_precision(precision, self.device)
+        backend = resolve_backend(backend, self.device)
+        if backend not in (*BACKENDS, "reference"):
+            choices = ", ".join(["auto", *BACKENDS, "reference"])
+            msg = f"backend must be one of {choices}, got {backend!r}"
+            raise PredictorError(msg)
+        if backend == "onnxruntime" and self.device.type != "cpu":
+            msg = "the onnxruntime backend runs on the CPU only"
+            raise PredictorError(msg)
+        if backend == "onnxruntime":
+            precision = "fp32"
         if precision not in PRECISION_DTYPES:
             choices = ", ".join(["auto", *PRECISION_DTYPES])
             msg = f"precision must be one of {choices}, got {precision!r}"
@@ -133,6 +147,14 @@ class Predictor:
             )
             raise CheckpointError(msg) from None
         self.model.to(self.device).eval()
+        self.backend = backend
+        self.runner = InferenceModel(
+            self.model,
+            "eager" if backend == "reference" else backend,
+            precision,
+            self.device,
+            optimize=backend != "reference",
+        )
         self.step = int(ckpt.get("state", {}).get("step", 0))
 
     @property
@@ -149,12 +171,6 @@ class Predictor:
     def camera_names(self) -> tuple[str, ...]:
         """The cameras the network expects, in input order."""
         return self.config.camera_names
-
-    def _autocast(self) -> contextlib.AbstractContextManager:
-        dtype = PRECISION_DTYPES[self.precision]
-        if dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=dtype)
 
     def preprocess(
         self,
@@ -226,9 +242,9 @@ class Predictor:
         self, images: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw network outputs ``(L, B, N, C)`` logits and ``(L, B, N, P, 2)`` points."""
-        with self._autocast():
-            cls_logits, pts = self.model(images, lidar2img, camera_mask)
-        return cls_logits.float(), pts.float()
+        if camera_mask is None:
+            camera_mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
+        return self.runner(images, lidar2img, camera_mask)
 
     def predict(
         self,

@@ -55,6 +55,7 @@ PARAMETERS: tuple[tuple[str, object, str, tuple[float, float] | None], ...] = (
     ("checkpoint", "", "model checkpoint; empty: the model shipped in models/", None),
     ("device", "auto", "'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'", None),
     ("precision", "auto", "'auto', 'fp32', 'bf16' or 'fp16'", None),
+    ("backend", "auto", "'auto', 'eager', 'compile', 'onnxruntime' or 'reference'", None),
     ("score_threshold", 0.3, "elements scoring below this are not published", (0.0, 1.0)),
     ("sync_slop", 0.06, "largest stamp spread within a camera set, s", (0.0, 1.0)),
     ("camera_timeout", 0.5, "a camera silent for this long is left out, s", (0.01, 60.0)),
@@ -129,7 +130,9 @@ class MapperNode(Node):
 
         checkpoint = p("checkpoint") or str(default_checkpoint_path())
         factory = predictor_factory or Predictor
-        self.predictor = factory(checkpoint, device=p("device"), precision=p("precision"))
+        self.predictor = factory(
+            checkpoint, device=p("device"), precision=p("precision"), backend=p("backend")
+        )
         self.inference = MapInference(
             self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")
         )

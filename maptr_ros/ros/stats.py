@@ -22,6 +22,7 @@ class NodeStats:
         self._images: Counter[str] = Counter({c: 0 for c in cameras})
         self._inference_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._end_to_end_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._overhead_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._image_times: deque[float] = deque(maxlen=LATENCY_WINDOW * 6)
         self._result_times: deque[float] = deque(maxlen=LATENCY_WINDOW)
 
@@ -37,11 +38,16 @@ class NodeStats:
             self._image_times.append(time.monotonic())
 
     def record_result(self, inference_ms: float, end_to_end_ms: float) -> None:
-        """One camera set was processed and published."""
+        """One camera set was processed and published.
+
+        ``end_to_end_ms``: newest image of the set received to result published; the node's
+        overhead is that minus ``inference_ms`` (the predictor's time).
+        """
         with self._lock:
             self._counts["sets_processed"] += 1
             self._inference_ms.append(inference_ms)
             self._end_to_end_ms.append(end_to_end_ms)
+            self._overhead_ms.append(end_to_end_ms - inference_ms)
             self._result_times.append(time.monotonic())
 
     def snapshot(self) -> dict[str, object]:
@@ -55,6 +61,7 @@ class NodeStats:
             for name, samples in (
                 ("inference_ms", self._inference_ms),
                 ("end_to_end_ms", self._end_to_end_ms),
+                ("overhead_ms", self._overhead_ms),
             ):
                 if samples:
                     p50, p99 = np.percentile(np.asarray(samples), [50, 99])

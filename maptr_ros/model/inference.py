@@ -1,0 +1,235 @@
+"""Execution paths of a trained MapTR for inference: eager fp32 (the reference) and the
+optimised paths the ``Predictor`` and ``maptr-bench`` use.
+
+The network runs as three stages, so that every path can be timed per stage:
+``features`` (backbone + neck), ``bev`` (GKT encoder) and ``decode`` (map decoder).
+
+Paths (``backend``):
+
+- ``eager``: PyTorch eager. With ``optimize=True``: BatchNorm folded into the convolutions,
+  channels-last convolutions, and the chosen autocast precision.
+- ``compile``: the optimised eager stages through ``torch.compile`` (Inductor). The first
+  call compiles (tens of seconds on a small CPU).
+- ``onnxruntime``: each stage exported to ONNX and run by ONNX Runtime (CPU, fp32).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import functools
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
+from maptr_ros.model.maptr import MapTR
+
+BACKENDS: tuple[str, ...] = ("eager", "compile", "onnxruntime")
+PRECISION_DTYPES: dict[str, torch.dtype | None] = {
+    "fp32": None,
+    "bf16": torch.bfloat16,
+    "fp16": torch.float16,
+}
+
+
+@functools.cache
+def cpu_supports_bf16() -> bool:
+    """True if this CPU computes bf16 natively (AVX-512-BF16 or AMX), so bf16 autocast pays."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
+
+
+def fold_batchnorm(model: MapTR) -> MapTR:
+    """A copy of ``model`` (eval mode) with every backbone BatchNorm folded into its conv.
+
+    The folded network computes the same function as the eval-mode original (to float
+    rounding) with one convolution instead of a convolution and a normalisation per layer.
+    """
+    folded = copy.deepcopy(model).eval()
+    _fold_resnet(folded.backbone)
+    return folded
+
+
+def _fold_resnet(resnet: ResNet) -> None:
+    resnet.conv1 = fuse_conv_bn_eval(resnet.conv1, resnet.bn1)
+    resnet.bn1 = nn.Identity()
+    for block in resnet.modules():
+        if isinstance(block, BasicBlock | Bottleneck):
+            for i in (1, 2, 3):
+                conv, bn = getattr(block, f"conv{i}", None), getattr(block, f"bn{i}", None)
+                if conv is not None and isinstance(bn, nn.BatchNorm2d):
+                    setattr(block, f"conv{i}", fuse_conv_bn_eval(conv, bn))
+                    setattr(block, f"bn{i}", nn.Identity())
+            down = block.downsample
+            if isinstance(down, nn.Sequential) and isinstance(down[1], nn.BatchNorm2d):
+                block.downsample = nn.Sequential(fuse_conv_bn_eval(down[0], down[1]))
+
+
+class _Features(nn.Module):
+    """Stage 1: images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, H/32, W/32)``."""
+
+    def __init__(self, model: MapTR) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, images: torch.Tensor, camera_mask: torch.Tensor) -> torch.Tensor:
+        keep = camera_mask.bool()[:, :, None, None, None]
+        images = torch.where(keep, images, torch.zeros_like(images))
+        return self.model.extract_features(images)
+
+
+class _Encoder(nn.Module):
+    """Stage 2: features, ``lidar2img (B, N_cam, 4, 4)``, mask -> BEV ``(B, C, bev_h, bev_w)``."""
+
+    def __init__(self, model: MapTR, image_size: tuple[int, int]) -> None:
+        super().__init__()
+        self.encoder = model.encoder
+        self.image_size = image_size
+
+    def forward(
+        self, features: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor
+    ) -> torch.Tensor:
+        return self.encoder(features, lidar2img, self.image_size, camera_mask)
+
+
+class InferenceModel:
+    """A MapTR network prepared for one execution path.
+
+    Args:
+        model: the trained network (not modified).
+        backend: ``eager``, ``compile`` or ``onnxruntime``.
+        precision: ``fp32``, ``bf16`` or ``fp16`` autocast (``onnxruntime`` runs fp32).
+        device: where the network runs (``onnxruntime``: CPU only).
+        optimize: fold BatchNorm and use channels-last convolutions (``eager``); the
+            ``compile`` and ``onnxruntime`` paths always start from the folded network.
+
+    Call it like ``MapTR.forward`` (``camera_mask`` required); ``stages`` gives the three
+    stage callables for timing.
+    """
+
+    def __init__(
+        self,
+        model: MapTR,
+        backend: str = "eager",
+        precision: str = "fp32",
+        device: str | torch.device = "cpu",
+        optimize: bool = True,
+    ) -> None:
+        if backend not in BACKENDS:
+            msg = f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}"
+            raise ValueError(msg)
+        if precision not in PRECISION_DTYPES:
+            msg = f"precision must be one of {', '.join(PRECISION_DTYPES)}, got {precision!r}"
+            raise ValueError(msg)
+        self.device = torch.device(device)
+        if backend == "onnxruntime":
+            if self.device.type != "cpu":
+                msg = "the onnxruntime backend runs on the CPU only"
+                raise ValueError(msg)
+            precision = "fp32"
+        self.backend, self.precision, self.config = backend, precision, model.config
+        optimize = optimize or backend != "eager"
+        net = fold_batchnorm(model) if optimize else copy.deepcopy(model).eval()
+        net = net.to(self.device)
+        if optimize and backend != "onnxruntime":
+            net = net.to(memory_format=torch.channels_last)
+        self.network = net
+        image_size = tuple(model.config.input_size)
+        modules = {
+            "features": _Features(net).eval(),
+            "bev": _Encoder(net, image_size).eval(),
+            "decode": net.decoder.eval(),
+        }
+        if backend == "onnxruntime":
+            self._stages = _onnxruntime_stages(modules, self.config)
+        else:
+            self._stages = {name: self._wrap(m) for name, m in modules.items()}
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        dtype = PRECISION_DTYPES[self.precision]
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=dtype)
+
+    def _wrap(self, module: nn.Module) -> Callable[..., torch.Tensor]:
+        fn = torch.compile(module, dynamic=False) if self.backend == "compile" else module
+
+        def run(*args: torch.Tensor) -> torch.Tensor:
+            with torch.inference_mode(), self._autocast():
+                return fn(*args)
+
+        return run
+
+    @property
+    def stages(self) -> dict[str, Callable[..., torch.Tensor]]:
+        """``features(images, mask)``, ``bev(features, lidar2img, mask)``, ``decode(bev)``."""
+        return self._stages
+
+    def __call__(
+        self, images: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(cls_logits (L, B, N, K), pts (L, B, N, Nv, 2))`` in float32, as ``MapTR``."""
+        stages = self._stages
+        features = stages["features"](images, camera_mask)
+        bev = stages["bev"](features, lidar2img, camera_mask)
+        cls_logits, pts = stages["decode"](bev)
+        return cls_logits.float(), pts.float()
+
+
+def _onnxruntime_stages(
+    modules: dict[str, nn.Module], config
+) -> dict[str, Callable[..., torch.Tensor]]:
+    """Export each stage to ONNX (in a temporary folder) and wrap an ORT session per stage."""
+    import onnxruntime as ort
+
+    from maptr_ros.model.summary import example_inputs
+
+    images, lidar2img = example_inputs(config, 1)
+    mask = torch.ones(1, config.num_cameras, dtype=torch.bool)
+    with torch.no_grad():
+        features = modules["features"](images, mask)
+        bev = modules["bev"](features, lidar2img, mask)
+    examples = {
+        "features": ((images, mask), ("images", "camera_mask"), ("features",)),
+        "bev": ((features, lidar2img, mask), ("features", "lidar2img", "camera_mask"), ("bev",)),
+        "decode": ((bev,), ("bev",), ("cls_logits", "pts")),
+    }
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.log_severity_level = 3
+    stages = {}
+    with tempfile.TemporaryDirectory(prefix="maptr-ort-") as tmp:
+        for name, (args, inputs, outputs) in examples.items():
+            path = Path(tmp) / f"{name}.onnx"
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.onnx.export(
+                    modules[name],
+                    args,
+                    str(path),
+                    dynamo=False,
+                    opset_version=17,
+                    input_names=list(inputs),
+                    output_names=list(outputs),
+                )
+            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+            stages[name] = _ort_runner(session, inputs, len(outputs))
+    return stages
+
+
+def _ort_runner(session, inputs: tuple[str, ...], n_out: int) -> Callable[..., torch.Tensor]:
+    def run(*args: torch.Tensor):
+        feed = {name: arg.detach().cpu().numpy() for name, arg in zip(inputs, args, strict=True)}
+        out = [torch.from_numpy(o) for o in session.run(None, feed)]
+        return out[0] if n_out == 1 else tuple(out)
+
+    return run
