@@ -4,10 +4,14 @@ PY := $(VENV)/bin/python
 export AMENT_PREFIX_PATH := $(VENV)
 export MPLBACKEND := Agg
 
-.PHONY: setup test lint format
+.PHONY: setup test lint format demo
 
 setup:
 	@bash scripts/setup_env.sh
+
+# Replays a synthetic drive through the mapper node; writes out/demo/ (video, PNGs, mAP).
+demo: setup
+	$(PY) -m maptr_ros.demo --out out/demo
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -234,3 +234,23 @@ def test_shipped_sample_bag_is_complete() -> None:
     assert report.counts == {"/hd_map/gt": 40, "/CAM_FRONT/image_raw/compressed": 40}
     gts = [m.decode() for m in messages if m.topic == "/hd_map/gt"]
     assert sum(len(g.elements) for g in gts) / len(gts) >= 5
+
+
+def test_render_draws_every_output_frame(bag: Path, golden: Path, tmp_path: Path) -> None:
+    from maptr_ros.bag.render import render_outputs
+
+    summary = render_outputs(golden, bag, tmp_path / "render", pictures=2, progress=False)
+    assert summary.frames == NUM_SAMPLES and not summary.problems
+    assert summary.video.stat().st_size > 10_000
+    assert [p.name for p in summary.pictures] == [
+        "frame_000.png",
+        f"frame_{NUM_SAMPLES - 1:03d}.png",
+    ]
+    import imageio.v2 as imageio
+
+    picture = imageio.imread(summary.pictures[0])
+    assert picture.shape[1] > 3 * 320  # the camera mosaic and the BEV beside it
+    with imageio.get_reader(summary.video) as reader:
+        assert sum(1 for _ in reader) == NUM_SAMPLES
+    with pytest.raises(BagError, match="nothing to render"):
+        render_outputs(bag, bag, tmp_path / "none", progress=False)

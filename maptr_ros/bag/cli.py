@@ -15,7 +15,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="maptr-bag",
         description="Bag tools of maptr_ros: nuScenes to rosbag2, replay through the mapper "
-        "node, offline runs through the predictor, regression checks.",
+        "node, offline runs through the predictor, regression checks, pictures.",
     )
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
@@ -57,6 +57,13 @@ def _parser() -> argparse.ArgumentParser:
     regress.add_argument("--min-map", type=float, help="fail below this mAP (percent)")
     regress.add_argument("--tolerance", type=float, default=0.1, help="metres an element may move")
     regress.add_argument("--json", help="write the report here")
+
+    render = verbs.add_parser("render", help="MP4 and PNGs of recorded outputs over the input")
+    render.add_argument("outputs", help="bag of recorded node outputs (/hd_map/elements)")
+    render.add_argument("--bag", required=True, help="the input bag (cameras, /hd_map/gt)")
+    render.add_argument("--out", required=True, help="folder for the video and pictures")
+    render.add_argument("--pictures", type=int, default=3, help="PNG frames to write (3)")
+    render.add_argument("--score-threshold", type=float, default=0.3)
 
     calib = verbs.add_parser("calibration", help="write a bag's rig calibration as YAML")
     calib.add_argument("bag", help="input bag")
@@ -126,6 +133,17 @@ def _run(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
         return 0 if report.passed else 1
+    if args.verb == "render":
+        from maptr_ros.bag.render import render_outputs
+
+        summary = render_outputs(
+            args.outputs, args.bag, args.out, pictures=args.pictures,
+            score_threshold=args.score_threshold,
+        )  # fmt: skip
+        print(f"wrote {summary.video} ({summary.frames} frames) and {len(summary.pictures)} PNGs")
+        for problem in summary.problems:
+            print(f"problem: {problem}", file=sys.stderr)
+        return 0
     from maptr_ros.bag.calibration import rig_from_bag
     from maptr_ros.calibration import save_calibration
 

@@ -53,7 +53,16 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("--split", default="val", help="split name or 'all' (default: val)")
     model.add_argument("--device", default="auto", help="cpu, cuda, cuda:1 or auto")
     model.add_argument(
-        "--precision", default="fp32", choices=("fp32", "fp16", "bf16"), help="inference dtype"
+        "--precision",
+        default="fp32",
+        choices=("fp32", "fp16", "bf16", "auto"),
+        help="inference dtype (default fp32; auto: the node's default, bf16 where native)",
+    )
+    model.add_argument(
+        "--backend",
+        default="reference",
+        choices=("reference", "eager", "compile", "onnxruntime", "auto"),
+        help="execution path (default: the unmodified eager network; auto: the node's)",
     )
     model.add_argument("--batch-size", type=int, default=1, help="samples per forward pass")
     model.add_argument("--workers", type=int, default=2, help="data-loader worker processes")
@@ -121,7 +130,9 @@ def run_checkpoint(args: argparse.Namespace) -> tuple[ElementsByToken, ElementsB
     from maptr_ros.data.dataset import MapDataset, collate
     from maptr_ros.predictor import Predictor
 
-    predictor = Predictor(args.checkpoint, device=args.device, precision=args.precision)
+    predictor = Predictor(
+        args.checkpoint, device=args.device, precision=args.precision, backend=args.backend
+    )
     cfg = predictor.config
     dataset = MapDataset(
         args.dataroot,
