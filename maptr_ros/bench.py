@@ -161,8 +161,9 @@ def time_path(
 
 
 def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, float] | None:
-    """The mapper node's overhead (newest image in to result out, minus the predictor's time)
-    over a replay of ``bag`` at its recorded rate, on an isolated localhost ROS graph."""
+    """The mapper node's overhead (newest image in to result out, minus the predictor's time
+    and any wait for the busy worker) over a replay of ``bag`` at its recorded rate, on an
+    isolated localhost ROS graph."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from maptr_ros.bag.replay import replay
@@ -176,7 +177,13 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
     }
     summary = replay(bag, start_node=True, checkpoint=str(checkpoint), node_params=params)
     diag = summary.diagnostics or {}
-    keys = ("overhead_ms_p50", "overhead_ms_p99", "inference_ms_p50", "end_to_end_ms_p50")
+    keys = (
+        "overhead_ms_p50",
+        "overhead_ms_p99",
+        "queued_ms_p50",
+        "inference_ms_p50",
+        "end_to_end_ms_p50",
+    )
     if not all(k in diag for k in keys):
         return None
     out = {k: float(diag[k]) for k in keys}
@@ -293,7 +300,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(
                     f"node overhead ({spec.name}, {overhead['sets_processed']:.0f} sets of the "
                     f"sample bag): p50 {overhead['overhead_ms_p50']:.2f} ms, "
-                    f"p99 {overhead['overhead_ms_p99']:.2f} ms"
+                    f"p99 {overhead['overhead_ms_p99']:.2f} ms (inference p50 "
+                    f"{overhead['inference_ms_p50']:.0f} ms, queued p50 "
+                    f"{overhead['queued_ms_p50']:.0f} ms, not counted)"
                 )
         elif args.node:
             print("node overhead: skipped (the sample bag is only in the source tree)")

@@ -116,11 +116,12 @@ def test_maptr_export_writes_an_onnx_model_that_matches(small_checkpoint, tmp_pa
 
 def test_node_stats_report_the_overhead():
     stats = NodeStats(["CAM_FRONT"])
-    for inference_ms, end_to_end_ms in ((100.0, 103.0), (120.0, 121.0), (90.0, 95.0)):
-        stats.record_result(inference_ms, end_to_end_ms)
+    for inference_ms, end_to_end_ms, queued in ((100, 103, 0), (120, 171, 50), (90, 95, 0)):
+        stats.record_result(inference_ms, end_to_end_ms, queued)
     values = stats.snapshot()
     assert values["overhead_ms_p50"] == pytest.approx(3.0)
     assert 4.0 < values["overhead_ms_p99"] <= 5.0
+    assert values["queued_ms_p99"] > 40.0
 
 
 @pytest.mark.timeout(600)

@@ -86,11 +86,16 @@ def default_checkpoint_path() -> Path:
 
 
 class _LatestSetMailbox:
-    """A one-slot mailbox: a new set replaces an unclaimed one, which counts as dropped."""
+    """A one-slot mailbox: a new set replaces an unclaimed one, which counts as dropped.
+
+    ``take`` also returns how long the set waited (ms): the queueing the node's latency
+    figures keep apart from its own overhead.
+    """
 
     def __init__(self, stats: NodeStats) -> None:
         self._cond = threading.Condition()
         self._set: CameraSet | None = None
+        self._put_ns = 0
         self._closed = False
         self._stats = stats
 
@@ -98,21 +103,17 @@ class _LatestSetMailbox:
         with self._cond:
             if self._set is not None:
                 self._stats.count("sets_dropped")
-            self._set = camera_set
+            self._set, self._put_ns = camera_set, time.monotonic_ns()
             self._cond.notify()
 
-    def take(self) -> CameraSet | None:
-        """Block until a set is there (returns it) or the mailbox is closed (returns None)."""
+    def take(self) -> tuple[CameraSet | None, float]:
+        """Block until a set is there (returns it and its wait in ms) or the mailbox is
+        closed (returns None)."""
         with self._cond:
             while self._set is None and not self._closed:
                 self._cond.wait()
             camera_set, self._set = self._set, None
-            return camera_set
-
-    def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
+            return camera_set, (time.monotonic_ns() - self._put_ns) * 1e-6
 
 
 class MapperNode(Node):
@@ -248,24 +249,24 @@ class MapperNode(Node):
 
     def _run_worker(self) -> None:
         while True:
-            camera_set = self._mailbox.take()
+            camera_set, queued_ms = self._mailbox.take()
             if camera_set is None:
                 return
             try:
-                self._process(camera_set)
+                self._process(camera_set, queued_ms)
             except Exception as exc:  # a failure on one set must not stop the node
                 self.stats.count("inference_errors")
                 self.get_logger().error(
                     f"inference failed: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0
                 )
 
-    def _process(self, camera_set: CameraSet) -> None:
+    def _process(self, camera_set: CameraSet, queued_ms: float = 0.0) -> None:
         out = self.inference.run(camera_set)
         self.elements_pub.publish(out)
         self.markers_pub.publish(elements_msg_to_markers(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
         end_to_end_ms = (time.monotonic_ns() - newest_arrival) * 1e-6
-        self.stats.record_result(out.inference_ms, end_to_end_ms)
+        self.stats.record_result(out.inference_ms, end_to_end_ms, queued_ms)
 
     # diagnostics ------------------------------------------------------------------------
 

@@ -23,6 +23,7 @@ class NodeStats:
         self._inference_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._end_to_end_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._overhead_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._queued_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._image_times: deque[float] = deque(maxlen=LATENCY_WINDOW * 6)
         self._result_times: deque[float] = deque(maxlen=LATENCY_WINDOW)
 
@@ -37,17 +38,22 @@ class NodeStats:
             self._images[camera] += 1
             self._image_times.append(time.monotonic())
 
-    def record_result(self, inference_ms: float, end_to_end_ms: float) -> None:
+    def record_result(
+        self, inference_ms: float, end_to_end_ms: float, queued_ms: float = 0.0
+    ) -> None:
         """One camera set was processed and published.
 
-        ``end_to_end_ms``: newest image of the set received to result published; the node's
-        overhead is that minus ``inference_ms`` (the predictor's time).
+        ``end_to_end_ms``: newest image of the set received to result published;
+        ``queued_ms``: how long the set waited for the worker (busy with the previous set).
+        The node's own overhead (decoding, synchronisation, messages, publishing) is the
+        end-to-end time minus the predictor's ``inference_ms`` and the queueing.
         """
         with self._lock:
             self._counts["sets_processed"] += 1
             self._inference_ms.append(inference_ms)
             self._end_to_end_ms.append(end_to_end_ms)
-            self._overhead_ms.append(end_to_end_ms - inference_ms)
+            self._queued_ms.append(queued_ms)
+            self._overhead_ms.append(end_to_end_ms - inference_ms - queued_ms)
             self._result_times.append(time.monotonic())
 
     def snapshot(self) -> dict[str, object]:
@@ -62,6 +68,7 @@ class NodeStats:
                 ("inference_ms", self._inference_ms),
                 ("end_to_end_ms", self._end_to_end_ms),
                 ("overhead_ms", self._overhead_ms),
+                ("queued_ms", self._queued_ms),
             ):
                 if samples:
                     p50, p99 = np.percentile(np.asarray(samples), [50, 99])
