@@ -121,6 +121,7 @@ def gkt_by_gather(
     """GKT written directly: a loop over heads and cameras, gathering the kernel taps."""
     b, cells, c = query.shape
     n_cam, _, feat_h, feat_w = features.shape[1:]
+    stride = image_size[0] // feat_h  # pixels per feature (16 or 32)
     heads = len(pillar_z)
     logits = attn.attention_weights(query + query_pos).view(b, cells, heads, 15)
     feats = features.flatten(3).transpose(2, 3) + attn.cams_embeds[:n_cam, None]
@@ -136,8 +137,8 @@ def gkt_by_gather(
             u, v = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
             seen = (p[..., 2] > 1e-5) & (u >= 0) & (u < image_size[1]) & (v >= 0)
             seen &= v < image_size[0]
-            fx = (u / 32).floor().clamp(0, feat_w - 1).long()
-            fy = (v / 32).floor().clamp(0, feat_h - 1).long()
+            fx = (u / stride).floor().clamp(0, feat_w - 1).long()
+            fy = (v / stride).floor().clamp(0, feat_h - 1).long()
             tx, ty = fx[..., None] + dx, fy[..., None] + dy
             ok = seen[..., None] & (tx >= 0) & (tx < feat_w) & (ty >= 0) & (ty < feat_h)
             w = logits[:, :, h].masked_fill(~ok, float("-inf")).softmax(-1).nan_to_num(0.0)
@@ -305,7 +306,7 @@ def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
     assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
     main(["--configs", "small", "nano"])
     out = capsys.readouterr().out
-    assert "| small | R18 |" in out and "| nano | R18 | 6 x 192 x 320 |" in out
+    assert "| small | R18 (3 stages) |" in out and "| nano | R18 | 6 x 192 x 320 |" in out
 
 
 def test_onnx_export_matches_torch(micro: torch.nn.Module, tmp_path: Path) -> None:

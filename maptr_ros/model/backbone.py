@@ -86,11 +86,12 @@ class ResNet(nn.Module):
 
     Args:
         depth: 18, 34 or 50.
+        num_stages: residual stages used: 4 (output stride 32) or 3 (stride 16).
         freeze_bn: keep every BatchNorm in eval mode with fixed affine parameters, as the
             reference does when it starts from ImageNet weights.
     """
 
-    def __init__(self, depth: int = 18, freeze_bn: bool = False) -> None:
+    def __init__(self, depth: int = 18, freeze_bn: bool = False, num_stages: int = 4) -> None:
         super().__init__()
         if depth not in _LAYOUTS:
             msg = f"unsupported ResNet depth {depth}; expected one of {sorted(_LAYOUTS)}"
@@ -102,7 +103,9 @@ class ResNet(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
         in_ch = 64
-        for i, (count, width) in enumerate(zip(counts, (64, 128, 256, 512), strict=True)):
+        self.num_stages = num_stages
+        widths = (64, 128, 256, 512)[:num_stages]
+        for i, (count, width) in enumerate(zip(counts[:num_stages], widths, strict=True)):
             blocks = []
             for j in range(count):
                 stride = 2 if (j == 0 and i > 0) else 1
@@ -141,12 +144,12 @@ class ResNet(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Images ``(B, 3, H, W)`` -> features ``(B, out_channels, H / 32, W / 32)``."""
+        """Images ``(B, 3, H, W)`` -> features ``(B, out_channels, H / s, W / s)``, s = 32
+        (four stages) or 16 (three)."""
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        x = self.layer1(x)
-        x = self.layer2(x)
-        x = self.layer3(x)
-        return self.layer4(x)
+        for i in range(self.num_stages):
+            x = getattr(self, f"layer{i + 1}")(x)
+        return x
 
 
 def load_torchvision_resnet(

@@ -27,7 +27,9 @@ class MapTRConfig:
 
     Attributes:
         name: config name (``nano``, ``tiny``, ``small`` or a user's own).
-        backbone_depth: ResNet depth, 18, 34 or 50 (last stage only, stride 32).
+        backbone_depth: ResNet depth, 18, 34 or 50.
+        backbone_stages: ResNet stages used, 4 (features at stride 32, the reference) or 3
+            (stride 16: twice the feature resolution for small inputs, and cheaper).
         image_scale: factor applied to the 1600x900 camera images before padding.
         input_size: padded network input ``(H, W)`` in pixels, multiples of 32.
         pixel_mean, pixel_std: RGB normalisation on the 0-255 scale.
@@ -55,6 +57,7 @@ class MapTRConfig:
 
     name: str = "nano"
     backbone_depth: int = 18
+    backbone_stages: int = 4
     image_scale: float = 0.2
     input_size: tuple[int, int] = (192, 320)
     pixel_mean: tuple[float, float, float] = PIXEL_MEAN
@@ -97,6 +100,9 @@ class MapTRConfig:
         if self.embed_dims % 2:
             msg = f"embed_dims {self.embed_dims} must be even (row/column BEV encoding)"
             raise ValueError(msg)
+        if self.backbone_stages not in (3, 4):
+            msg = f"backbone_stages must be 3 or 4, got {self.backbone_stages}"
+            raise ValueError(msg)
         if self.backbone_depth not in (18, 34, 50):
             msg = f"backbone_depth must be 18, 34 or 50, got {self.backbone_depth}"
             raise ValueError(msg)
@@ -107,9 +113,15 @@ class MapTRConfig:
         return len(self.camera_names)
 
     @property
+    def feature_stride(self) -> int:
+        """Pixels per image feature: 32 with all four ResNet stages, 16 with three."""
+        return 2 ** (self.backbone_stages + 1)
+
+    @property
     def feature_size(self) -> tuple[int, int]:
-        """Stride-32 image feature map ``(H, W)``."""
-        return self.input_size[0] // 32, self.input_size[1] // 32
+        """Image feature map ``(H, W)``."""
+        s = self.feature_stride
+        return self.input_size[0] // s, self.input_size[1] // s
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MapTRConfig:
@@ -142,12 +154,15 @@ TINY = MapTRConfig(
 )
 
 #: A config that trains on a couple of CPU cores (about 0.2 s per sample for forward and
-#: backward in bf16, batch 2): R18 on 0.12-scale images (192x108 padded to 192x128, a 4x6
-#: feature map), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries, 2 decoder layers,
-#: no attention-probability dropout (it forces the slow attention path on CPU).
+#: backward in bf16, batch 2): the first three stages of R18 on 0.12-scale images (192x108
+#: padded to 192x128; stride-16 features, 8x12 per camera: the stride-32 map would be 4x6,
+#: too coarse to place lines), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries,
+#: 2 decoder layers, no attention-probability dropout (it forces the slow attention path on
+#: CPU).
 SMALL = MapTRConfig(
     name="small",
     backbone_depth=18,
+    backbone_stages=3,
     image_scale=0.12,
     input_size=(128, 192),
     bev_h=40,

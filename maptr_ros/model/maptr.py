@@ -29,7 +29,11 @@ class MapTR(nn.Module):
         super().__init__()
         self.config = config
         c = config.embed_dims
-        self.backbone = ResNet(config.backbone_depth, freeze_bn=config.freeze_backbone_bn)
+        self.backbone = ResNet(
+            config.backbone_depth,
+            freeze_bn=config.freeze_backbone_bn,
+            num_stages=config.backbone_stages,
+        )
         self.neck = FPN(self.backbone.out_channels, c)
         self.encoder = BEVEncoder(
             c,
@@ -64,7 +68,8 @@ class MapTR(nn.Module):
         return weight.is_contiguous(memory_format=torch.channels_last)
 
     def extract_features(self, images: torch.Tensor) -> torch.Tensor:
-        """Images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, H / 32, W / 32)``."""
+        """Images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, Hf, Wf)``
+        (``config.feature_size``)."""
         b, n_cam = images.shape[:2]
         x = images.flatten(0, 1)
         if self._channels_last():

@@ -118,7 +118,9 @@ def main(argv: list[str] | None = None) -> None:
         flops = count_flops(config)
         g = {k: v / 1e9 for k, v in flops.items()}
         print(
-            f"| {name} | R{config.backbone_depth} | {config.num_cameras} x "
+            f"| {name} | R{config.backbone_depth}"
+            f"{'' if config.backbone_stages == 4 else f' ({config.backbone_stages} stages)'} | "
+            f"{config.num_cameras} x "
             f"{config.input_size[0]} x {config.input_size[1]} | {config.bev_h} x {config.bev_w} "
             f"x {config.embed_dims} | {config.num_queries} x {config.num_points} "
             f"| {config.num_decoder_layers} | {params / 1e6:.2f} | {g['total']:.1f} "
