@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from decimal import ROUND_DOWN, ROUND_UP, Decimal
 
 import numpy as np
 import pytest
@@ -14,12 +15,14 @@ from maptr_ros.evaluation import (
     evaluate,
     load_gt_json,
     load_results_json,
+    pts_reader,
     save_gt_json,
     save_results_json,
 )
 from maptr_ros.evaluation.bench import random_dataset
 from maptr_ros.evaluation.cli import main
-from maptr_ros.evaluation.io import gt_from_dict, results_from_dict
+from maptr_ros.evaluation.io import _fast_samples, gt_from_dict, results_from_dict
+from maptr_ros.evaluation.pts_reader import split_point_arrays
 
 
 def _same(a: dict, b: dict, scores: bool) -> None:
@@ -29,7 +32,7 @@ def _same(a: dict, b: dict, scores: bool) -> None:
         for x, y in zip(elements, b[token], strict=True):
             assert x.class_id == y.class_id
             assert x.closed == y.closed
-            assert np.array_equal(x.pts_bev, y.pts_bev)
+            assert np.array_equal(x.pts_bev, y.pts_bev, equal_nan=True)
             if scores:
                 assert x.score == y.score
 
@@ -93,6 +96,144 @@ def test_reading_pretty_printed_and_hand_written_files(tmp_path):
     back = load_results_json(path)["a"]
     assert back[0].class_id == MapClass.BOUNDARY and back[0].pts_bev.tolist() == [[0, 0], [1, 1.5]]
     assert back[1].closed and back[1].score == 1.0
+
+
+def _same_bits(a: dict, b: dict, scores: bool) -> None:
+    """``_same``, and the coordinates equal bit for bit (-0.0 is not 0.0)."""
+    _same(a, b, scores)
+    for token, elements in a.items():
+        for x, y in zip(elements, b[token], strict=True):
+            assert x.pts_bev.dtype == y.pts_bev.dtype == np.float64
+            assert np.array_equal(x.pts_bev.view(np.uint64), y.pts_bev.view(np.uint64))
+            assert type(x.class_id) is type(y.class_id) and type(x.score) is type(y.score)
+
+
+# Whitespace everywhere JSON allows it, exponents, negative numbers (-0 is the integer 0),
+# integers, more digits than a double holds, a class by name, a closed ring, a sample
+# with an empty vector list and one without the key.
+_ODD_GT = """{ "GTs" : [
+  {"sample_token": "odd", "vectors": [
+    {"type": 0, "pts":[ [ -0 ,-0.0],[1E3,
+       -2.5e-3 ] ,\t[ 12345678901234567890123 , 0.1000000000000000055511151231257827 ] ,
+       [-7, 3e+2], [ 1.5E-07,-98765432109876543e-30 ]\r\n ]},
+    {"pts" :
+      [[0, 0], [4, 0], [4, 3], [0, 0]], "cls_name": "ped_crossing"},
+    {"pts": [[9007199254740993, 2.2250738585072014e-308], [1e23, 5e-324]], "type": 2}
+  ]},
+  {"sample_token": "empty", "vectors": [ ]},
+  {"sample_token": "no vectors key"}
+]}"""
+
+
+@pytest.mark.parametrize("chunk", [1, 2, pts_reader.CHUNK_ARRAYS])
+def test_fast_reader_equals_plain_json_on_odd_formatting(tmp_path, monkeypatch, chunk):
+    monkeypatch.setattr(pts_reader, "CHUNK_ARRAYS", chunk)  # chunk borders, threads
+    raw = _ODD_GT.encode()
+    assert split_point_arrays(raw) is not None  # the numpy route, not the json fall-back
+    fast = _fast_samples(raw, "GTs", False)
+    assert fast is not None
+    plain = gt_from_dict(json.loads(_ODD_GT))
+    _same_bits(fast, plain, scores=False)
+    assert fast["empty"] == [] and fast["no vectors key"] == []
+    assert fast["odd"][1].class_id == MapClass.PED_CROSSING and fast["odd"][1].closed
+    assert np.signbit(fast["odd"][0].pts_bev[0]).tolist() == [False, True]
+    path = tmp_path / "gt.json"
+    path.write_text(_ODD_GT)
+    _same_bits(load_gt_json(path), plain, scores=False)
+    # The results layout: integer and float scores.
+    results = _ODD_GT.replace('"GTs"', '"meta": {"x": 1}, "results"').replace(
+        '"pts"', '"confidence_level": 0.25, "pts"'
+    )
+    results = results.replace(
+        '{"type": 0, "confidence_level": 0.25', '{"type": 0, "confidence_level": 1'
+    )
+    assert _fast_samples(results.encode(), "results", True) is not None
+    path.write_text(results)
+    _same_bits(load_results_json(path), results_from_dict(json.loads(results)), scores=True)
+
+
+def _number_texts(rng: np.random.Generator) -> list[str]:
+    """JSON numbers that are hard to read exactly: ties, long mantissas, extreme exponents."""
+    texts = [
+        "0", "-0", "0.0", "-0.0", "0e0", "-0E-0", "1e22", "1e23", "9007199254740993",
+        "9007199254740993.0", "90071992547409930e-1", "18014398509481986", "0.1", "1e-7",
+        "123456789012345678", "1234567890123456789", "12345678901234567890", "5e-324",
+        "2.4703282292062327e-324", "1.7976931348623157e308", "1e400", "-1e400",
+        "2.2250738585072011e-308", "1.00000000000000011102230246251565404236316680908203125",
+        "1.0000000000000001110223024625156540423631668090820312", "7.2057594037927933e16",
+        "1.0000000000000001110223024625156540423631668090820313", "9.5e-1", "123.456e-2",
+    ]  # fmt: skip
+    for _ in range(600):
+        texts.append(repr(float(rng.uniform(-60, 60))))
+        texts.append(repr(float(rng.normal() * 10.0 ** rng.integers(-30, 30))))
+        digits = "".join(map(str, rng.integers(0, 10, int(rng.integers(1, 21)))))
+        texts.append(f"-{int(digits)}e{int(rng.integers(-30, 30))}")
+        texts.append(f"{int(digits) % 10**8}.{digits}")
+        # 19 digits next to the midpoint of two doubles: rounding twice would go wrong.
+        d = float(rng.uniform(-60, 60)) * 10.0 ** int(rng.integers(-8, 8))
+        mid = (Decimal(d) + Decimal(float(np.nextafter(d, np.inf)))) / 2
+        for rounding in (ROUND_DOWN, ROUND_UP):
+            texts.append(f"{mid.quantize(Decimal(1).scaleb(mid.adjusted() - 18), rounding):e}")
+    return texts
+
+
+@pytest.mark.parametrize("long_double", [True, False])
+def test_numbers_read_exactly_as_json_reads_them(monkeypatch, long_double):
+    if not long_double:  # as where numpy's long double is a double: more go to float()
+        monkeypatch.setattr(pts_reader, "_POW10_LD", None)
+    texts = _number_texts(np.random.default_rng(5))
+    texts += texts[-1:] * (len(texts) % 2)
+    pairs = ", ".join(f"[{a}, {b}]" for a, b in zip(texts[0::2], texts[1::2], strict=True))
+    text = '{"GTs": [{"sample_token": "t", "vectors": [{"pts": [' + pairs + '], "type": 0}]}]}'
+    split = split_point_arrays(text.encode())
+    assert split is not None
+    want = np.asarray(json.loads(text)["GTs"][0]["vectors"][0]["pts"], dtype=np.float64)
+    assert np.array_equal(split[1].view(np.uint64), want.view(np.uint64))
+
+
+def test_point_arrays_of_several_chunks_some_empty(monkeypatch):
+    monkeypatch.setattr(pts_reader, "CHUNK_ARRAYS", 2)
+    arrays = ["[]", "[ ]", "[[1, 2]]", "[]", "[[3,4],[5,6]]"]
+    vectors = ", ".join('{"pts": ' + a + ', "type": 0}' for a in arrays)
+    text = '{"GTs": [{"sample_token": "a", "vectors": [' + vectors + "]}]}"
+    skeleton, points, counts = split_point_arrays(text.encode())
+    assert counts.tolist() == [0, 0, 1, 0, 2]
+    assert points.tolist() == [[1, 2], [3, 4], [5, 6]]
+    assert json.loads(skeleton) == {"GTs": [{"sample_token": "a", "vectors": [
+        {"pts": 0, "type": 0}] * 5}]}  # fmt: skip
+    with pytest.raises(EvalFormatError, match="non-empty"):  # json's route words the error
+        gt_from_dict(json.loads(text))
+
+
+def test_files_the_fast_reader_leaves_to_json_read_the_same(tmp_path):
+    vec = '{"pts": [[1, 2, 3], [4, 5, 6]], "type": 0}'  # 3-D points: x and y are kept
+    odd = [
+        '{"GTs": [{"sample_token": "a", "vectors": [' + vec + "]}]}",
+        '{"meta": {"pts": [[9, 9]]}, "GTs": [{"sample_token": "a", "vectors": [{"pts": '
+        '[[1, 2], [3, 4]], "type": 0}]}]}',  # a "pts" outside the vectors
+        '{"GTs": [{"sample_token": "a", "vectors": [{"pts": [[1, 2], [3, NaN]], "type": 1}]}]}',
+        '{"meta": {"b\\"pts": [[5, 5]]}, "GTs": [{"sample_token": "a\\"pts\\": [[6, 6]]", '
+        '"vectors": [{"pts": [[1, 2], [3, 4]], "type": 1}]}]}',  # keys and tokens like "pts"
+    ]
+    for i, text in enumerate(odd):
+        path = tmp_path / f"gt{i}.json"
+        path.write_text(text)
+        assert _fast_samples(text.encode(), "GTs", False) is None
+        _same_bits(load_gt_json(path), gt_from_dict(json.loads(text)), scores=False)
+    assert load_gt_json(tmp_path / "gt0.json")["a"][0].pts_bev.tolist() == [[1, 2], [4, 5]]
+
+
+@pytest.mark.parametrize(
+    "pts",
+    ["[[1, 2], [3 4]]", "[[1.2.3, 0]]", "[[01, 2]]", "[[1., 2]]", "[[.5, 2]]", "[[1, 2]",
+     "[[1, 2], [3, 4],]", "[[-, 2]]", "[[1e, 2]]", "[[+1, 2]]", "[[1, 2] [3, 4]]"],
+)  # fmt: skip
+def test_a_malformed_point_array_is_an_error_naming_the_file(tmp_path, pts):
+    text = '{"GTs": [{"sample_token": "a", "vectors": [{"pts": ' + pts + ', "type": 0}]}]}'
+    path = tmp_path / "broken_gt.json"
+    path.write_text(text)
+    with pytest.raises(EvalFormatError, match=r"broken_gt\.json: not valid JSON"):
+        load_gt_json(path)
 
 
 @pytest.mark.parametrize(

@@ -30,11 +30,16 @@ Protocol (MapTR's reference evaluator, reproduced number for number):
   paired by ``sample_token``. Samples are taken in the ground truth's order; a GT sample
   without results has no predictions; results for a token absent from the GT are an error.
 
-Speed: pairs are pruned by exact lower bounds of the Chamfer distance (bounding boxes, then
-boxes of runs of 10 points); the rest get a float32 distance with a rigorous error bound,
-recomputed exactly (float64, bit for bit the reference's) wherever the bound touches a
-threshold or a competing GT, so every decision is the exact one. ``reference_loop`` holds a
-plain loop implementation of the same protocol that the tests compare against.
+Speed: pairs are pruned by exact lower bounds of the Chamfer distance (the boxes of the raw
+vertices, so that only elements in some remaining pair are resampled; the boxes of the
+resampled lines, then of runs of 10 points); the rest get a float32 distance with a rigorous
+error bound, recomputed exactly (float64, bit for bit the reference's) wherever the bound
+touches a threshold or a competing GT, so every decision is the exact one. The classes run
+in threads.
+Reading the JSON files, ``maptr_ros.evaluation.pts_reader`` converts the ``"pts"`` arrays in
+vectorised passes (exactly as ``json`` would) and ``json`` reads only the rest.
+``reference_loop`` holds a plain loop implementation of the same protocol that the tests
+compare against.
 """
 
 from __future__ import annotations

@@ -94,12 +94,21 @@ class Lines:
         return np.stack([self.x[idx], self.y[idx]], axis=-1)
 
 
-def _box_dist(
+def box_distance(
     a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.ndarray
 ) -> np.ndarray:
-    """Distance between axis-aligned boxes (0 when they overlap), broadcast over leading axes."""
-    gap = np.maximum(a_lo - b_hi, 0.0) + np.maximum(b_lo - a_hi, 0.0)
-    return np.sqrt(np.sum(gap * gap, axis=-1))
+    """Distance between axis-aligned boxes (0 when they overlap), broadcast over leading axes.
+
+    Corners ``(..., 2)``; x and y are taken apart (a sum over a last axis of 2 is slow).
+    """
+    gx = _gap(a_lo[..., 0], a_hi[..., 0], b_lo[..., 0], b_hi[..., 0])
+    gy = _gap(a_lo[..., 1], a_hi[..., 1], b_lo[..., 1], b_hi[..., 1])
+    return np.sqrt(gx * gx + gy * gy)
+
+
+def _gap(a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.ndarray) -> np.ndarray:
+    """Gap between intervals ``[a_lo, a_hi]`` and ``[b_lo, b_hi]`` (0 when they overlap)."""
+    return np.maximum(a_lo - b_hi, 0.0) + np.maximum(b_lo - a_hi, 0.0)
 
 
 def all_pairs(pred_sample: np.ndarray, gt_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,20 +145,22 @@ def candidate_pairs(
     (each point is at least as far from the other line as its chunk's box is from the
     nearest chunk box of the other line). No pair with a distance ``<= max_dist`` is dropped.
     """
-    keep = _box_dist(pred.lo[pred_idx], pred.hi[pred_idx], gt.lo[gt_idx], gt.hi[gt_idx])
+    keep = box_distance(pred.lo[pred_idx], pred.hi[pred_idx], gt.lo[gt_idx], gt.hi[gt_idx])
     keep = keep <= max_dist + _SLACK
     wp = _chunk_weights(pred.x.shape[1], pred.chunk_lo.shape[1])
     wg = _chunk_weights(gt.x.shape[1], gt.chunk_lo.shape[1])
     sel = np.flatnonzero(keep)
-    pi, gi = pred_idx[sel], gt_idx[sel]
-    ab = _box_dist(pred.chunk_lo[pi], pred.chunk_hi[pi], gt.lo[gi, None], gt.hi[gi, None]) @ wp
-    ba = _box_dist(gt.chunk_lo[gi], gt.chunk_hi[gi], pred.lo[pi, None], pred.hi[pi, None]) @ wg
-    keep[sel] = (ab + ba) / 2 <= max_dist + _SLACK
+    for s in range(0, len(sel), 8192):  # blocks keep the temporaries small
+        block = sel[s : s + 8192]
+        pi, gi = pred_idx[block], gt_idx[block]
+        ab = box_distance(pred.chunk_lo[pi], pred.chunk_hi[pi], gt.lo[gi, None], gt.hi[gi, None])
+        ba = box_distance(gt.chunk_lo[gi], gt.chunk_hi[gi], pred.lo[pi, None], pred.hi[pi, None])
+        keep[block] = (ab @ wp + ba @ wg) / 2 <= max_dist + _SLACK
     sel = np.flatnonzero(keep)
     for s in range(0, len(sel), 2048):
         block = sel[s : s + 2048]
         pi, gi = pred_idx[block], gt_idx[block]
-        d = _box_dist(  # (b, C_pred, C_gt)
+        d = box_distance(  # (b, C_pred, C_gt)
             pred.chunk_lo[pi][:, :, None],
             pred.chunk_hi[pi][:, :, None],
             gt.chunk_lo[gi][:, None],
@@ -274,15 +285,11 @@ def buffers_intersect(
     result = np.zeros(len(pred_idx), dtype=bool)
     if len(pred_idx) == 0:
         return result
-    n_pred, n_gt = pred.x.shape[1], gt.x.shape[1]
-    probes = np.array([n_pred // 4, n_pred // 2, (3 * n_pred) // 4])
-    px = pred.x[pred_idx][:, probes][:, :, None]  # (k, 3, 1)
-    py = pred.y[pred_idx][:, probes][:, :, None]
-    d2 = (px - gt.x[gt_idx][:, None, :]) ** 2 + (py - gt.y[gt_idx][:, None, :]) ** 2  # (k, 3, m)
-    nearest = d2.argmin(axis=2)
-    near_d = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
-    interior = (nearest > 0) & (nearest < n_gt - 1)
-    fast = np.any(interior & (near_d < width - _BUFFER_MARGIN), axis=1)
+    fast = np.zeros(len(pred_idx), dtype=bool)
+    for s in range(0, len(pred_idx), 2048):  # blocks keep the temporaries small
+        fast[s : s + 2048] = _probes_inside(
+            pred, gt, pred_idx[s : s + 2048], gt_idx[s : s + 2048], width
+        )
     # Degenerate (near zero-length) lines have odd or empty buffers: leave them to shapely.
     fast &= (pred.extent[pred_idx] > _MIN_FAST_LENGTH) & (gt.extent[gt_idx] > _MIN_FAST_LENGTH)
     result[fast] = True
@@ -292,6 +299,26 @@ def buffers_intersect(
             pred.points(pred_idx[slow]), gt.points(gt_idx[slow]), width
         )
     return result
+
+
+def _probes_inside(
+    pred: Lines, gt: Lines, pred_idx: np.ndarray, gt_idx: np.ndarray, width: float
+) -> np.ndarray:
+    """``(k,)`` whether a probe point of the prediction is surely inside the GT's buffer.
+
+    The probes are the points at a quarter, half and three quarters of the prediction; one
+    is surely inside when its nearest GT point is an interior one closer than ``width``
+    (less the margin).
+    """
+    n_pred, n_gt = pred.x.shape[1], gt.x.shape[1]
+    probes = np.array([n_pred // 4, n_pred // 2, (3 * n_pred) // 4])
+    px = pred.x[pred_idx[:, None], probes][:, :, None]  # (k, 3, 1)
+    py = pred.y[pred_idx[:, None], probes][:, :, None]
+    d2 = (px - gt.x[gt_idx][:, None, :]) ** 2 + (py - gt.y[gt_idx][:, None, :]) ** 2  # (k, 3, m)
+    nearest = d2.argmin(axis=2)
+    near_d = np.sqrt(np.take_along_axis(d2, nearest[..., None], axis=2)[..., 0])
+    interior = (nearest > 0) & (nearest < n_gt - 1)
+    return np.any(interior & (near_d < width - _BUFFER_MARGIN), axis=1)
 
 
 def shapely_buffers_intersect(

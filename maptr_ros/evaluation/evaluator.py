@@ -20,10 +20,12 @@ from maptr_ros.evaluation.ap import average_precision, pr_curve
 from maptr_ros.evaluation.chamfer import (
     Lines,
     all_pairs,
+    box_distance,
     buffers_intersect,
     candidate_pairs,
     decisive_chamfer,
 )
+from maptr_ros.evaluation.io import gc_paused
 from maptr_ros.evaluation.matching import nearest_gt, sample_ranks, tp_fp
 from maptr_ros.geometry import resample_polylines_xy
 
@@ -31,6 +33,8 @@ from maptr_ros.geometry import resample_polylines_xy
 THRESHOLDS: tuple[float, ...] = (0.5, 1.0, 1.5)
 #: Points both sides are resampled to before the Chamfer distance.
 EVAL_POINTS: int = 100
+#: Pairs per block in the vectorised pair tests (small temporaries, reused memory).
+_PAIR_BLOCK: int = 16384
 
 
 class EvalError(ValueError):
@@ -123,12 +127,15 @@ class EvalResult:
 
 @dataclass(frozen=True)
 class _ClassData:
-    """One class over all samples: resampled lines, sample ids (ascending), scores."""
+    """One class over all samples: raw vertices, sample ids (ascending), scores.
 
-    pred: Lines
+    Predictions of fewer than 2 points are left out (the reference skips them).
+    """
+
+    pred_pts: list[np.ndarray]  # Np arrays (K_i, 2)
     pred_sample: np.ndarray  # (Np,) int64
     pred_scores: np.ndarray  # (Np,) float64
-    gt: Lines
+    gt_pts: list[np.ndarray]  # Ng arrays (K_j, 2)
     gt_sample: np.ndarray  # (Ng,) int64
 
 
@@ -148,14 +155,13 @@ def _resampled_xy(
     lines: list[np.ndarray], num_points: int, keep_exact: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     """x, y ``(N, num_points)``; with ``keep_exact``, lines of num_points points are kept."""
+    as_is = np.array([keep_exact and len(p) == num_points for p in lines], dtype=bool)
+    if not as_is.any():
+        return resample_polylines_xy(lines, num_points)
     x = np.empty((len(lines), num_points))
     y = np.empty((len(lines), num_points))
-    as_is = np.array([keep_exact and len(p) == num_points for p in lines], dtype=bool)
-    if as_is.any():
-        kept = np.stack(
-            [np.asarray(p, np.float64) for p, a in zip(lines, as_is, strict=True) if a]
-        )
-        x[as_is], y[as_is] = kept[:, :, 0], kept[:, :, 1]
+    kept = np.stack([np.asarray(p, np.float64) for p, a in zip(lines, as_is, strict=True) if a])
+    x[as_is], y[as_is] = kept[:, :, 0], kept[:, :, 1]
     if (~as_is).any():
         rest = [p for p, a in zip(lines, as_is, strict=True) if not a]
         x[~as_is], y[~as_is] = resample_polylines_xy(rest, num_points)
@@ -163,11 +169,9 @@ def _resampled_xy(
 
 
 def _gather(
-    preds: Mapping[str, Sequence[MapElement]],
-    gts: Mapping[str, Sequence[MapElement]],
-    num_points: int,
+    preds: Mapping[str, Sequence[MapElement]], gts: Mapping[str, Sequence[MapElement]]
 ) -> list[_ClassData]:
-    """Resample every element once and split by class, samples in ground-truth order."""
+    """Every element's vertices split by class, samples in ground-truth order."""
     gt_pts: list[np.ndarray] = []
     gt_cls: list[int] = []
     gt_sample: list[int] = []
@@ -186,47 +190,129 @@ def _gather(
         pred_score += [e.score for e in elements]
     # The reference skips predictions of fewer than 2 points.
     usable = np.fromiter(map(len, pred_pts), dtype=np.int64, count=len(pred_pts)) >= 2
-    if not usable.all():
-        pred_pts = [p for p, u in zip(pred_pts, usable, strict=True) if u]
-    p_cls = np.array(pred_cls, dtype=np.int64)[usable]
-    p_sample = np.array(pred_sample, dtype=np.int64)[usable]
-    p_score = np.array(pred_score, dtype=np.float64)[usable]
+    p_cls = np.array(pred_cls, dtype=np.int64)
+    p_sample = np.array(pred_sample, dtype=np.int64)
+    p_score = np.array(pred_score, dtype=np.float64)
     g_cls = np.array(gt_cls, dtype=np.int64)
     g_sample = np.array(gt_sample, dtype=np.int64)
-    # The reference resamples every GT, but uses a prediction that already has
-    # num_points points as it is.
-    pred_x, pred_y = _resampled_xy(pred_pts, num_points, keep_exact=True)
-    gt_x, gt_y = _resampled_xy(gt_pts, num_points, keep_exact=False)
     out = []
     for c in range(NUM_CLASSES):
-        pm = np.flatnonzero(p_cls == c)
+        pm = np.flatnonzero((p_cls == c) & usable)
         gm = np.flatnonzero(g_cls == c)
         out.append(
             _ClassData(
-                pred=Lines.from_xy(pred_x[pm], pred_y[pm]),
+                pred_pts=[pred_pts[i] for i in pm.tolist()],
                 pred_sample=p_sample[pm],
                 pred_scores=p_score[pm],
-                gt=Lines.from_xy(gt_x[gm], gt_y[gm]),
+                gt_pts=[gt_pts[i] for i in gm.tolist()],
                 gt_sample=g_sample[gm],
             )
         )
     return out
 
 
+def _vertex_boxes(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes ``lo, hi (N, 2)`` of the vertices of lines ``(K_i, 2)``, K_i >= 1.
+
+    Raises:
+        ValueError: a line is not ``(K, 2)`` with ``K >= 1`` (as resampling would).
+    """
+    if not lines:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    counts = np.fromiter(map(len, lines), dtype=np.int64, count=len(lines))
+    try:
+        flat = np.concatenate(lines).astype(np.float64, copy=False)
+    except ValueError:
+        flat = np.zeros((0, 0))
+    if flat.ndim != 2 or flat.shape[1] != 2 or np.any(counts < 1):
+        resample_polylines_xy(lines, 2)  # raises, naming the line
+    starts = np.cumsum(counts) - counts
+    return np.minimum.reduceat(flat, starts), np.maximum.reduceat(flat, starts)
+
+
+def _box_size(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``(N,)`` the largest coordinate magnitude of each box ``(N, 2)``, at least 1."""
+    return np.abs(np.concatenate([lo, hi], axis=1)).max(axis=1, initial=1.0)
+
+
+def _reachable_pairs(
+    data: _ClassData, max_dist: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (prediction, GT) pairs of a sample whose vertex boxes are within ``max_dist``.
+
+    The resampled points lie on the segments between the vertices (to within rounding), so
+    their boxes lie inside the vertex boxes and the gap between the vertex boxes is a lower
+    bound of the gap between the resampled boxes, which ``candidate_pairs`` tests first:
+    with a margin far above the rounding, no pair that it would keep is lost here. Only the
+    elements of the pairs kept need resampling.
+
+    Returns:
+        ``(pred_used, gt_used, pred_idx, gt_idx)``: the predictions and GT elements in some
+        pair (ascending indices into the class's), and the pairs as indices into those two.
+    """
+    p_lo, p_hi = _vertex_boxes(data.pred_pts)
+    g_lo, g_hi = _vertex_boxes(data.gt_pts)
+    p_size, g_size = _box_size(p_lo, p_hi), _box_size(g_lo, g_hi)
+    pi, gi = all_pairs(data.pred_sample, data.gt_sample)
+    keep = np.zeros(len(pi), dtype=bool)
+    for s in range(0, len(pi), _PAIR_BLOCK):  # blocks keep the temporaries small
+        bp, bg = pi[s : s + _PAIR_BLOCK], gi[s : s + _PAIR_BLOCK]
+        gap = box_distance(p_lo[bp], p_hi[bp], g_lo[bg], g_hi[bg])
+        keep[s : s + _PAIR_BLOCK] = gap <= max_dist + 1e-6 * np.maximum(p_size[bp], g_size[bg])
+    pi, gi = pi[keep], gi[keep]
+    p_mask = np.zeros(len(data.pred_sample), dtype=bool)
+    g_mask = np.zeros(len(data.gt_sample), dtype=bool)
+    p_mask[pi] = True
+    g_mask[gi] = True
+    p_rank = np.cumsum(p_mask) - 1  # index among the used ones
+    g_rank = np.cumsum(g_mask) - 1
+    return np.flatnonzero(p_mask), np.flatnonzero(g_mask), p_rank[pi], g_rank[gi]
+
+
 def _nearest_gt_of_class(
-    data: _ClassData, thresholds: tuple[float, ...]
+    data: _ClassData, thresholds: tuple[float, ...], num_points: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each prediction's nearest GT (whose buffer meets its own) within the largest threshold."""
-    pred, gt = data.pred, data.gt
+    """Each prediction's nearest GT (whose buffer meets its own) within the largest threshold.
+
+    Returns ``(gt, dist)``, each ``(Np,)``: GT indices into the class's (-1 for none) and
+    the distances (inf for none).
+    """
     max_dist = max(thresholds)
-    pred_idx, gt_idx = all_pairs(data.pred_sample, data.gt_sample)
+    pred_used, gt_used, pred_idx, gt_idx = _reachable_pairs(data, max_dist)
+    # The reference resamples every GT, but uses a prediction that already has num_points
+    # points as it is.
+    pred = Lines.from_xy(
+        *_resampled_xy([data.pred_pts[i] for i in pred_used.tolist()], num_points, True)
+    )
+    gt = Lines.from_xy(
+        *_resampled_xy([data.gt_pts[i] for i in gt_used.tolist()], num_points, False)
+    )
     keep = candidate_pairs(pred, gt, pred_idx, gt_idx, max_dist)
     pred_idx, gt_idx = pred_idx[keep], gt_idx[keep]
     dist = decisive_chamfer(pred, gt, pred_idx, gt_idx, thresholds)
     near = dist <= max_dist
     pred_idx, gt_idx, dist = pred_idx[near], gt_idx[near], dist[near]
     meet = buffers_intersect(pred, gt, pred_idx, gt_idx)
-    return nearest_gt(len(data.pred_scores), pred_idx[meet], gt_idx[meet], dist[meet])
+    best, best_dist = nearest_gt(len(pred_used), pred_idx[meet], gt_idx[meet], dist[meet])
+    out_gt = np.full(len(data.pred_sample), -1, dtype=np.int64)
+    out_dist = np.full(len(data.pred_sample), np.inf)
+    found = best >= 0
+    out_gt[pred_used[found]] = gt_used[best[found]]
+    out_dist[pred_used] = best_dist
+    return out_gt, out_dist
+
+
+def _nearest_gt_by_class(
+    per_class: list[_ClassData], thresholds: tuple[float, ...], num_points: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``_nearest_gt_of_class`` for every class, in threads.
+
+    The classes are independent and numpy releases the GIL in its array loops, so the
+    resampling and distance work of the classes runs in threads, one per core.
+    """
+    workers = max(1, min(NUM_CLASSES, os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda d: _nearest_gt_of_class(d, thresholds, num_points), per_class))
 
 
 def evaluate(
@@ -252,20 +338,17 @@ def evaluate(
     """
     _check_tokens(preds, gts)
     thresholds = tuple(float(t) for t in thresholds)
-    per_class = _gather(preds, gts, num_points)
+    with gc_paused():
+        per_class = _gather(preds, gts)
+        nearest = _nearest_gt_by_class(per_class, thresholds, num_points)
     ap = np.zeros((NUM_CLASSES, len(thresholds)))
     curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
-    # The classes are independent and numpy releases the GIL in its array loops, so the
-    # distance work of the classes runs in threads, one per core.
-    workers = max(1, min(NUM_CLASSES, os.cpu_count() or 1))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        nearest = list(pool.map(lambda d: _nearest_gt_of_class(d, thresholds), per_class))
     for c, data in enumerate(per_class):
         best_gt, best_dist = nearest[c]
         rank = sample_ranks(data.pred_sample, data.pred_scores)
         for k, thr in enumerate(thresholds):
             tp, fp = tp_fp(best_gt, best_dist, rank, thr)
-            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt))
+            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt_sample))
             ap[c, k] = average_precision(recall, precision)
             curves[(c, thr)] = (recall, precision)
     class_ap = ap.mean(axis=1)
@@ -275,7 +358,7 @@ def evaluate(
         ap_pct=ap * 100.0,
         class_ap_pct=class_ap * 100.0,
         map_pct=float(class_ap.mean() * 100.0),
-        num_gt=np.array([len(d.gt) for d in per_class]),
+        num_gt=np.array([len(d.gt_sample) for d in per_class]),
         num_pred=np.array([len(d.pred_scores) for d in per_class]),
         num_samples=len(gts),
         curves=curves,

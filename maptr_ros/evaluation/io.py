@@ -25,8 +25,10 @@ its last (and has at least 4 vertices) is taken as closed.
 
 from __future__ import annotations
 
+import gc
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +36,7 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES, class_id_from_name
 from maptr_ros.elements import MapElement
+from maptr_ros.evaluation.pts_reader import split_point_arrays
 from maptr_ros.geometry import is_closed
 
 ElementsByToken = dict[str, list[MapElement]]
@@ -173,92 +176,143 @@ def results_from_dict(data: Mapping[str, Any], source: str = "results") -> Eleme
     return _samples_from_dict(data, "results", True, source)
 
 
-def _read_text(path: str | Path) -> str:
+def _read_bytes(path: str | Path) -> bytes:
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        return path.read_bytes()
     except FileNotFoundError:
         msg = f"no such file: {path}"
         raise EvalFormatError(msg) from None
 
 
-def _parse_json(text: str, source: str) -> Any:
+def _parse_json(raw: bytes, source: str) -> Any:
     try:
-        return json.loads(text)
+        return json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        msg = f"{source}: not UTF-8 text ({err})"
+        raise EvalFormatError(msg) from None
     except json.JSONDecodeError as err:
         msg = f"{source}: not valid JSON ({err})"
         raise EvalFormatError(msg) from None
 
 
-def _fast_samples(text: str, key: str, with_score: bool, source: str) -> ElementsByToken | None:
-    """Parse a file of the reference layout with its point lists read by numpy in one go.
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Cyclic garbage collection off for a while (then back as it was).
 
-    ``json`` spends most of its time building a Python float and list for every coordinate;
-    here the ``"pts"`` arrays are cut out of the text, parsed at once with
-    ``np.fromstring``, and only the small remainder goes through ``json``. Returns None
-    (caller falls back to plain ``json``) whenever the text is not of the expected shape.
+    For work that creates many objects and no reference cycles: parsing a results file
+    (millions of objects; left on, the collector walks all of them again and again while
+    they pile up, seconds for nuScenes val), or evaluating once they exist.
     """
-    pieces = text.split('"pts":')
-    if len(pieces) < 2:
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _fast_samples(raw: bytes, key: str, with_score: bool) -> ElementsByToken | None:
+    """Parse a reference-layout file with its ``"pts"`` arrays read by numpy in one go.
+
+    ``maptr_ros.evaluation.pts_reader`` cuts out and converts the arrays; the skeleton left
+    goes through ``json``. Gives exactly what the plain ``json`` route gives, or None
+    whenever anything is unusual (the caller then takes that route, which also words the
+    error of a malformed file).
+    """
+    split = split_point_arrays(raw)
+    if split is None:
         return None
-    arrays: list[str] = []
-    skeleton = [pieces[0]]
-    for piece in pieces[1:]:
-        body = piece.lstrip()
-        if not body.startswith("["):
-            return None
-        if body[1:].lstrip().startswith("]"):  # an empty list
-            arrays.append("")
-            skeleton.append('"pts":0' + body[body.index("]") + 1 :])
-            continue
-        end = body.find("]]")
-        # A list of [x, y] lists written without line breaks ends at the first "]]".
-        if end < 0 or body.count("[", 0, end + 2) != body.count("]", 0, end + 2):
-            return None
-        arrays.append(body[1 : end + 1])
-        skeleton.append('"pts":0' + body[end + 2 :])
-    commas = np.fromiter((a.count(",") for a in arrays), dtype=np.int64, count=len(arrays))
-    nonempty = np.array([len(a) > 0 for a in arrays], dtype=bool)
-    num_values = np.where(nonempty, commas + 1, 0)
-    if np.any(num_values % 2):
-        return None  # not [x, y] pairs
-    flat_text = ",".join(a for a in arrays if a).replace("[", "").replace("]", "")
-    values = np.fromstring(flat_text, dtype=np.float64, sep=",") if flat_text else np.zeros(0)
-    if len(values) != num_values.sum():
+    skeleton, points, counts = split
+    try:
+        data = json.loads(skeleton.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
         return None
-    data = _parse_json("".join(skeleton), source)
-    vectors = [
-        v
-        for sample in (data.get(key, []) if isinstance(data, Mapping) else [])
-        if isinstance(sample, Mapping)
-        for v in sample.get("vectors", [])
+    layout = _skeleton_vectors(data, key)
+    if layout is None:
+        return None
+    tokens, vectors, sizes = layout
+    if len(vectors) != len(counts) or not np.all(counts > 0):
+        return None  # a "pts" outside the vectors, or an empty one
+    labels = _labels(vectors, with_score)
+    if labels is None:
+        return None
+    return _elements(tokens, sizes, points, counts, *labels)
+
+
+def _skeleton_vectors(
+    data: Any, key: str
+) -> tuple[list[str], list[dict[str, Any]], list[int]] | None:
+    """Sample tokens, all vectors in file order and vectors per sample; None if unusual.
+
+    Every ``"pts"`` key of the file held an array (``split_point_arrays`` checks that), so
+    when every vector has one and there are as many vectors as arrays, the k-th vector's
+    points are the k-th array.
+    """
+    samples = data.get(key) if type(data) is dict else None
+    if type(samples) is not list:
+        return None
+    tokens: list[str] = []
+    vectors: list[dict[str, Any]] = []
+    sizes: list[int] = []
+    for sample in samples:
+        if type(sample) is not dict or "sample_token" not in sample:
+            return None
+        vecs = sample.get("vectors", [])
+        if type(vecs) is not list:
+            return None
+        tokens.append(str(sample["sample_token"]))
+        vectors += vecs
+        sizes.append(len(vecs))
+    if len(set(tokens)) < len(tokens) or not all(type(v) is dict and "pts" in v for v in vectors):
+        return None
+    return tokens, vectors, sizes
+
+
+def _labels(
+    vectors: list[dict[str, Any]], with_score: bool
+) -> tuple[list[int], list[float]] | None:
+    """Class ids and scores of the vectors (as ``_class_and_score``); None if one is bad."""
+    classes = [v.get("type") for v in vectors]
+    scores = [v.get("confidence_level") for v in vectors] if with_score else [1.0] * len(vectors)
+    if all(type(c) is int and 0 <= c < NUM_CLASSES for c in classes) and all(
+        type(s) is float for s in scores
+    ):
+        return classes, scores  # the usual case: nothing to convert
+    try:
+        pairs = [_class_and_score(v, with_score, "") for v in vectors]
+    except EvalFormatError:
+        return None
+    return [c for c, _ in pairs], [s for _, s in pairs]
+
+
+def _elements(
+    tokens: list[str],
+    sizes: list[int],
+    points: np.ndarray,
+    counts: np.ndarray,
+    classes: list[int],
+    scores: list[float],
+) -> ElementsByToken:
+    """``{token: [MapElement]}`` from all points ``(P, 2)`` and the points per vector ``(V,)``.
+
+    Each element's vertices are a view of ``points``; closed as ``is_closed`` decides (first
+    vertex equals last, at least 4 vertices), for all vectors at once.
+    """
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    gap = np.abs(points[bounds[:-1]] - points[bounds[1:] - 1])
+    closed = ((counts >= 4) & np.all(gap <= 1e-6, axis=1)).tolist()
+    b = bounds.tolist()
+    elements = [
+        MapElement(c, points[b[k] : b[k + 1]], s, cl)
+        for k, (c, s, cl) in enumerate(zip(classes, scores, closed, strict=True))
     ]
-    if len(vectors) != len(arrays) or not all(isinstance(v, Mapping) for v in vectors):
-        return None
-    starts = np.concatenate([[0], np.cumsum(num_values)]) // 2
-    pts_all = values.reshape(-1, 2)
-    counts = np.diff(starts)
-    # Closed rings (first vertex equals last, >= 4 vertices), for all vectors at once.
-    closed = np.zeros(len(counts), dtype=bool)
-    if len(pts_all):
-        first = pts_all[np.minimum(starts[:-1], len(pts_all) - 1)]
-        last = pts_all[np.maximum(starts[1:] - 1, 0)]
-        closed = (counts >= 4) & np.all(np.abs(first - last) <= 1e-6, axis=1)
     out: ElementsByToken = {}
-    k = 0
-    for i, sample in enumerate(data[key]):
-        where = f"{source}: {key}[{i}]"
-        token = _sample_token(sample, out, where)
-        elements = []
-        for j, v in enumerate(sample.get("vectors", [])):
-            if counts[k] == 0:
-                msg = f"{where}.vectors[{j}]: 'pts' must be a non-empty list of [x, y]"
-                raise EvalFormatError(msg)
-            class_id, score = _class_and_score(v, with_score, f"{where}.vectors[{j}]")
-            pts = pts_all[starts[k] : starts[k + 1]]
-            elements.append(MapElement(class_id, pts, score, bool(closed[k])))
-            k += 1
-        out[token] = elements
+    first = 0
+    for token, n in zip(tokens, sizes, strict=True):
+        out[token] = elements[first : first + n]
+        first += n
     return out
 
 
@@ -275,11 +329,12 @@ def save_gt_json(path: str | Path, gt: Mapping[str, Sequence[MapElement]]) -> No
 
 
 def _load(path: str | Path, key: str, with_score: bool) -> ElementsByToken:
-    text = _read_text(path)
-    fast = _fast_samples(text, key, with_score, str(path))
-    if fast is not None:
-        return fast
-    return _samples_from_dict(_parse_json(text, str(path)), key, with_score, str(path))
+    raw = _read_bytes(path)
+    with gc_paused():
+        fast = _fast_samples(raw, key, with_score)
+        if fast is not None:
+            return fast
+        return _samples_from_dict(_parse_json(raw, str(path)), key, with_score, str(path))
 
 
 def load_gt_json(path: str | Path) -> ElementsByToken:
