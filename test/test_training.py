@@ -157,3 +157,24 @@ def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
     assert main(["--out", str(tmp_path / "none"), "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("maptr-train: error:") for line in err)
+
+
+def test_init_weights_starts_from_a_checkpoint_and_checks_its_config(
+    tiny_root, tmp_path, small_checkpoint, capsys
+):
+    out = tmp_path / "init"
+    argv = _args(tiny_root, out, "--epochs", "1", "--batch-size", "2", "--lr", "1e-12")
+    assert main([*argv, "--init-weights", str(small_checkpoint)]) == 0
+    # At a negligible lr, one step leaves the weights where they started (BatchNorm
+    # statistics aside, which move with every training forward).
+    start, after = _params(small_checkpoint), _params(out / "last.pt")
+    for key, value in start.items():
+        if "running_" not in key and "num_batches" not in key:
+            torch.testing.assert_close(after[key], value, atol=1e-6, rtol=0)
+    nano = tmp_path / "nano.pt"
+    from maptr_ros.model import build_model, get_config
+    from maptr_ros.training.checkpoint import model_payload, save_checkpoint
+
+    save_checkpoint(nano, model_payload(build_model("nano"), get_config("nano")))
+    assert main([*_args(tiny_root, tmp_path / "bad"), "--init-weights", str(nano)]) == 2
+    assert "network config differs" in capsys.readouterr().err

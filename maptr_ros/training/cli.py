@@ -40,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=False,
         help="continue from OUT/last.pt; unset flags keep the checkpoint's values",
     )
+    run.add_argument(
+        "--init-weights",
+        help="start from this checkpoint's weights (new optimiser and schedule)",
+    )
     run.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
     run.add_argument("--seed", type=int, help="seed of weights, data order, dropout (0)")
 

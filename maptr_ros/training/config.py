@@ -53,6 +53,8 @@ class TrainConfig:
         ckpt_every: optimiser steps between ``last.pt`` saves (0: only at epoch ends).
         keep_every: epochs between kept ``epoch_NNN.pt`` copies (0: none).
         val_every: epochs between validations.
+        init_weights: start from this checkpoint's (or released model's) weights, with a new
+            optimiser and schedule: to train a model further, or fine-tune it on other data.
         stop_after: stop (and save) after this many optimiser steps in total, for
             time-boxed runs; the schedule still follows ``epochs``.
     """
@@ -90,6 +92,7 @@ class TrainConfig:
     keep_every: int = 0
     val_every: int = 1
     stop_after: int | None = None
+    init_weights: str | None = None
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:

@@ -258,6 +258,8 @@ def _fit(
         raise ValueError(msg)
     total_steps = steps_per_epoch * cfg.epochs
 
+    if ckpt is None and cfg.init_weights:
+        _load_initial_weights(model, mcfg, cfg.init_weights)
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -399,3 +401,15 @@ def _validate(
     if state.best_map is None or m_ap > state.best_map:
         state.best_map = m_ap
         save(BEST, [])
+
+
+def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) -> None:
+    """Copy the weights of a checkpoint whose network config equals ``mcfg`` (except its name
+    and dropout) into ``model``; CheckpointError otherwise."""
+    init = load_checkpoint(path)
+    theirs = MapTRConfig.from_dict(dict(init["config"]))
+    ignored = {"name": mcfg.name, "dropout": mcfg.dropout, "attn_dropout": mcfg.attn_dropout}
+    if theirs.replace(**ignored) != mcfg:
+        msg = f"--init-weights {path}: its network config differs from {mcfg.name!r}"
+        raise CheckpointError(msg)
+    model.load_state_dict(init["model"])
