@@ -254,3 +254,35 @@ def test_render_draws_every_output_frame(bag: Path, golden: Path, tmp_path: Path
         assert sum(1 for _ in reader) == NUM_SAMPLES
     with pytest.raises(BagError, match="nothing to render"):
         render_outputs(bag, bag, tmp_path / "none", progress=False)
+
+
+GOLDEN_BAG = Path(__file__).parent / "data" / "sample_scene_golden"
+
+
+@pytest.mark.timeout(900)
+def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: Path) -> None:
+    """CI's release check: the shipped model in the live node, at rate 1, against the golden
+    outputs committed with it (``scripts/make_sample_bag.sh``); then a perturbed node fails."""
+    from maptr_ros.predictor import default_checkpoint
+
+    model = default_checkpoint()
+    assert model.is_file() and GOLDEN_BAG.is_dir(), "the shipped model and its golden bag"
+    params = {"input_qos": "reliable", "device": "cpu", "precision": "fp32"}
+    runs = {}
+    for name, offset in (("live", 0.0), ("shifted", 0.5)):
+        recorded = tmp_path / name
+        summary = replay(
+            SAMPLE_BAG, rate=1.0, record=recorded, start_node=True, checkpoint=str(model),
+            node_params={**params, "debug_offset_m": offset}, linger_s=3.0, progress=False,
+            node_log=tmp_path / f"{name}.log",
+        )  # fmt: skip
+        assert summary.published["/hd_map/gt"] == 40
+        runs[name] = regress(recorded, SAMPLE_BAG, GOLDEN_BAG, tolerance_m=0.01)
+    live, shifted = runs["live"], runs["shifted"]
+    assert live.passed, live.format() + (tmp_path / "live.log").read_text()
+    assert live.frames == 40
+    assert not shifted.passed
+    text = shifted.format()
+    assert "FAIL" in text and shifted.regressed_frames
+    first_stamp = min(d.stamp_ns for d in shifted.regressed_frames)
+    assert f"{first_stamp * 1e-9:.3f}" in text  # the table names the frames

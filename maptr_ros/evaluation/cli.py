@@ -138,7 +138,7 @@ def run_checkpoint(args: argparse.Namespace) -> tuple[ElementsByToken, ElementsB
         args.dataroot,
         args.version,
         args.split,
-        image_scale=cfg.image_scale,
+        image_size=cfg.image_size,  # as in training, whatever size the dataset stores
         pixel_mean=cfg.pixel_mean,
         pixel_std=cfg.pixel_std,
         camera_names=cfg.camera_names,

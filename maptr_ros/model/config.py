@@ -113,6 +113,15 @@ class MapTRConfig:
         return len(self.camera_names)
 
     @property
+    def image_size(self) -> tuple[int, int]:
+        """``(width, height)`` of the camera images the network sees: nuScenes' 1600 x 900
+        scaled by ``image_scale`` (before padding to ``input_size``), whatever size a dataset
+        stores them at (synthetic datasets are often written smaller)."""
+        from maptr_ros.rig import IMAGE_HEIGHT, IMAGE_WIDTH
+
+        return round(IMAGE_WIDTH * self.image_scale), round(IMAGE_HEIGHT * self.image_scale)
+
+    @property
     def feature_stride(self) -> int:
         """Pixels per image feature: 32 with all four ResNet stages, 16 with three."""
         return 2 ** (self.backbone_stages + 1)

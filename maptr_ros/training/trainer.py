@@ -120,15 +120,9 @@ class _StopFlag:
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
     """The training (augmented) and validation ``MapDataset`` of a run."""
     from maptr_ros.data.dataset import MapDataset
-    from maptr_ros.rig import IMAGE_HEIGHT, IMAGE_WIDTH
 
-    # The network sees nuScenes-size images scaled by image_scale, whatever size they are
-    # stored at (synthetic datasets are often written smaller); the Predictor fits any
-    # image to the same size.
-    image_size = (
-        round(IMAGE_WIDTH * model_config.image_scale),
-        round(IMAGE_HEIGHT * model_config.image_scale),
-    )
+    # The Predictor fits any camera image to the same size.
+    image_size = model_config.image_size
 
     def make(split: str, train: bool) -> Dataset:
         return MapDataset(
