@@ -30,10 +30,11 @@ def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     monkeypatch.setenv("MAPTR_CACHE", str(tmp_path / "cache"))
     root = write_dataset(tmp_path / "data", num_samples=2, image_size=(800, 450))
     config = get_config("small").replace(dropout=0.0)
-    dataset = MapDataset(root, VERSION, image_scale=config.image_scale, use_cache=True)
+    dataset = MapDataset(root, VERSION, image_size=config.image_size, use_cache=True)
     cfg = TrainConfig(
         model="small", dataroot=str(root), out=str(tmp_path / "run"), version=VERSION,
-        val_split="", epochs=1, batch_size=2, lr=4e-3, warmup_steps=10, precision="bf16",
+        val_split="", epochs=1, batch_size=2, lr=4e-3, backbone_lr_mult=1.0, warmup_steps=10,
+        precision="bf16",
         num_workers=0, log_every=5, ckpt_every=0, device="cpu",
     )  # fmt: skip
     run = fit(cfg, train_set=ConcatDataset([dataset] * STEPS), model_config=config)
@@ -43,7 +44,7 @@ def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     assert len(losses) == STEPS // 5
     assert losses[-1] <= 0.2 * losses[0], losses
 
-    predictor = Predictor(run / "last.pt", device="cpu")
+    predictor = Predictor(run / "last.pt", device="cpu", precision="fp32")
     preds = predictor.predict_batch(collate([dataset[0], dataset[1]]))
     for index, elements in enumerate(preds):
         for gt in dataset.ground_truth(index):

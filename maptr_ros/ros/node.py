@@ -115,6 +115,11 @@ class _LatestSetMailbox:
             camera_set, self._set = self._set, None
             return camera_set, (time.monotonic_ns() - self._put_ns) * 1e-6
 
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
 
 class MapperNode(Node):
     """Runs MapTR on synchronized camera sets and publishes the vector map."""
