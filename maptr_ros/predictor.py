@@ -55,7 +55,7 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return "bf16" if cpu_supports_bf16() else "fp32"
 
 
-def resolve_backend(backend: str, device: torch.device) -> str:
+def resolve_backend(backend: str) -> str:
     """``auto``: the optimised eager path (folded BatchNorm, channels-last, autocast) on every
     device; other values unchanged. See ``maptr_ros.model.inference`` and ``maptr-bench``."""
     return "eager" if backend == "auto" else backend
@@ -103,7 +103,7 @@ class Predictor:
     ) -> None:
         self.device = _device(device)
         precision = resolve_precision(precision, self.device)
-        backend = resolve_backend(backend, self.device)
+        backend = resolve_backend(backend)
         if backend not in (*BACKENDS, "reference"):
             choices = ", ".join(["auto", *BACKENDS, "reference"])
             msg = f"backend must be one of {choices}, got {backend!r}"

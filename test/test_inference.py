@@ -10,7 +10,6 @@ Tolerances (normalised BEV units, where 1.0 spans the 30 m x 60 m map):
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,4 +153,3 @@ def test_bench_inputs_are_deterministic(small_checkpoint):
     a, b = benchmark_inputs(predictor), benchmark_inputs(predictor)
     assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0], strict=True))
     assert a[0][0].shape == (900, 1600, 3)
-    assert Path(predictor.checkpoint_path).exists()

@@ -138,7 +138,8 @@ class InferenceModel:
             precision = "fp32"
         self.backend, self.precision, self.config = backend, precision, model.config
         optimize = optimize or backend != "eager"
-        net = fold_batchnorm(model) if optimize else copy.deepcopy(model).eval()
+        # The reference path runs the caller's network itself: no second copy of the weights.
+        net = fold_batchnorm(model) if optimize else model.eval()
         net = net.to(self.device)
         if optimize and backend != "onnxruntime":
             net = net.to(memory_format=torch.channels_last)
