@@ -55,3 +55,32 @@ def test_checkpoint_route_bad_checkpoint_is_one_line(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("maptr-eval: error:") and "\n" not in err
+
+
+def test_checkpoint_route_feeds_the_network_its_own_image_size(tmp_path, monkeypatch, capsys):
+    """A dataset stored at reduced scale (maptr-synth --image-scale 0.2) is resized to the
+    checkpoint's input size, not scaled again relative to the stored files."""
+    from maptr_ros.predictor import Predictor
+
+    torch.manual_seed(0)
+    config = get_config("small")
+    ckpt = tmp_path / "small.pt"
+    save_checkpoint(ckpt, model_payload(build_model(config), config))
+    root = write_dataset(tmp_path / "tiny", num_samples=1, image_size=(320, 180))
+    seen: list[tuple[int, ...]] = []
+    predict_batch = Predictor.predict_batch
+
+    def recording_predict_batch(self, batch, **kwargs):
+        seen.append(tuple(batch["images"].shape))
+        return predict_batch(self, batch, **kwargs)
+
+    monkeypatch.setattr(Predictor, "predict_batch", recording_predict_batch)
+    rc = main(
+        [
+            "--checkpoint", str(ckpt), "--dataroot", str(root), "--version", VERSION,
+            "--split", "all", "--device", "cpu", "--workers", "0",
+        ]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    assert config.image_size == (192, 108)  # not 320 x 180 scaled by 0.12 again
+    assert seen == [(1, 6, 3, *config.input_size)]
