@@ -32,6 +32,7 @@ setup(
             "maptr-synth = maptr_ros.data.cli:synth_main",
             "maptr-train = maptr_ros.training.cli:main",
             "maptr-eval = maptr_ros.evaluation.cli:main",
+            "maptr-compare = maptr_ros.evaluation.compare:main",
             "maptr-bag = maptr_ros.bag.cli:main",
             "maptr-bench = maptr_ros.bench:main",
             "maptr-export = maptr_ros.export:main",

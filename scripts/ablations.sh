@@ -24,6 +24,7 @@ declare -A arms=(
   [no-dir]="--permutation-group full --dir-weight 0"
 )
 tables=()
+results=()
 for arm in baseline fixed no-dir; do
   out="$runs/$arm"
   if [[ ! -f "$out/done" ]]; then
@@ -35,8 +36,13 @@ for arm in baseline fixed no-dir; do
   fi
   if [[ ! -f "$out/val.json" ]]; then
     "$bin/maptr-eval" --checkpoint "$out/last.pt" --dataroot "$data" --version v1.0-synth \
-      --split val --workers 1 --json "$out/val.json"
+      --split val --workers 1 --json "$out/val.json" --save-results "$out/val_results.json" \
+      --save-gt "$runs/val_gt.json"
   fi
   tables+=("$arm=$out/val.json")
+  results+=("$arm=$out/val_results.json")
 done
 "$bin/python" "$root/scripts/eval_table.py" "${tables[@]}"
+# How much of each difference is the choice of validation scenes: paired scene bootstrap.
+"$bin/maptr-compare" --gt "$runs/val_gt.json" --dataroot "$data" --version v1.0-synth \
+  "${results[@]}"

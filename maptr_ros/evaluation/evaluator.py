@@ -315,6 +315,78 @@ def _nearest_gt_by_class(
         return list(pool.map(lambda d: _nearest_gt_of_class(d, thresholds, num_points), per_class))
 
 
+@dataclass(frozen=True)
+class ClassDetections:
+    """Every detection of one class, decided: what AP needs, per sample.
+
+    Attributes:
+        pred_sample: ``(Np,)`` int64 sample index (ground-truth order) of each prediction.
+        pred_scores: ``(Np,)`` float64 scores.
+        tp: ``(T, Np)`` float32 true-positive flags at each threshold (false positive
+            where 0).
+        gt_sample: ``(Ng,)`` int64 sample index of each GT element.
+    """
+
+    pred_sample: np.ndarray
+    pred_scores: np.ndarray
+    tp: np.ndarray
+    gt_sample: np.ndarray
+
+
+def match_detections(
+    preds: Mapping[str, Sequence[MapElement]],
+    gts: Mapping[str, Sequence[MapElement]],
+    thresholds: Sequence[float] = THRESHOLDS,
+    num_points: int = EVAL_POINTS,
+) -> list[ClassDetections]:
+    """Decide every prediction (true or false positive at each threshold), per class.
+
+    The expensive half of ``evaluate``; matching is per sample, so the result can be
+    re-scored over any selection of samples (``maptr_ros.evaluation.bootstrap``). Arguments
+    and errors as ``evaluate``.
+    """
+    _check_tokens(preds, gts)
+    thresholds = tuple(float(t) for t in thresholds)
+    with gc_paused():
+        per_class = _gather(preds, gts)
+        nearest = _nearest_gt_by_class(per_class, thresholds, num_points)
+    out = []
+    for data, (best_gt, best_dist) in zip(per_class, nearest, strict=True):
+        rank = sample_ranks(data.pred_sample, data.pred_scores)
+        tp = np.zeros((len(thresholds), len(data.pred_scores)), dtype=np.float32)
+        for k, thr in enumerate(thresholds):
+            tp[k] = tp_fp(best_gt, best_dist, rank, thr)[0]
+        out.append(ClassDetections(data.pred_sample, data.pred_scores, tp, data.gt_sample))
+    return out
+
+
+def score_detections(
+    detections: Sequence[ClassDetections], thresholds: Sequence[float], num_samples: int
+) -> EvalResult:
+    """The APs of decided detections (``match_detections``) over all their samples."""
+    thresholds = tuple(float(t) for t in thresholds)
+    ap = np.zeros((NUM_CLASSES, len(thresholds)))
+    curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+    for c, det in enumerate(detections):
+        for k, thr in enumerate(thresholds):
+            tp = det.tp[k]
+            recall, precision = pr_curve(tp, 1.0 - tp, det.pred_scores, len(det.gt_sample))
+            ap[c, k] = average_precision(recall, precision)
+            curves[(c, thr)] = (recall, precision)
+    class_ap = ap.mean(axis=1)
+    return EvalResult(
+        thresholds=thresholds,
+        class_names=CLASS_NAMES,
+        ap_pct=ap * 100.0,
+        class_ap_pct=class_ap * 100.0,
+        map_pct=float(class_ap.mean() * 100.0),
+        num_gt=np.array([len(d.gt_sample) for d in detections]),
+        num_pred=np.array([len(d.pred_scores) for d in detections]),
+        num_samples=num_samples,
+        curves=curves,
+    )
+
+
 def evaluate(
     preds: Mapping[str, Sequence[MapElement]],
     gts: Mapping[str, Sequence[MapElement]],
@@ -336,30 +408,5 @@ def evaluate(
     Raises:
         EvalError: ``preds`` holds a sample token that ``gts`` lacks.
     """
-    _check_tokens(preds, gts)
-    thresholds = tuple(float(t) for t in thresholds)
-    with gc_paused():
-        per_class = _gather(preds, gts)
-        nearest = _nearest_gt_by_class(per_class, thresholds, num_points)
-    ap = np.zeros((NUM_CLASSES, len(thresholds)))
-    curves: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
-    for c, data in enumerate(per_class):
-        best_gt, best_dist = nearest[c]
-        rank = sample_ranks(data.pred_sample, data.pred_scores)
-        for k, thr in enumerate(thresholds):
-            tp, fp = tp_fp(best_gt, best_dist, rank, thr)
-            recall, precision = pr_curve(tp, fp, data.pred_scores, len(data.gt_sample))
-            ap[c, k] = average_precision(recall, precision)
-            curves[(c, thr)] = (recall, precision)
-    class_ap = ap.mean(axis=1)
-    return EvalResult(
-        thresholds=thresholds,
-        class_names=CLASS_NAMES,
-        ap_pct=ap * 100.0,
-        class_ap_pct=class_ap * 100.0,
-        map_pct=float(class_ap.mean() * 100.0),
-        num_gt=np.array([len(d.gt_sample) for d in per_class]),
-        num_pred=np.array([len(d.pred_scores) for d in per_class]),
-        num_samples=len(gts),
-        curves=curves,
-    )
+    detections = match_detections(preds, gts, thresholds, num_points)
+    return score_detections(detections, thresholds, len(gts))

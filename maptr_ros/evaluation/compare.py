@@ -1,0 +1,146 @@
+"""``maptr-compare``: are two or more runs really different? Chamfer AP of each results file
+against the same ground truth, and each run's difference from the first with a paired scene
+bootstrap interval (``maptr_ros.evaluation.bootstrap``).
+
+    maptr-compare --gt gt.json --dataroot D --version V base=a.json other=b.json [...]
+
+``--dataroot``/``--version`` give each sample's scene (the unit of resampling); without them
+every sample is its own unit, which understates the spread (samples of a scene are alike).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from maptr_ros.classes import CLASS_NAMES
+from maptr_ros.evaluation.bootstrap import BootstrapResult, format_comparison, scene_bootstrap
+from maptr_ros.evaluation.evaluator import (
+    THRESHOLDS,
+    EvalError,
+    match_detections,
+    score_detections,
+)
+from maptr_ros.evaluation.io import EvalFormatError, load_gt_json, load_results_json
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="maptr-compare",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("runs", nargs="+", metavar="NAME=RESULTS", help="results JSON per run")
+    parser.add_argument("--gt", type=Path, required=True, help="ground-truth JSON")
+    parser.add_argument("--dataroot", type=Path, help="dataset folder (scenes of the samples)")
+    parser.add_argument("--version", help="table folder, e.g. v1.0-trainval")
+    parser.add_argument("--replicates", type=int, default=1000, help="bootstrap draws")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    parser.add_argument("--json", type=Path, help="write the figures as JSON here")
+    return parser
+
+
+def _runs(parser: argparse.ArgumentParser, specs: Sequence[str]) -> dict[str, Path]:
+    runs: dict[str, Path] = {}
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            parser.error(f"runs are NAME=RESULTS.json, got {spec!r}")
+        if name in runs:
+            parser.error(f"run name {name!r} given twice")
+        runs[name] = Path(path)
+    return runs
+
+
+def sample_scenes(dataroot: Path, version: str, tokens: Sequence[str]) -> list[str]:
+    """The scene name of each sample token, from the dataset's tables.
+
+    Raises:
+        EvalError: a token is not a sample of the dataset.
+    """
+    from maptr_ros.data.image_cache import default_cache_root
+    from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
+
+    try:
+        reader = NuScenesReader(
+            dataroot, version, camera_names=(), cache_dir=default_cache_root() / "records"
+        )
+    except DatasetError as err:
+        raise EvalError(str(err)) from None
+    scene_of = {r.sample_token: r.scene_name for r in reader.records}
+    missing = [t for t in tokens if t not in scene_of]
+    if missing:
+        msg = f"{len(missing)} ground-truth sample(s) not in {dataroot} (first: {missing[0]!r})"
+        raise EvalError(msg)
+    return [scene_of[t] for t in tokens]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``maptr-compare``: print the comparison table."""
+    from tqdm import tqdm
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    runs = _runs(parser, args.runs)
+    if (args.dataroot is None) != (args.version is None):
+        parser.error("--dataroot and --version go together")
+    if args.replicates < 1:
+        parser.error("--replicates must be at least 1")
+    try:
+        gts = load_gt_json(args.gt)
+        tokens = list(gts)
+        if args.dataroot is not None:
+            units = sample_scenes(args.dataroot, args.version, tokens)
+        else:
+            print("maptr-compare: no --dataroot: resampling samples, not scenes", file=sys.stderr)
+            units = tokens
+        detections, point = {}, {}
+        for name, path in tqdm(runs.items(), desc="matching", unit="run"):
+            detections[name] = match_detections(load_results_json(path), gts)
+            result = score_detections(detections[name], THRESHOLDS, len(gts))
+            point[name] = np.append(result.class_ap_pct, result.map_pct)
+        boot = scene_bootstrap(detections, units, args.replicates, args.seed)
+    except (EvalError, EvalFormatError, OSError) as err:
+        first_line = (str(err).splitlines() or [type(err).__name__])[0]
+        print(f"maptr-compare: error: {first_line}", file=sys.stderr)
+        return 2
+    print(format_comparison(boot, point))
+    print(
+        f"\n{len(gts)} samples in {boot.num_scenes} resampling units, "
+        f"{args.replicates} paired draws; brackets: difference from {boot.names[0]!r}, "
+        "its 90 % interval, and the share of draws with the same sign."
+    )
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_summary(boot, point), indent=2) + "\n")
+    return 0
+
+
+def _summary(boot: BootstrapResult, point: dict[str, np.ndarray]) -> dict:
+    """JSON-ready figures: AP per run, and each later run's 90 % difference interval."""
+    keys = [*CLASS_NAMES, "mAP"]
+    diffs = boot.differences()
+    runs = {}
+    for name in boot.names:
+        entry = {"AP": {k: float(v) for k, v in zip(keys, point[name], strict=True)}}
+        if name in diffs:
+            entry["difference_90"] = {
+                k: boot.interval(diffs[name][:, i]) for i, k in enumerate(keys)
+            }
+        runs[name] = entry
+    return {
+        "unit": "percent",
+        "num_units": boot.num_scenes,
+        "replicates": int(boot.map.shape[0]),
+        "reference": boot.names[0],
+        "runs": runs,
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
