@@ -42,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--replicates", type=int, default=1000, help="bootstrap draws")
     parser.add_argument("--seed", type=int, default=0, help="seed of the draws")
     parser.add_argument("--json", type=Path, help="write the figures as JSON here")
+    parser.add_argument("--plot", type=Path, help="bar chart with the intervals (PNG)")
     return parser
 
 
@@ -118,6 +119,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_summary(boot, point), indent=2) + "\n")
+    if args.plot is not None:
+        from maptr_ros.evaluation.plots import save_comparison_bars
+
+        both = np.concatenate([boot.class_ap, boot.map[:, :, None]], axis=2)  # (R, runs, L)
+        spans = [np.percentile(both[:, i], [5, 95], axis=0) for i in range(len(boot.names))]
+        save_comparison_bars(
+            args.plot, boot.names, [point[n] for n in boot.names], spans, [*CLASS_NAMES, "mAP"]
+        )
+        print(f"wrote {args.plot}")
     return 0
 
 

@@ -57,6 +57,48 @@ def save_pr_curves(path: str | Path, result: EvalResult) -> Path:
     return path
 
 
+def save_comparison_bars(
+    path: str | Path,
+    names: Sequence[str],
+    point: Sequence[np.ndarray],
+    intervals: Sequence[np.ndarray],
+    labels: Sequence[str],
+) -> Path:
+    """Grouped bars: one group per label (classes, then mAP), one bar per run.
+
+    Args:
+        names: the runs.
+        point: per run ``(L,)`` AP in percent on the full set.
+        intervals: per run ``(2, L)`` lower and upper ends of its 90 % bootstrap interval.
+        labels: the ``L`` group labels.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x = np.arange(len(labels))
+    width = 0.8 / max(1, len(names))
+    fig, ax = plt.subplots(figsize=(2.0 + 1.6 * len(labels), 3.8))
+    for i, (name, run_ap, run_span) in enumerate(zip(names, point, intervals, strict=True)):
+        value = np.asarray(run_ap, dtype=float)
+        span = np.asarray(run_span, dtype=float)
+        err = np.stack([value - span[0], span[1] - value]).clip(min=0)
+        offset = (i - (len(names) - 1) / 2) * width
+        ax.bar(x + offset, value, width, label=name, yerr=err, capsize=3)
+    ax.set_xticks(x, labels)
+    ax.set_ylabel("AP (%)")
+    ax.set_title("Chamfer AP per run (error bars: its own 90 % scene-bootstrap interval)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def bev_picture(
     preds: Sequence[MapElement], gts: Sequence[MapElement], score_threshold: float = 0.3
 ) -> np.ndarray:
