@@ -286,3 +286,15 @@ def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: P
     assert "FAIL" in text and shifted.regressed_frames
     first_stamp = min(d.stamp_ns for d in shifted.regressed_frames)
     assert f"{first_stamp * 1e-9:.3f}" in text  # the table names the frames
+
+
+def test_camera_topics_parse_from_the_shared_patterns():
+    from maptr_ros.ros.topics import parse_camera_topic
+
+    cams = ("CAM_FRONT", "CAM_BACK")
+    assert parse_camera_topic("/CAM_FRONT/image_raw", cams) == ("CAM_FRONT", "image")
+    assert parse_camera_topic("/CAM_BACK/image_raw/compressed", cams) == ("CAM_BACK", "image")
+    assert parse_camera_topic("/CAM_BACK/camera_info", cams) == ("CAM_BACK", "info")
+    assert parse_camera_topic("/CAM_FRONT_LEFT/image_raw", cams) is None
+    assert parse_camera_topic("/CAM_FRONT/image_rect", cams) is None
+    assert parse_camera_topic("/hd_map/elements", cams) is None

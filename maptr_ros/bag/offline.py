@@ -19,17 +19,7 @@ from maptr_ros.ros.camera_sync import CameraSynchronizer, FrameRejected
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
 from maptr_ros.ros.pipeline import CameraInput, MapInference
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, MARKERS_TOPIC
-
-
-def _camera_of(topic: str, cameras: set[str]) -> tuple[str, str] | None:
-    """(camera, kind) for a camera topic (``/<CAMERA>/image_raw[/compressed]``, camera_info)."""
-    parts = topic.strip("/").split("/")
-    if len(parts) < 2 or parts[0] not in cameras:
-        return None
-    rest = "/".join(parts[1:])
-    kinds = {"image_raw": "image", "image_raw/compressed": "image", "camera_info": "info"}
-    return (parts[0], kinds[rest]) if rest in kinds else None
+from maptr_ros.ros.topics import ELEMENTS_TOPIC, MARKERS_TOPIC, parse_camera_topic
 
 
 def run_offline(
@@ -60,7 +50,7 @@ def run_offline(
     with BagWriter(out, storage) as writer:
         messages = read_bag(bag, report=report)
         for message in tqdm(messages, desc="offline", unit="msg", disable=not progress):
-            found = _camera_of(message.topic, camera_names)
+            found = parse_camera_topic(message.topic, camera_names)
             if found is None:
                 continue
             camera, kind = found

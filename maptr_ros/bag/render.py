@@ -18,14 +18,13 @@ from maptr_ros import visualization as vis
 from maptr_ros.bag.calibration import rig_from_bag
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
-from maptr_ros.bag.offline import _camera_of
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.rig import CAMERA_NAMES
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
 from maptr_ros.ros.pipeline import CameraInput
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC
+from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, parse_camera_topic
 
 #: Width of one camera tile of the mosaic, pixels.
 TILE_WIDTH = 320
@@ -100,7 +99,7 @@ def render_outputs(
             if i not in gts or abs(gts[i][0] - int(out_stamps[i])) > gap:
                 gts[i] = (stamp, msg_to_elements(msg, rig.T_base_from_bev))
             continue
-        found = _camera_of(message.topic, set(camera_names))
+        found = parse_camera_topic(message.topic, camera_names)
         if found is None:
             continue
         camera, kind = found

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 #: Per-camera input topics; ``{camera}`` is the camera name, e.g. ``/CAM_FRONT/image_raw``.
 IMAGE_TOPIC = "/{camera}/image_raw"
 COMPRESSED_TOPIC = "/{camera}/image_raw/compressed"
@@ -17,3 +19,14 @@ GT_TOPIC = "/hd_map/gt"
 TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
 CLOCK_TOPIC = "/clock"
+
+
+def parse_camera_topic(topic: str, cameras: Collection[str]) -> tuple[str, str] | None:
+    """``(camera, kind)`` of a camera input topic, kind ``image`` or ``info``; None for any
+    other topic or a camera not in ``cameras``."""
+    for camera in cameras:
+        if topic in (IMAGE_TOPIC.format(camera=camera), COMPRESSED_TOPIC.format(camera=camera)):
+            return camera, "image"
+        if topic == CAMERA_INFO_TOPIC.format(camera=camera):
+            return camera, "info"
+    return None
