@@ -45,4 +45,5 @@ done
 "$bin/python" "$root/scripts/eval_table.py" "${tables[@]}"
 # How much of each difference is the choice of validation scenes: paired scene bootstrap.
 "$bin/maptr-compare" --gt "$runs/val_gt.json" --dataroot "$data" --version v1.0-synth \
-  --json "$runs/compare.json" --plot "$runs/compare.png" "${results[@]}"
+  --json "$runs/compare.json" --plot "$runs/compare.png" --pictures "$runs/pictures" \
+  "${results[@]}"

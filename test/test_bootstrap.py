@@ -80,6 +80,7 @@ def test_compare_cli_prints_and_saves_the_table(tmp_path, dataset, capsys):
             f"a={tmp_path / 'a.json'}", f"b={tmp_path / 'b.json'}",
             "--gt", str(tmp_path / "gt.json"), "--replicates", "50",
             "--json", str(tmp_path / "cmp.json"), "--plot", str(tmp_path / "cmp.png"),
+            "--pictures", str(tmp_path / "pics"), "--picture-samples", "2",
         ]
     )  # fmt: skip
     captured = capsys.readouterr()
@@ -93,6 +94,8 @@ def test_compare_cli_prints_and_saves_the_table(tmp_path, dataset, capsys):
     assert lo <= hi and "difference_90" not in saved["runs"]["a"]
     assert saved["num_units"] == len(gts) and saved["replicates"] == 50
     assert (tmp_path / "cmp.png").stat().st_size > 1000
+    pictures = sorted((tmp_path / "pics").iterdir())
+    assert [p.name for p in pictures] == [f"{t}_compare.png" for t in sorted([*gts][::11])]
 
 
 def test_compare_cli_errors_are_one_line(tmp_path, capsys):

@@ -43,6 +43,15 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the draws")
     parser.add_argument("--json", type=Path, help="write the figures as JSON here")
     parser.add_argument("--plot", type=Path, help="bar chart with the intervals (PNG)")
+    parser.add_argument("--pictures", type=Path, help="BEV panels of every run per sample here")
+    parser.add_argument(
+        "--picture-samples",
+        nargs="+",
+        default=["4"],
+        metavar="TOKEN",
+        help="which samples to draw: tokens, or one number N for N spread over the set",
+    )
+    parser.add_argument("--picture-score", type=float, default=0.3, help="draw scores above")
     return parser
 
 
@@ -100,12 +109,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             print("maptr-compare: no --dataroot: resampling samples, not scenes", file=sys.stderr)
             units = tokens
-        detections, point = {}, {}
+        detections, point, results = {}, {}, {}
         for name, path in tqdm(runs.items(), desc="matching", unit="run"):
-            detections[name] = match_detections(load_results_json(path), gts)
+            results[name] = load_results_json(path)
+            detections[name] = match_detections(results[name], gts)
             result = score_detections(detections[name], THRESHOLDS, len(gts))
             point[name] = np.append(result.class_ap_pct, result.map_pct)
         boot = scene_bootstrap(detections, units, args.replicates, args.seed)
+        if args.pictures is not None:
+            _pictures(args, results, gts)
     except (EvalError, EvalFormatError, OSError) as err:
         first_line = (str(err).splitlines() or [type(err).__name__])[0]
         print(f"maptr-compare: error: {first_line}", file=sys.stderr)
@@ -129,6 +141,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         print(f"wrote {args.plot}")
     return 0
+
+
+def _picture_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
+    if len(spec) == 1 and spec[0].isdigit():
+        n = min(int(spec[0]), len(tokens))
+        return [tokens[i] for i in np.linspace(0, len(tokens) - 1, n).round().astype(int)]
+    unknown = [t for t in spec if t not in set(tokens)]
+    if unknown:
+        msg = f"--picture-samples: no sample {unknown[0]!r} in the ground truth"
+        raise EvalError(msg)
+    return list(spec)
+
+
+def _pictures(args: argparse.Namespace, results: dict, gts: dict) -> None:
+    from maptr_ros.evaluation.plots import save_comparison_pictures
+
+    for token in _picture_tokens(args.picture_samples, list(gts)):
+        runs = [(name, preds.get(token, [])) for name, preds in results.items()]
+        path = save_comparison_pictures(args.pictures, token, runs, gts[token], args.picture_score)
+        print(f"wrote {path}")
 
 
 def _summary(boot: BootstrapResult, point: dict[str, np.ndarray]) -> dict:

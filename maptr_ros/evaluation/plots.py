@@ -99,6 +99,37 @@ def save_comparison_bars(
     return path
 
 
+def save_comparison_pictures(
+    out_dir: str | Path,
+    token: str,
+    runs: Sequence[tuple[str, Sequence[MapElement]]],
+    gts: Sequence[MapElement],
+    score_threshold: float = 0.3,
+) -> Path:
+    """``<token>_compare.png``: one BEV panel per run (its name on top), predictions over
+    the same ground truth. Returns the file written."""
+    import cv2
+
+    from maptr_ros import visualization as vis
+
+    panels = []
+    for name, preds in runs:
+        panel = np.ascontiguousarray(bev_picture(preds, gts, score_threshold))
+        for color, thickness in (((255, 255, 255), 4), ((0, 0, 0), 1)):
+            cv2.putText(
+                panel, name, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, color, thickness, cv2.LINE_AA
+            )
+        panels.append(panel)
+    picture = panels[0]
+    for panel in panels[1:]:
+        picture = vis.side_by_side(picture, panel)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{token}_compare.png"
+    vis.save_png(path, picture)
+    return path
+
+
 def bev_picture(
     preds: Sequence[MapElement], gts: Sequence[MapElement], score_threshold: float = 0.3
 ) -> np.ndarray:
