@@ -16,8 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES
-from maptr_ros.evaluation.ap import average_precision, pr_curve
-from maptr_ros.evaluation.evaluator import ClassDetections
+from maptr_ros.evaluation.evaluator import ClassDetections, score_detections
 
 
 def replicate_class_ap(
@@ -30,18 +29,19 @@ def replicate_class_ap(
         detections: one run's ``match_detections`` output.
         sample_counts: ``(S,)`` non-negative integer multiplicity of each sample.
     """
-    ap = np.zeros(NUM_CLASSES)
-    for c, det in enumerate(detections):
-        pred_rep = sample_counts[det.pred_sample]
-        idx = np.repeat(np.arange(len(pred_rep)), pred_rep)
-        num_gt = int(sample_counts[det.gt_sample].sum())
-        scores = det.pred_scores[idx]
-        per_thr = []
-        for tp_all in det.tp:
-            tp = tp_all[idx]
-            per_thr.append(average_precision(*pr_curve(tp, 1.0 - tp, scores, num_gt)))
-        ap[c] = np.mean(per_thr) * 100.0 if per_thr else 0.0
-    return ap
+    repeated = []
+    for det in detections:
+        pred_idx = np.repeat(np.arange(len(det.pred_sample)), sample_counts[det.pred_sample])
+        gt_idx = np.repeat(np.arange(len(det.gt_sample)), sample_counts[det.gt_sample])
+        repeated.append(
+            ClassDetections(
+                det.pred_sample[pred_idx], det.pred_scores[pred_idx], det.tp[:, pred_idx],
+                det.gt_sample[gt_idx],
+            )
+        )  # fmt: skip
+    # score_detections uses the threshold values only to label its curves.
+    thresholds = [float(k) for k in range(detections[0].tp.shape[0] if detections else 0)]
+    return score_detections(repeated, thresholds, int(sample_counts.sum())).class_ap_pct
 
 
 @dataclass(frozen=True)
