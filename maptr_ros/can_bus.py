@@ -88,6 +88,11 @@ def can_bus_vector(
     return out
 
 
+def fallback_can_bus() -> np.ndarray:
+    """The vector used when no ego pose is known: at rest, heading 0 (identity pose)."""
+    return can_bus_vector(np.eye(4))
+
+
 @dataclass
 class EgoMotion:
     """Velocity, acceleration and rotation rate from successive ego poses (finite differences).

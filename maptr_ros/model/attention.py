@@ -2,8 +2,9 @@
 
 ``DeformableAttention`` is single-level deformable attention (Deformable DETR) written with
 ``grid_sample``: every query samples a few learned offsets around its reference point on a
-feature map, bilinearly, and sums them with learned weights. ``SelfAttention`` is plain
-multi-head attention through ``scaled_dot_product_attention``.
+feature map, bilinearly, and sums them with learned weights. ``TemporalSelfAttention`` is
+BEVFormer's variant on the BEV map, as the reference runs it without a previous BEV.
+``SelfAttention`` is plain multi-head attention through ``scaled_dot_product_attention``.
 """
 
 from __future__ import annotations
@@ -96,14 +97,115 @@ class DeformableAttention(nn.Module):
         # Offsets are in map cells; the grid spans [-1, 1] over the map.
         grid = 2.0 * reference_points.float()[:, :, None, None, :] - 1.0
         grid = grid + torch.stack([offsets[..., 0] * (2.0 / w), offsets[..., 1] * (2.0 / h)], -1)
-        grid = grid.permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
-        # grid_sample is faster in float32 than in bfloat16 on CPU: sample in float32.
-        sampled = functional.grid_sample(
-            v.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )  # (B*heads, C/heads, Q, points)
-        weights = weights.permute(0, 2, 1, 3).reshape(b * heads, 1, q, points)
-        out = (sampled * weights).sum(-1)  # (B*heads, C/heads, Q)
-        out = out.view(b, c, q).transpose(1, 2).to(query.dtype)
+        out = _sample(v, grid, weights, heads).to(query.dtype)
+        return query + self.dropout(self.output_proj(out))
+
+
+def _sample(
+    value: torch.Tensor, grid: torch.Tensor, weights: torch.Tensor, heads: int
+) -> torch.Tensor:
+    """Weighted bilinear samples of a per-head map.
+
+    Args:
+        value: ``(B * heads, C / heads, H, W)``.
+        grid: ``(B, Q, heads, points, 2)`` in grid_sample's [-1, 1] coordinates.
+        weights: ``(B, Q, heads, points)``.
+        heads: number of heads.
+
+    Returns:
+        ``(B, Q, C)``, channels head-major.
+    """
+    b, q, _, points, _ = grid.shape
+    grid = grid.permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
+    # grid_sample is faster in float32 than in bfloat16 on CPU: sample in float32.
+    sampled = functional.grid_sample(
+        value.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
+    )  # (B*heads, C/heads, Q, points)
+    weights = weights.permute(0, 2, 1, 3).reshape(b * heads, 1, q, points)
+    out = (sampled * weights).sum(-1)  # (B*heads, C/heads, Q)
+    return out.view(b, -1, q).transpose(1, 2)
+
+
+class TemporalSelfAttention(nn.Module):
+    """BEVFormer's temporal self-attention on the BEV map, without a previous BEV.
+
+    The reference keeps two queue slots (previous and current BEV); with no previous BEV both
+    slots hold the current BEV queries, so both sample the same value map, each with its own
+    offsets and weights, and the slots are averaged. Offsets and weights are computed from
+    ``cat([query, query + query_pos])``, the values from the query alone.
+
+    Args:
+        embed_dims: channels of the BEV queries.
+        num_heads: attention heads.
+        num_points: sampled points per head and slot.
+        num_slots: queue slots (the reference: 2).
+        dropout: dropout on the output before the residual.
+    """
+
+    def __init__(
+        self,
+        embed_dims: int,
+        num_heads: int = 8,
+        num_points: int = 4,
+        num_slots: int = 2,
+        dropout: float = 0.1,
+    ) -> None:
+        super().__init__()
+        if embed_dims % num_heads:
+            msg = f"embed_dims {embed_dims} is not divisible by num_heads {num_heads}"
+            raise ValueError(msg)
+        self.num_heads, self.num_points, self.num_slots = num_heads, num_points, num_slots
+        sampled = num_heads * num_slots * num_points
+        self.sampling_offsets = nn.Linear(num_slots * embed_dims, sampled * 2)
+        self.attention_weights = nn.Linear(num_slots * embed_dims, sampled)
+        self.value_proj = nn.Linear(embed_dims, embed_dims)
+        self.output_proj = nn.Linear(embed_dims, embed_dims)
+        self.dropout = nn.Dropout(dropout)
+        nn.init.zeros_(self.sampling_offsets.weight)
+        theta = torch.arange(num_heads, dtype=torch.float32) * (2.0 * math.pi / num_heads)
+        ring = torch.stack([theta.cos(), theta.sin()], -1)
+        ring = ring / ring.abs().max(-1, keepdim=True).values
+        radius = torch.arange(1, num_points + 1, dtype=torch.float32)
+        offsets = ring[:, None, None, :] * radius[None, None, :, None]  # (heads, 1, points, 2)
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(offsets.expand(-1, num_slots, -1, -1).flatten())
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        for lin in (self.value_proj, self.output_proj):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(
+        self,
+        query: torch.Tensor,
+        query_pos: torch.Tensor,
+        shape: tuple[int, int],
+        reference_points: torch.Tensor,
+    ) -> torch.Tensor:
+        """Attend from BEV queries to themselves.
+
+        Args:
+            query: BEV queries ``(B, H * W, C)``, row-major; also the residual.
+            query_pos: ``(B or 1, H * W, C)``.
+            shape: BEV grid ``(H, W)``.
+            reference_points: ``(B, H * W, 2)`` normalised ``(x, y)`` cell centres.
+
+        Returns:
+            ``(B, H * W, C)``.
+        """
+        b, q, c = query.shape
+        h, w = shape
+        heads, slots, points = self.num_heads, self.num_slots, self.num_points
+        both = torch.cat([query, query + query_pos], -1)
+        offsets = self.sampling_offsets(both).view(b, q, heads, slots * points, 2).float()
+        weights = self.attention_weights(both).view(b, q, heads, slots, points).float()
+        # Softmax per slot; the mean over slots folds into the weights.
+        weights = (weights.softmax(-1) / slots).view(b, q, heads, slots * points)
+        value = self.value_proj(query).transpose(1, 2).reshape(b * heads, c // heads, h, w)
+        location = reference_points.float()[:, :, None, None, :] + offsets / offsets.new_tensor(
+            [w, h]
+        )
+        out = _sample(value, 2.0 * location - 1.0, weights, heads).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
 
 

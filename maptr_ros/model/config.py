@@ -53,6 +53,20 @@ class MapTRConfig:
             above 0 makes ``scaled_dot_product_attention`` fall back to its slow math path
             (a dropout mask of queries x queries): set 0 for CPU training.
         freeze_backbone_bn: keep backbone BatchNorm statistics and affine fixed (pretrained use).
+        use_can_bus: add an MLP embedding of the ego pose and motion (the reference's
+            ``can_bus`` vector, ``maptr_ros.can_bus``) to every BEV query.
+        bev_self_attn: the encoder's BEV self-attention. ``temporal``: the reference's
+            TemporalSelfAttention with two queue slots and no previous BEV (offsets from the
+            query concatenated with query + position). ``deformable``: one deformable
+            attention on query + position (the compact variant of older maptr_ros models).
+        gkt_sampling: how GKT picks its kernel pixels. ``reference``: as the reference
+            network (the kernel around the rounded projection of every pillar point of a
+            cell that a camera sees, clamped to the feature map, softmax over all taps,
+            weights from the query alone). ``masked``: per pillar point visibility, taps
+            outside the map dropped before the softmax, weights from query + position.
+
+    Checkpoints written before a field existed load with that field's ``LEGACY`` value, so
+    an older model keeps the network it was trained as.
     """
 
     name: str = "nano"
@@ -83,6 +97,9 @@ class MapTRConfig:
     dropout: float = 0.1
     attn_dropout: float = 0.1
     freeze_backbone_bn: bool = False
+    use_can_bus: bool = True
+    bev_self_attn: str = "temporal"
+    gkt_sampling: str = "reference"
 
     def __post_init__(self) -> None:
         # Checkpoints store the config as a plain dict; sequences may come back as lists.
@@ -102,6 +119,12 @@ class MapTRConfig:
             raise ValueError(msg)
         if self.backbone_stages not in (3, 4):
             msg = f"backbone_stages must be 3 or 4, got {self.backbone_stages}"
+            raise ValueError(msg)
+        if self.bev_self_attn not in BEV_SELF_ATTN:
+            msg = f"bev_self_attn must be one of {BEV_SELF_ATTN}, got {self.bev_self_attn!r}"
+            raise ValueError(msg)
+        if self.gkt_sampling not in GKT_SAMPLING:
+            msg = f"gkt_sampling must be one of {GKT_SAMPLING}, got {self.gkt_sampling!r}"
             raise ValueError(msg)
         if self.backbone_depth not in (18, 34, 50):
             msg = f"backbone_depth must be 18, 34 or 50, got {self.backbone_depth}"
@@ -134,18 +157,30 @@ class MapTRConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MapTRConfig:
-        """Rebuild a config from ``dataclasses.asdict`` output; unknown keys raise ValueError."""
+        """Rebuild a config from ``dataclasses.asdict`` output; unknown keys raise ValueError,
+        missing ones newer than the writer take their ``LEGACY`` value."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             msg = f"unknown MapTRConfig fields: {', '.join(unknown)}"
             raise ValueError(msg)
-        return cls(**d)
+        return cls(**{**LEGACY, **d})
 
     def replace(self, **changes: Any) -> MapTRConfig:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
+
+BEV_SELF_ATTN: tuple[str, ...] = ("temporal", "deformable")
+GKT_SAMPLING: tuple[str, ...] = ("reference", "masked")
+
+#: Values of the fields added after the first checkpoints were written: what a config dict
+#: without them meant.
+LEGACY: dict[str, Any] = {
+    "use_can_bus": False,
+    "bev_self_attn": "deformable",
+    "gkt_sampling": "masked",
+}
 
 #: MapTR-nano as the reference config ``maptr_nano_r18_110e``.
 NANO = MapTRConfig()
@@ -160,6 +195,7 @@ TINY = MapTRConfig(
     bev_w=100,
     num_queries=50,
     num_decoder_layers=6,
+    dec_sa_heads=8,
 )
 
 #: A config that trains on a couple of CPU cores (about 0.2 s per sample for forward and
@@ -167,7 +203,7 @@ TINY = MapTRConfig(
 #: padded to 192x128; stride-16 features, 8x12 per camera: the stride-32 map would be 4x6,
 #: too coarse to place lines), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries,
 #: 2 decoder layers, no attention-probability dropout (it forces the slow attention path on
-#: CPU).
+#: CPU). It keeps the compact encoder (``LEGACY``) that the shipped default model has.
 SMALL = MapTRConfig(
     name="small",
     backbone_depth=18,
@@ -183,6 +219,7 @@ SMALL = MapTRConfig(
     bev_sa_heads=4,
     dec_ca_heads=4,
     attn_dropout=0.0,
+    **LEGACY,
 )
 
 CONFIGS: dict[str, MapTRConfig] = {c.name: c for c in (NANO, TINY, SMALL)}

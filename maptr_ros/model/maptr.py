@@ -7,6 +7,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from maptr_ros.can_bus import fallback_can_bus
 from maptr_ros.model.backbone import ResNet
 from maptr_ros.model.bev_encoder import BEVEncoder
 from maptr_ros.model.config import MapTRConfig, get_config
@@ -48,6 +49,9 @@ class MapTR(nn.Module):
             sa_heads=config.bev_sa_heads,
             sa_points=config.bev_sa_points,
             dropout=config.dropout,
+            self_attn=config.bev_self_attn,
+            gkt_sampling=config.gkt_sampling,
+            use_can_bus=config.use_can_bus,
         )
         self.decoder = MapDecoder(
             c,
@@ -78,11 +82,23 @@ class MapTR(nn.Module):
         feats = self.neck(self.backbone(x))
         return feats.reshape(b, n_cam, *feats.shape[1:])
 
+    def can_bus_input(self, can_bus: torch.Tensor | None, batch: int) -> torch.Tensor | None:
+        """The ``(B, 18)`` ego-motion input the encoder gets: None for a network without the
+        embedding, the fallback (at rest, heading 0: ``maptr_ros.can_bus.fallback_can_bus``)
+        where none is given, else ``can_bus`` as float32."""
+        if not self.config.use_can_bus:
+            return None
+        device = self.encoder.bev_embedding.weight.device
+        if can_bus is None:
+            return torch.from_numpy(fallback_can_bus()).float().to(device).expand(batch, -1)
+        return can_bus.to(device, torch.float32).reshape(batch, -1)
+
     def bev_features(
         self,
         images: torch.Tensor,
         lidar2img: torch.Tensor,
         camera_mask: torch.Tensor | None = None,
+        can_bus: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """BEV map ``(B, C, bev_h, bev_w)`` (rows along y, columns along x)."""
         n_cam = images.shape[1]
@@ -94,13 +110,15 @@ class MapTR(nn.Module):
             images = torch.where(keep, images, torch.zeros_like(images))
         feats = self.extract_features(images)
         image_size = (images.shape[-2], images.shape[-1])
-        return self.encoder(feats, lidar2img, image_size, camera_mask)
+        can_bus = self.can_bus_input(can_bus, images.shape[0])
+        return self.encoder(feats, lidar2img, image_size, camera_mask, can_bus)
 
     def forward(
         self,
         images: torch.Tensor,
         lidar2img: torch.Tensor,
         camera_mask: torch.Tensor | None = None,
+        can_bus: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Predict map elements.
 
@@ -111,13 +129,16 @@ class MapTR(nn.Module):
                 means its first ``N_cam`` cameras).
             lidar2img: ``(B, N_cam, 4, 4)`` BEV frame to padded-image pixels.
             camera_mask: ``(B, N_cam)`` bool, True where the camera is present; None = all.
+            can_bus: ``(B, 18)`` ego pose and motion (``maptr_ros.can_bus``; the reference's
+                layout, first-frame zeroing applied) for networks with ``use_can_bus``;
+                None = at rest with heading 0. Ignored by networks without it.
 
         Returns:
             ``cls_logits (L, B, N, num_classes)`` and ``pts_norm (L, B, N, Nv, 2)``, one entry
             per decoder layer (``[-1]`` is the final one); points are sigmoid outputs in
             normalised BEV coordinates ``(x, y)``.
         """
-        bev = self.bev_features(images, lidar2img, camera_mask)
+        bev = self.bev_features(images, lidar2img, camera_mask, can_bus)
         return self.decoder(bev)
 
 
