@@ -36,6 +36,7 @@ setup(
             "maptr-bag = maptr_ros.bag.cli:main",
             "maptr-bench = maptr_ros.bench:main",
             "maptr-export = maptr_ros.export:main",
+            "maptr-convert = maptr_ros.convert:main",
         ],
     },
 )

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
 from maptr_ros.elements import MapElement
@@ -156,16 +157,30 @@ class Predictor:
             optimize=backend != "reference",
         )
         self.step = int(ckpt.get("state", {}).get("step", 0))
+        origin = ckpt.get("origin")
+        #: Where the weights came from: ``{"official": name, "file", "sha256", ...}`` for a
+        #: converted official checkpoint (``maptr-convert``), else None.
+        self.origin: dict[str, Any] | None = dict(origin) if isinstance(origin, dict) else None
 
     @property
     def model_id(self) -> str:
-        """Config name and the first 8 hex digits of the checkpoint file's SHA-256."""
+        """Config name and the first 8 hex digits of the checkpoint file's SHA-256, with
+        ``official`` between them for weights converted from an official checkpoint
+        (``nano-official-1a2b3c4d``)."""
         import hashlib
 
         if not hasattr(self, "_model_id"):
             digest = hashlib.sha256(self.checkpoint_path.read_bytes()).hexdigest()[:8]
-            self._model_id = f"{self.config.name}-{digest}"
+            tag = "-official" if self.origin and self.origin.get("official") else ""
+            self._model_id = f"{self.config.name}{tag}-{digest}"
         return self._model_id
+
+    @property
+    def uses_can_bus(self) -> bool:
+        """True if the network takes the ego pose and motion (``can_bus``, see
+        ``maptr_ros.can_bus``): the official nano and tiny do; without one, ``predict``
+        uses ``fallback_can_bus()`` (at rest, heading 0)."""
+        return self.config.use_can_bus
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -239,12 +254,17 @@ class Predictor:
 
     @torch.inference_mode()
     def forward(
-        self, images: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor | None
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor | None,
+        can_bus: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw network outputs ``(L, B, N, C)`` logits and ``(L, B, N, P, 2)`` points."""
+        """Raw network outputs ``(L, B, N, C)`` logits and ``(L, B, N, P, 2)`` points;
+        ``can_bus (B, 18)`` or None (see ``uses_can_bus``)."""
         if camera_mask is None:
             camera_mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        return self.runner(images, lidar2img, camera_mask)
+        return self.runner(images, lidar2img, camera_mask, can_bus)
 
     def predict(
         self,
@@ -253,22 +273,34 @@ class Predictor:
         T_camera_from_bev: Sequence[np.ndarray | None],
         camera_mask: Sequence[bool] | None = None,
         score_threshold: float = 0.0,
+        can_bus: np.ndarray | None = None,
     ) -> list[MapElement]:
         """Map elements (metres, BEV frame, descending score) of one camera set.
 
         Arguments as in ``preprocess``; elements scoring under ``score_threshold`` are
-        dropped.
+        dropped. ``can_bus`` is the ``(18,)`` ego pose and motion of the set
+        (``maptr_ros.can_bus``), used by networks that take it (``uses_can_bus``).
         """
         inputs = self.preprocess(images, intrinsics, T_camera_from_bev, camera_mask)
-        cls_logits, pts = self.forward(*inputs)
+        cls_logits, pts = self.forward(*inputs, self._can_bus_tensor(can_bus))
         return postprocess(
             cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
         )[0]
 
+    def _can_bus_tensor(self, can_bus: np.ndarray | None) -> torch.Tensor | None:
+        if can_bus is None or not self.uses_can_bus:
+            return None
+        arr = np.asarray(can_bus, dtype=np.float32).reshape(-1)
+        if arr.shape != (CAN_BUS_SIZE,) or not np.isfinite(arr).all():
+            msg = f"can_bus must be {CAN_BUS_SIZE} finite numbers, got shape {arr.shape}"
+            raise PredictorError(msg)
+        return torch.from_numpy(arr)[None].to(self.device)
+
     def predict_batch(
         self, batch: dict[str, Any], score_threshold: float = 0.0
     ) -> list[list[MapElement]]:
-        """Map elements per sample of a batch from ``maptr_ros.data.dataset.collate``."""
+        """Map elements per sample of a batch from ``maptr_ros.data.dataset.collate`` (its
+        ``can_bus (B, 18)`` is used where present)."""
         images = batch["images"].to(self.device)
         if images.shape[1] != self.config.num_cameras:
             msg = f"batch has {images.shape[1]} cameras, the model {self.config.num_cameras}"
@@ -277,7 +309,10 @@ class Predictor:
         camera_mask = batch.get("camera_mask")
         if camera_mask is not None:
             camera_mask = camera_mask.to(self.device)
-        cls_logits, pts = self.forward(images, lidar2img, camera_mask)
+        can_bus = batch.get("can_bus") if self.uses_can_bus else None
+        if can_bus is not None:
+            can_bus = can_bus.to(self.device)
+        cls_logits, pts = self.forward(images, lidar2img, camera_mask, can_bus)
         return postprocess(
             cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
         )

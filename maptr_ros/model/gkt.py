@@ -27,6 +27,8 @@ value features: no per-camera or per-tap Python loop. The matrix grows with the 
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from torch import nn
 
@@ -137,7 +139,13 @@ class GKTCrossAttention(nn.Module):
             camera and strictly inside the image.
         """
         img_h, img_w = image_size
-        with torch.autocast(lidar2img.device.type, enabled=False):
+        device = lidar2img.device.type
+        no_autocast = (
+            torch.autocast(device, enabled=False)
+            if device in ("cpu", "cuda")
+            else contextlib.nullcontext()  # the meta device of FLOP counting has no autocast
+        )
+        with no_autocast:
             l2i = lidar2img.float()[:, None, None, :, :, :]  # (B, 1, 1, N, 4, 4)
             pts = self.anchors[None, :, :, None, :, None]  # (1, heads, cells, 1, 4, 1)
             p = torch.matmul(l2i, pts).squeeze(-1)  # (B, heads, cells, N, 4)

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from maptr_ros.can_bus import fallback_can_bus
 from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
 from maptr_ros.model.maptr import MapTR
 
@@ -88,17 +89,23 @@ class _Features(nn.Module):
 
 
 class _Encoder(nn.Module):
-    """Stage 2: features, ``lidar2img (B, N_cam, 4, 4)``, mask -> BEV ``(B, C, bev_h, bev_w)``."""
+    """Stage 2: features, ``lidar2img (B, N_cam, 4, 4)``, mask, optional ``can_bus (B, 18)``
+    -> BEV ``(B, C, bev_h, bev_w)``."""
 
     def __init__(self, model: MapTR, image_size: tuple[int, int]) -> None:
         super().__init__()
-        self.encoder = model.encoder
+        self.model = model
         self.image_size = image_size
 
     def forward(
-        self, features: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor
+        self,
+        features: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor,
+        can_bus: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        return self.encoder(features, lidar2img, self.image_size, camera_mask)
+        can_bus = self.model.can_bus_input(can_bus, features.shape[0])
+        return self.model.encoder(features, lidar2img, self.image_size, camera_mask, can_bus)
 
 
 class InferenceModel:
@@ -172,16 +179,25 @@ class InferenceModel:
 
     @property
     def stages(self) -> dict[str, Callable[..., torch.Tensor]]:
-        """``features(images, mask)``, ``bev(features, lidar2img, mask)``, ``decode(bev)``."""
+        """``features(images, mask)``, ``bev(features, lidar2img, mask[, can_bus])``,
+        ``decode(bev)``."""
         return self._stages
 
     def __call__(
-        self, images: torch.Tensor, lidar2img: torch.Tensor, camera_mask: torch.Tensor
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor,
+        can_bus: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(cls_logits (L, B, N, K), pts (L, B, N, Nv, 2))`` in float32, as ``MapTR``."""
         stages = self._stages
         features = stages["features"](images, camera_mask)
-        bev = stages["bev"](features, lidar2img, camera_mask)
+        can_bus = self.network.can_bus_input(can_bus, images.shape[0])
+        if can_bus is None:
+            bev = stages["bev"](features, lidar2img, camera_mask)
+        else:
+            bev = stages["bev"](features, lidar2img, camera_mask, can_bus)
         cls_logits, pts = stages["decode"](bev)
         return cls_logits.float(), pts.float()
 
@@ -199,9 +215,14 @@ def _onnxruntime_stages(
     with torch.no_grad():
         features = modules["features"](images, mask)
         bev = modules["bev"](features, lidar2img, mask)
+    bev_args: tuple[torch.Tensor, ...] = (features, lidar2img, mask)
+    bev_inputs: tuple[str, ...] = ("features", "lidar2img", "camera_mask")
+    if config.use_can_bus:
+        bev_args += (torch.from_numpy(fallback_can_bus()).float()[None],)
+        bev_inputs += ("can_bus",)
     examples = {
         "features": ((images, mask), ("images", "camera_mask"), ("features",)),
-        "bev": ((features, lidar2img, mask), ("features", "lidar2img", "camera_mask"), ("bev",)),
+        "bev": (bev_args, bev_inputs, ("bev",)),
         "decode": ((bev,), ("bev",), ("cls_logits", "pts")),
     }
     options = ort.SessionOptions()

@@ -31,6 +31,20 @@ DEFAULT_CLOSE_TOL: float = 1.0
 
 
 @torch.no_grad()
+def topk_pairs(cls_logits: Tensor, top_k: int = DEFAULT_TOP_K) -> tuple[Tensor, Tensor, Tensor]:
+    """The reference's top-k over all (query, class) pairs of ``(B, N, C)`` logits.
+
+    Returns:
+        scores ``(B, k)`` (sigmoid, descending), labels ``(B, k)`` (flat index % C) and query
+        indices ``(B, k)`` (flat index // C), int64.
+    """
+    b, n, c = cls_logits.shape
+    scores = cls_logits.float().sigmoid().reshape(b, n * c)  # (B, N*C)
+    top_scores, flat_idx = scores.topk(min(top_k, n * c), dim=1)
+    return top_scores, flat_idx % c, flat_idx // c
+
+
+@torch.no_grad()
 def decode_topk(
     cls_logits: Tensor, pts_norm: Tensor, top_k: int = DEFAULT_TOP_K
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -44,11 +58,7 @@ def decode_topk(
     Returns:
         scores ``(B, k)`` descending, labels ``(B, k)`` int64, pts ``(B, k, P, 2)`` normalised.
     """
-    b, n, c = cls_logits.shape
-    scores = cls_logits.float().sigmoid().reshape(b, n * c)  # (B, N*C)
-    top_scores, flat_idx = scores.topk(min(top_k, n * c), dim=1)
-    labels = flat_idx % c
-    query = flat_idx // c
+    top_scores, labels, query = topk_pairs(cls_logits, top_k)
     pts = torch.gather(
         pts_norm.float(), 1, query[..., None, None].expand(-1, -1, *pts_norm.shape[2:])
     )  # (B, k, P, 2)
