@@ -172,6 +172,22 @@ class EgoMotion:
         )
 
 
+def can_bus_of_track(
+    stamps_s: list[float],
+    poses: list[np.ndarray],
+    rotations_wxyz: list[np.ndarray | None] | None = None,
+    max_gap_s: float = 1.0,
+) -> np.ndarray:
+    """The vector of the last of successive poses of one drive (``EgoMotion`` over them):
+    one pose gives the pose at rest, two add velocity and rotation rate, three acceleration.
+    """
+    motion = EgoMotion(max_gap_s=max_gap_s)
+    rotations = rotations_wxyz or [None] * len(poses)
+    for stamp, pose, rotation in zip(stamps_s, poses, rotations, strict=True):
+        motion.update(stamp, pose, rotation)
+    return motion.can_bus(first_frame=True)
+
+
 def _rotation_vector(rotation: np.ndarray) -> np.ndarray:
     """Axis times angle ``(3,)`` of a rotation matrix."""
     cos = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)

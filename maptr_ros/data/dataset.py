@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from maptr_ros.can_bus import can_bus_of_track
 from maptr_ros.data.image_cache import ImageCache, default_cache_root
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader, SampleRecord
 from maptr_ros.data.transforms import (
@@ -187,6 +188,23 @@ class MapDataset(Dataset):
             self._rng = (os.getpid(), np.random.default_rng(torch.initial_seed() % 2**63))
         return self._rng[1]
 
+    def can_bus(self, index: int) -> np.ndarray:
+        """The sample's ``can_bus`` (18,) (``maptr_ros.can_bus``): its ego pose, with velocity,
+        acceleration and rotation rate from the up to two key frames before it in its scene
+        (at rest on a scene's first key frame)."""
+        records = self.reader.records
+        track = [records[index]]
+        for back in (1, 2):
+            prev = index - back
+            if prev < 0 or records[prev].scene_name != track[0].scene_name:
+                break
+            track.insert(0, records[prev])
+        return can_bus_of_track(
+            [r.timestamp * 1e-6 for r in track],
+            [r.T_global_from_ego for r in track],
+            [r.ego_rotation_wxyz for r in track],
+        )
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         rec = self.reader[index]
         aug = self.augment
@@ -223,6 +241,7 @@ class MapDataset(Dataset):
             "images": torch.from_numpy(batch),
             "lidar2img": torch.from_numpy(np.stack(lidar2img).astype(np.float32)),
             "camera_mask": torch.from_numpy(camera_mask),
+            "can_bus": torch.from_numpy(self.can_bus(index).astype(np.float32)),
             "gt_labels": torch.from_numpy(labels),
             "gt_pts": torch.from_numpy(pts),
             "gt_perm_mask": torch.from_numpy(perm_mask),
@@ -233,12 +252,12 @@ class MapDataset(Dataset):
 
 def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Batch samples: images ``(B, N_cam, 3, H, W)``, lidar2img ``(B, N_cam, 4, 4)``,
-    camera_mask ``(B, N_cam)`` stacked; gt_labels, gt_pts, gt_perm_mask, gt_elements and
-    sample_token as lists of length B.
+    camera_mask ``(B, N_cam)``, can_bus ``(B, 18)`` stacked; gt_labels, gt_pts,
+    gt_perm_mask, gt_elements and sample_token as lists of length B.
     """
     out: dict[str, Any] = {
         key: torch.stack([s[key] for s in samples])
-        for key in ("images", "lidar2img", "camera_mask")
+        for key in ("images", "lidar2img", "camera_mask", "can_bus")
     }
     for key in ("gt_labels", "gt_pts", "gt_perm_mask", "gt_elements", "sample_token"):
         out[key] = [s[key] for s in samples]

@@ -51,6 +51,8 @@ class SampleRecord:
         T_global_from_bev: ``(4, 4)`` LiDAR pose in the global map frame.
         T_global_from_ego: ``(4, 4)`` ego (``base_link``) pose at the LiDAR timestamp.
         T_ego_from_bev: ``(4, 4)`` LiDAR mounting on the ego vehicle (``T_base_from_bev``).
+        ego_rotation_wxyz: ``(4,)`` the ego pose's quaternion as the dataset stores it (its
+            sign is part of the reference's ``can_bus`` input).
     """
 
     sample_token: str
@@ -65,6 +67,7 @@ class SampleRecord:
     T_global_from_bev: np.ndarray
     T_global_from_ego: np.ndarray
     T_ego_from_bev: np.ndarray
+    ego_rotation_wxyz: np.ndarray
 
 
 def _official_split_scenes(version: str, split: str) -> list[str]:
@@ -195,7 +198,8 @@ class NuScenesReader:
     def _record(self, nusc: object, sample: dict, scene_name: str, location: str) -> SampleRecord:
         lidar_sd = nusc.get("sample_data", sample["data"][LIDAR_NAME])
         T_ego_from_bev = _pose(nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"]))
-        T_global_from_ego = _pose(nusc.get("ego_pose", lidar_sd["ego_pose_token"]))
+        ego_pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+        T_global_from_ego = _pose(ego_pose)
         T_global_from_bev = T_global_from_ego @ T_ego_from_bev
         paths, sizes, ks, ts = [], [], [], []
         for cam in self.camera_names:
@@ -222,6 +226,7 @@ class NuScenesReader:
             T_global_from_bev=T_global_from_bev,
             T_global_from_ego=T_global_from_ego,
             T_ego_from_bev=T_ego_from_bev,
+            ego_rotation_wxyz=np.asarray(ego_pose["rotation"], dtype=np.float64),
         )
 
     def __len__(self) -> int:

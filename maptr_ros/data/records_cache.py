@@ -29,6 +29,7 @@ _ARRAY_FIELDS = (
     "T_global_from_bev",
     "T_global_from_ego",
     "T_ego_from_bev",
+    "ego_rotation_wxyz",
 )
 #: The table files the records are read from.
 RECORD_TABLES = (

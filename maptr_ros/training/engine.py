@@ -102,7 +102,9 @@ def move_batch(batch: Batch, device: torch.device) -> Batch:
 
 def _forward(model: nn.Module, batch: Batch, amp: AmpSettings) -> tuple[Tensor, Tensor]:
     with amp.autocast():
-        cls_logits, pts = model(batch["images"], batch["lidar2img"], batch["camera_mask"])
+        cls_logits, pts = model(
+            batch["images"], batch["lidar2img"], batch["camera_mask"], batch.get("can_bus")
+        )
     return cls_logits.float(), pts.float()
 
 
