@@ -302,3 +302,26 @@ def test_records_and_ground_truth_are_cached(tmp_path):
     sample_json.write_text(sample_json.read_text() + "\n")
     with pytest.raises(FileNotFoundError):
         MapDataset(root, VERSION, cache_dir=cache, image_scale=1.0)
+
+
+def test_samples_carry_the_ego_motion_as_can_bus(tiny_root, tmp_path):
+    from maptr_ros.can_bus import yaw_of
+
+    ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path / "cache")
+    first, second = ds[0]["can_bus"], ds[1]["can_bus"]
+    assert first.shape == (18,) and first.dtype == torch.float32
+    rec0, rec1 = ds.records[0], ds.records[1]
+    # The quaternion as the dataset stores it, position and yaw in degrees zeroed.
+    np.testing.assert_allclose(first[3:7].numpy(), rec0.ego_rotation_wxyz, atol=1e-6)
+    assert float(first[0:3].abs().max()) == 0.0 and float(first[17]) == 0.0
+    assert float(first[16]) == pytest.approx(
+        yaw_of(rec0.T_global_from_ego[:3, :3]) % (2 * np.pi), abs=1e-5
+    )
+    # The first key frame of a scene is at rest; the next one moves with the ego poses.
+    assert float(first[13:16].abs().max()) == 0.0
+    dt = (rec1.timestamp - rec0.timestamp) * 1e-6
+    step = rec1.T_global_from_ego[:3, 3] - rec0.T_global_from_ego[:3, 3]
+    speed = np.linalg.norm(step) / dt
+    assert float(second[13:16].norm()) == pytest.approx(speed, rel=1e-4)
+    batch = collate([ds[0], ds[1]])
+    assert batch["can_bus"].shape == (2, 18)
