@@ -233,10 +233,16 @@ class SelfAttention(nn.Module):
             nn.init.xavier_uniform_(lin.weight)
             nn.init.zeros_(lin.bias)
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        self,
+        query: torch.Tensor,
+        query_pos: torch.Tensor | None,
+        attn_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``query (B, Q, C)``, ``query_pos (B or 1, Q, C)`` -> ``(B, Q, C)`` with residual.
 
-        Queries and keys carry the positional encoding, values do not.
+        Queries and keys carry the positional encoding, values do not. ``attn_mask (Q, Q)``
+        bool, True where query i may attend to key j (None: all).
         """
         b, q, c = query.shape
         qk = query if query_pos is None else query + query_pos
@@ -248,6 +254,7 @@ class SelfAttention(nn.Module):
             heads(self.q_proj(qk)),
             heads(self.k_proj(qk)),
             heads(self.v_proj(query)),
+            attn_mask=attn_mask,
             dropout_p=self.dropout if self.training else 0.0,
         )  # (B, heads, Q, C/heads)
         return query + self.out_proj(out.transpose(1, 2).reshape(b, q, c))

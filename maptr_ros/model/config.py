@@ -100,6 +100,11 @@ class MapTRConfig:
     use_can_bus: bool = True
     bev_self_attn: str = "temporal"
     gkt_sampling: str = "reference"
+    dec_self_attn: str = "full"
+    num_one2many: int = 0
+    aux_bev_seg: bool = False
+    aux_pv_seg: bool = False
+    aux_depth: bool = False
 
     def __post_init__(self) -> None:
         # Checkpoints store the config as a plain dict; sequences may come back as lists.
@@ -126,9 +131,25 @@ class MapTRConfig:
         if self.gkt_sampling not in GKT_SAMPLING:
             msg = f"gkt_sampling must be one of {GKT_SAMPLING}, got {self.gkt_sampling!r}"
             raise ValueError(msg)
+        if self.dec_self_attn not in ("full", "decoupled"):
+            msg = f"dec_self_attn must be 'full' or 'decoupled', got {self.dec_self_attn!r}"
+            raise ValueError(msg)
+        if self.num_one2many < 0:
+            msg = f"num_one2many must be >= 0, got {self.num_one2many}"
+            raise ValueError(msg)
         if self.backbone_depth not in (18, 34, 50):
             msg = f"backbone_depth must be 18, 34 or 50, got {self.backbone_depth}"
             raise ValueError(msg)
+
+    @property
+    def has_dense_heads(self) -> bool:
+        """True if any training-only dense head is enabled."""
+        return self.aux_bev_seg or self.aux_pv_seg or self.aux_depth
+
+    def for_inference(self) -> MapTRConfig:
+        """The config without its training-only parts (one-to-many queries, dense heads):
+        the network that ``maptr_ros.training.release`` ships."""
+        return self.replace(num_one2many=0, aux_bev_seg=False, aux_pv_seg=False, aux_depth=False)
 
     @property
     def num_cameras(self) -> int:
@@ -180,6 +201,11 @@ LEGACY: dict[str, Any] = {
     "use_can_bus": False,
     "bev_self_attn": "deformable",
     "gkt_sampling": "masked",
+    "dec_self_attn": "full",
+    "num_one2many": 0,
+    "aux_bev_seg": False,
+    "aux_pv_seg": False,
+    "aux_depth": False,
 }
 
 #: MapTR-nano as the reference config ``maptr_nano_r18_110e``.

@@ -1,9 +1,13 @@
-"""Training losses of MapTR: focal classification, point L1 and edge direction (MapTR 3.3).
+"""Training losses of MapTR: focal classification, point L1 and edge direction (MapTR 3.3),
+and MapTRv2's aids: one-to-many matching and dense auxiliary losses.
 
 ``SetCriterion`` matches every decoder layer on its own (auxiliary losses) and returns the
 unweighted losses in one dict; ``weighted_total`` applies the loss weights, so every term can
 also be logged unweighted. Keys of the final layer are plain (``loss_cls``), those of the
-earlier layers carry the layer index (``loss_cls_d0``, ``loss_cls_d1``, ...).
+earlier layers carry the layer index (``loss_cls_d0``, ``loss_cls_d1``, ...); the
+one-to-many group's carry ``_o2m`` (``loss_cls_o2m``, ``loss_cls_o2m_d0``), its GT tiled
+``one2many_k`` times. ``dense_losses`` gives ``loss_bev_seg``, ``loss_pv_seg`` and
+``loss_depth`` from the training-only heads (``maptr_ros.model.aux_heads``).
 """
 
 from __future__ import annotations
@@ -16,10 +20,17 @@ from torch import Tensor, nn
 from torch.nn import functional
 
 from maptr_ros.frames import PC_RANGE
+from maptr_ros.model.aux_heads import DEPTH_BINS, num_depth_bins
 from maptr_ros.model.matcher import HungarianMatcher, Match
 
 #: Reference loss weights: classification, point L1, edge direction.
 DEFAULT_LOSS_WEIGHTS: dict[str, float] = {"loss_cls": 2.0, "loss_pts": 5.0, "loss_dir": 0.005}
+#: MapTRv2's dense loss weights and the positive-pixel weights of the segmentation BCEs.
+DENSE_LOSS_WEIGHTS: dict[str, float] = {"loss_bev_seg": 1.0, "loss_pv_seg": 2.0, "loss_depth": 3.0}
+BEV_SEG_POS_WEIGHT = 4.0
+PV_SEG_POS_WEIGHT = 1.0
+#: Suffix of the one-to-many group's losses.
+ONE2MANY = "_o2m"
 
 
 def sigmoid_focal_loss(
@@ -55,7 +66,10 @@ class SetCriterion(nn.Module):
         pc_range: BEV range, to measure edge directions in metres.
         alpha, gamma: focal loss parameters.
         weights: loss weights by base name (see ``DEFAULT_LOSS_WEIGHTS``); a weight of 0
-            skips that loss (e.g. ``loss_dir`` for the edge-direction ablation).
+            skips that loss (e.g. ``loss_dir`` for the edge-direction ablation). The
+            one-to-many terms (``loss_cls_o2m``, ...) and the dense ones
+            (``DENSE_LOSS_WEIGHTS``) count with the weights given for them (0 if absent).
+        one2many_k: how often the GT is repeated for the one-to-many queries (MapTRv2: 6).
     """
 
     def __init__(
@@ -66,8 +80,10 @@ class SetCriterion(nn.Module):
         alpha: float = 0.25,
         gamma: float = 2.0,
         weights: dict[str, float] | None = None,
+        one2many_k: int = 6,
     ) -> None:
         super().__init__()
+        self.one2many_k = one2many_k
         self.matcher = matcher
         self.num_classes = num_classes
         self.pc_range = tuple(float(v) for v in pc_range)
@@ -158,6 +174,44 @@ class SetCriterion(nn.Module):
             losses.update({f"{key}{suffix}": value for key, value in layer_out.items()})
         return losses
 
+    def training_losses(
+        self,
+        outputs: dict[str, Tensor],
+        batch: dict,
+        num_pos: float | None = None,
+        dense_scale: float = 1.0,
+    ) -> dict[str, Tensor]:
+        """Every loss of one training forward (``MapTR.forward_train`` outputs).
+
+        Args:
+            outputs: ``cls_logits``, ``pts`` and, when present, ``cls_logits_one2many``,
+                ``pts_one2many``, ``bev_seg``, ``pv_seg``, ``depth``.
+            batch: the collated batch (``gt_labels``, ``gt_pts``, ``gt_perm_mask``; the dense
+                targets ``gt_bev_seg``, ``gt_pv_seg``, ``gt_depth`` for the dense heads).
+            num_pos: positives normaliser of the one-to-one group (see ``forward``); the
+                one-to-many group is normalised by ``one2many_k`` times as many.
+            dense_scale: factor of the dense losses (means over pixels), e.g. this
+                micro-batch's share of an accumulated batch.
+        """
+        labels, pts, perm = batch["gt_labels"], batch["gt_pts"], batch["gt_perm_mask"]
+        if num_pos is None:
+            num_pos = count_positives(labels, outputs["cls_logits"].device)
+        losses = self(outputs["cls_logits"], outputs["pts"], labels, pts, perm, num_pos)
+        if "cls_logits_one2many" in outputs:
+            k = self.one2many_k
+            tiled = (
+                [lab.repeat(k) for lab in labels],
+                [p.repeat(k, 1, 1, 1) for p in pts],
+                [m.repeat(k, 1) for m in perm],
+            )
+            o2m = self(
+                outputs["cls_logits_one2many"], outputs["pts_one2many"], *tiled, num_pos * k
+            )
+            losses.update({_one2many_key(key): value for key, value in o2m.items()})
+        for key, value in dense_losses(outputs, batch).items():
+            losses[key] = value * dense_scale
+        return losses
+
     def weighted_total(self, losses: dict[str, Tensor]) -> Tensor:
         """Sum of the losses times their weights (the suffix ``_dK`` is ignored)."""
         total = None
@@ -171,6 +225,69 @@ class SetCriterion(nn.Module):
         return total
 
 
+def _one2many_key(key: str) -> str:
+    """``loss_cls`` -> ``loss_cls_o2m``; ``loss_cls_d0`` -> ``loss_cls_o2m_d0``."""
+    head, sep, tail = key.rpartition("_d")
+    if sep and tail.isdigit():
+        return f"{head}{ONE2MANY}_d{tail}"
+    return f"{key}{ONE2MANY}"
+
+
+def depth_classes(depth: Tensor, bins: tuple[float, float, float] = DEPTH_BINS) -> Tensor:
+    """Bin index of depths in metres (``-1`` where there is no valid target: 0, or outside
+    the bins)."""
+    start, _, step = bins
+    index = torch.floor((depth - start) / step).long()
+    valid = (depth > 0) & (index >= 0) & (index < num_depth_bins(bins))
+    return torch.where(valid, index, torch.full_like(index, -1))
+
+
+def dense_losses(outputs: dict[str, Tensor], batch: dict) -> dict[str, Tensor]:
+    """MapTRv2's dense auxiliary losses, for the heads present in ``outputs``.
+
+    - ``loss_bev_seg``: BCE-with-logits of ``bev_seg (B, K, H, W)`` against ``gt_bev_seg``
+      (positive pixels weighted ``BEV_SEG_POS_WEIGHT``), mean over pixels;
+    - ``loss_pv_seg``: the same for ``pv_seg (B, N_cam, K, Hf, Wf)`` against ``gt_pv_seg``,
+      over the cameras present (``camera_mask``);
+    - ``loss_depth``: cross-entropy of ``depth (B, N_cam, D, Hf, Wf)`` logits at the cells
+      with a depth target in ``gt_depth (B, N_cam, Hf, Wf)`` metres (0 = none), mean over
+      those cells.
+    """
+    losses: dict[str, Tensor] = {}
+    if "bev_seg" in outputs:
+        logits = outputs["bev_seg"]
+        target = batch["gt_bev_seg"].to(logits)
+        pos = logits.new_tensor(BEV_SEG_POS_WEIGHT)
+        losses["loss_bev_seg"] = functional.binary_cross_entropy_with_logits(
+            logits, target, pos_weight=pos
+        )
+    mask = batch.get("camera_mask")
+    if "pv_seg" in outputs:
+        logits = outputs["pv_seg"]
+        target = batch["gt_pv_seg"].to(logits)
+        pos = logits.new_tensor(PV_SEG_POS_WEIGHT)
+        per_pixel = functional.binary_cross_entropy_with_logits(
+            logits, target, pos_weight=pos, reduction="none"
+        )
+        if mask is not None:
+            keep = mask.to(logits)[:, :, None, None, None].expand_as(per_pixel)
+            losses["loss_pv_seg"] = (per_pixel * keep).sum() / keep.sum().clamp(min=1.0)
+        else:
+            losses["loss_pv_seg"] = per_pixel.mean()
+    if "depth" in outputs:
+        logits = outputs["depth"]  # (B, N, D, Hf, Wf)
+        classes = depth_classes(batch["gt_depth"].to(logits.device).float())
+        if mask is not None:
+            classes = torch.where(mask.bool()[:, :, None, None], classes, -1)
+        flat = logits.permute(0, 1, 3, 4, 2).reshape(-1, logits.shape[2])
+        target = classes.reshape(-1)
+        if bool((target >= 0).any()):
+            losses["loss_depth"] = functional.cross_entropy(flat, target, ignore_index=-1)
+        else:
+            losses["loss_depth"] = flat.sum() * 0.0
+    return losses
+
+
 def _base_name(key: str) -> str:
     head, sep, tail = key.rpartition("_d")
     return head if sep and tail.isdigit() else key
@@ -182,8 +299,17 @@ def build_criterion(
     cls_weight: float = 2.0,
     pts_weight: float = 5.0,
     dir_weight: float = 0.005,
+    one2many_weight: float = 0.0,
+    one2many_k: int = 6,
+    dense_weights: dict[str, float] | None = None,
 ) -> SetCriterion:
-    """The reference criterion: matcher costs and loss weights (2, 5) plus edge weight 0.005."""
+    """The reference criterion: matcher costs and loss weights (2, 5) plus edge weight 0.005;
+    the one-to-many group's losses weighted ``one2many_weight`` times those (MapTRv2: 1),
+    and the dense losses by ``dense_weights`` (keys of ``DENSE_LOSS_WEIGHTS``)."""
     matcher = HungarianMatcher(cls_weight=cls_weight, pts_weight=pts_weight)
     weights = {"loss_cls": cls_weight, "loss_pts": pts_weight, "loss_dir": dir_weight}
-    return SetCriterion(matcher, num_classes, pc_range=pc_range, weights=weights)
+    weights.update({f"{k}{ONE2MANY}": one2many_weight * w for k, w in list(weights.items())})
+    weights.update(dense_weights or {})
+    return SetCriterion(
+        matcher, num_classes, pc_range=pc_range, weights=weights, one2many_k=one2many_k
+    )

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from maptr_ros.can_bus import fallback_can_bus
+from maptr_ros.model.aux_heads import DenseHeads
 from maptr_ros.model.backbone import ResNet
 from maptr_ros.model.bev_encoder import BEVEncoder
 from maptr_ros.model.config import MapTRConfig, get_config
@@ -65,6 +66,15 @@ class MapTR(nn.Module):
             ca_points=config.dec_ca_points,
             dropout=config.dropout,
             attn_dropout=config.attn_dropout,
+            self_attn=config.dec_self_attn,
+            num_one2many=config.num_one2many,
+        )
+        self.dense_heads = (
+            DenseHeads(
+                c, config.num_classes, config.aux_bev_seg, config.aux_pv_seg, config.aux_depth
+            )
+            if config.has_dense_heads
+            else None
         )
 
     def _channels_last(self) -> bool:
@@ -101,6 +111,16 @@ class MapTR(nn.Module):
         can_bus: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """BEV map ``(B, C, bev_h, bev_w)`` (rows along y, columns along x)."""
+        return self._encode(images, lidar2img, camera_mask, can_bus)[1]
+
+    def _encode(
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor | None,
+        can_bus: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(image features (B, N_cam, C, Hf, Wf), BEV (B, C, bev_h, bev_w))``."""
         n_cam = images.shape[1]
         if not torch.jit.is_tracing() and n_cam > self.config.num_cameras:
             msg = f"got {n_cam} cameras, the config has {self.config.num_cameras}"
@@ -111,7 +131,7 @@ class MapTR(nn.Module):
         feats = self.extract_features(images)
         image_size = (images.shape[-2], images.shape[-1])
         can_bus = self.can_bus_input(can_bus, images.shape[0])
-        return self.encoder(feats, lidar2img, image_size, camera_mask, can_bus)
+        return feats, self.encoder(feats, lidar2img, image_size, camera_mask, can_bus)
 
     def forward(
         self,
@@ -119,8 +139,9 @@ class MapTR(nn.Module):
         lidar2img: torch.Tensor,
         camera_mask: torch.Tensor | None = None,
         can_bus: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Predict map elements.
+        train_outputs: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor] | dict[str, torch.Tensor]:
+        """Predict map elements (``train_outputs``: the dict of ``forward_train`` instead).
 
         Args:
             images: ``(B, N_cam, 3, H, W)`` normalised RGB, padded to multiples of 32. Camera
@@ -138,8 +159,37 @@ class MapTR(nn.Module):
             per decoder layer (``[-1]`` is the final one); points are sigmoid outputs in
             normalised BEV coordinates ``(x, y)``.
         """
+        if train_outputs:
+            return self.forward_train(images, lidar2img, camera_mask, can_bus)
         bev = self.bev_features(images, lidar2img, camera_mask, can_bus)
         return self.decoder(bev)
+
+    def forward_train(
+        self,
+        images: torch.Tensor,
+        lidar2img: torch.Tensor,
+        camera_mask: torch.Tensor | None = None,
+        can_bus: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Everything the training losses need, as a dict.
+
+        ``cls_logits (L, B, N, K)`` and ``pts (L, B, N, Nv, 2)`` of the one-to-one queries (as
+        ``forward``); with one-to-many queries also ``cls_logits_one2many`` and
+        ``pts_one2many`` (``M`` instances); with dense heads their logits (``bev_seg``,
+        ``pv_seg``, ``depth``, see ``DenseHeads``). Call it through ``forward(...,
+        train_outputs=True)`` under DDP, so that the wrapper sees the forward pass.
+        """
+        feats, bev = self._encode(images, lidar2img, camera_mask, can_bus)
+        with_one2many = self.config.num_one2many > 0
+        cls_logits, pts = self.decoder(bev, with_one2many=with_one2many)
+        n = self.config.num_queries
+        out = {"cls_logits": cls_logits[:, :, :n], "pts": pts[:, :, :n]}
+        if with_one2many:
+            out["cls_logits_one2many"] = cls_logits[:, :, n:]
+            out["pts_one2many"] = pts[:, :, n:]
+        if self.dense_heads is not None:
+            out.update(self.dense_heads(bev, feats))
+        return out
 
 
 def build_model(config: str | MapTRConfig | dict[str, Any]) -> MapTR:

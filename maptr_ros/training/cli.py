@@ -91,6 +91,21 @@ def build_parser() -> argparse.ArgumentParser:
     loss.add_argument("--pts-weight", type=float, help="point L1 weight (5)")
     loss.add_argument("--dir-weight", type=float, help="edge direction weight (0.005)")
 
+    aids = p.add_argument_group("training aids (MapTRv2)")
+    aids.add_argument(
+        "--one2many", type=int, help="extra one-to-many instance queries (0 = off; v2: 300)"
+    )
+    aids.add_argument("--one2many-k", type=int, help="GT repeats for them (6)")
+    aids.add_argument("--one2many-weight", type=float, help="factor of their losses (1)")
+    aids.add_argument(
+        "--decoupled-attn",
+        action="store_true",
+        help="decoupled decoder self-attention (across, then within instances)",
+    )
+    aids.add_argument("--bev-seg-weight", type=float, help="BEV segmentation loss (0; v2: 1)")
+    aids.add_argument("--pv-seg-weight", type=float, help="camera-view segmentation (0; v2: 2)")
+    aids.add_argument("--depth-weight", type=float, help="depth loss (0; v2: 3)")
+
     out = p.add_argument_group("logging and checkpoints")
     out.add_argument("--log-every", type=int, help="steps per metrics line (10)")
     out.add_argument("--ckpt-every", type=int, help="steps between last.pt saves (500)")

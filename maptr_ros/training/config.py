@@ -57,6 +57,14 @@ class TrainConfig:
             optimiser and schedule: to train a model further, or fine-tune it on other data.
         stop_after: stop (and save) after this many optimiser steps in total, for
             time-boxed runs; the schedule still follows ``epochs``.
+        one2many: extra instance queries trained by one-to-many matching (MapTRv2's hybrid
+            matching: 300 beside 50); 0 = off. Training only: inference never runs them.
+        one2many_k: how often the GT is repeated for them (MapTRv2: 6).
+        one2many_weight: factor of their losses relative to the one-to-one losses (1).
+        decoupled_attn: the decoder's decoupled self-attention (across instances, then
+            within each), for new models.
+        bev_seg_weight, pv_seg_weight, depth_weight: weights of the dense auxiliary losses
+            (MapTRv2: 1, 2, 3); a weight above 0 adds its training-only head.
     """
 
     model: str = "nano"
@@ -93,6 +101,13 @@ class TrainConfig:
     val_every: int = 1
     stop_after: int | None = None
     init_weights: str | None = None
+    one2many: int = 0
+    one2many_k: int = 6
+    one2many_weight: float = 1.0
+    decoupled_attn: bool = False
+    bev_seg_weight: float = 0.0
+    pv_seg_weight: float = 0.0
+    depth_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -104,7 +119,11 @@ class TrainConfig:
                 f"got {self.permutation_group!r}"
             )
             raise TrainConfigError(msg)
-        for name in ("epochs", "batch_size", "accum", "log_every"):
+        for name in ("one2many", "bev_seg_weight", "pv_seg_weight", "depth_weight"):
+            if getattr(self, name) < 0:
+                msg = f"{name} must be >= 0, got {getattr(self, name)}"
+                raise TrainConfigError(msg)
+        for name in ("epochs", "batch_size", "accum", "log_every", "one2many_k"):
             if getattr(self, name) < 1:
                 msg = f"{name} must be at least 1, got {getattr(self, name)}"
                 raise TrainConfigError(msg)
@@ -123,6 +142,16 @@ class TrainConfig:
         """Rebuild from ``to_dict`` output, ignoring fields this version does not know."""
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+    @property
+    def dense_weights(self) -> dict[str, float]:
+        """Weights of the enabled dense losses, by loss name."""
+        weights = {
+            "loss_bev_seg": self.bev_seg_weight,
+            "loss_pv_seg": self.pv_seg_weight,
+            "loss_depth": self.depth_weight,
+        }
+        return {k: w for k, w in weights.items() if w > 0}
 
     def replace(self, **changes: Any) -> TrainConfig:
         """A copy with some fields changed."""

@@ -108,6 +108,18 @@ def _forward(model: nn.Module, batch: Batch, amp: AmpSettings) -> tuple[Tensor, 
     return cls_logits.float(), pts.float()
 
 
+def _forward_train(model: nn.Module, batch: Batch, amp: AmpSettings) -> dict[str, Tensor]:
+    with amp.autocast():
+        outputs = model(
+            batch["images"],
+            batch["lidar2img"],
+            batch["camera_mask"],
+            batch.get("can_bus"),
+            train_outputs=True,
+        )
+    return {key: value.float() for key, value in outputs.items()}
+
+
 def train_step(
     model: nn.Module,
     criterion: SetCriterion,
@@ -132,9 +144,9 @@ def train_step(
         if settings.distributed and not last and hasattr(model, "no_sync"):
             sync = model.no_sync()
         with sync:
-            cls_logits, pts = _forward(model, mb, settings.amp)
-            losses = criterion(
-                cls_logits, pts, mb["gt_labels"], mb["gt_pts"], mb["gt_perm_mask"], num_pos
+            outputs = _forward_train(model, mb, settings.amp)
+            losses = criterion.training_losses(
+                outputs, mb, num_pos, dense_scale=1.0 / len(micro_batches)
             )
             total = criterion.weighted_total(losses)
             (scaler.scale(total) if scaler is not None else total).backward()

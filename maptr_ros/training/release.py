@@ -8,11 +8,13 @@ loads them into its fp32 or bf16 network).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from maptr_ros.model.config import MapTRConfig
 from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 #: Keys of a training checkpoint that a released model keeps.
@@ -22,12 +24,20 @@ KEPT_KEYS: tuple[str, ...] = ("format_version", "config", "class_names", "normal
 def release_payload(ckpt: dict[str, Any], half: bool = True) -> dict[str, Any]:
     """The inference part of a checkpoint, with fp16 floating-point weights if ``half``.
 
-    Also records where it came from: ``release = {step, epoch, best_map, train_config}``.
+    The training-only parts are dropped: the one-to-many instance queries (rows past
+    ``num_queries`` of the instance embedding) and the dense heads; the config says so
+    (``MapTRConfig.for_inference``). Also records where it came from: ``release = {step,
+    epoch, best_map, train_config}``.
     """
-    weights = {
-        k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()
-    }
+    config = MapTRConfig.from_dict(dict(ckpt["config"]))
+    weights = {}
+    for key, value in ckpt["model"].items():
+        if key.startswith("dense_heads."):
+            continue
+        kept = value[: config.num_queries] if key == "decoder.instance_embedding.weight" else value
+        weights[key] = kept.half() if half and kept.is_floating_point() else kept
     payload = {k: ckpt[k] for k in KEPT_KEYS if k in ckpt}
+    payload["config"] = dataclasses.asdict(config.for_inference())
     payload["model"] = weights
     state = ckpt.get("state", {})
     payload["release"] = {

@@ -166,7 +166,14 @@ def _resolve_model_config(
         mcfg = mcfg.replace(dropout=cfg.dropout)
     if cfg.freeze_backbone_bn is not None:
         mcfg = mcfg.replace(freeze_backbone_bn=cfg.freeze_backbone_bn)
-    return mcfg
+    dense = cfg.dense_weights
+    return mcfg.replace(
+        num_one2many=cfg.one2many,
+        dec_self_attn="decoupled" if cfg.decoupled_attn else mcfg.dec_self_attn,
+        aux_bev_seg="loss_bev_seg" in dense,
+        aux_pv_seg="loss_pv_seg" in dense,
+        aux_depth="loss_depth" in dense,
+    )
 
 
 def _loader(
@@ -233,7 +240,14 @@ def _fit(
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model = model.to(device)
     criterion = build_criterion(
-        mcfg.num_classes, mcfg.pc_range, cfg.cls_weight, cfg.pts_weight, cfg.dir_weight
+        mcfg.num_classes,
+        mcfg.pc_range,
+        cfg.cls_weight,
+        cfg.pts_weight,
+        cfg.dir_weight,
+        one2many_weight=cfg.one2many_weight if mcfg.num_one2many else 0.0,
+        one2many_k=cfg.one2many_k,
+        dense_weights=cfg.dense_weights,
     )
     optimizer = build_optimizer(model, cfg.base_lr, cfg.weight_decay, cfg.backbone_lr_mult)
     scaler = torch.amp.GradScaler(device.type) if amp.use_scaler else None
@@ -403,7 +417,27 @@ def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) 
     init = load_checkpoint(path)
     theirs = MapTRConfig.from_dict(dict(init["config"]))
     ignored = {"name": mcfg.name, "dropout": mcfg.dropout, "attn_dropout": mcfg.attn_dropout}
-    if theirs.replace(**ignored) != mcfg:
+    if theirs.replace(**ignored).for_inference() != mcfg.for_inference():
         msg = f"--init-weights {path}: its network config differs from {mcfg.name!r}"
         raise CheckpointError(msg)
-    model.load_state_dict(init["model"])
+    # The training-only parts (one-to-many queries, dense heads) may differ: what exists
+    # in both is copied, the rest keeps its initialisation.
+    own = model.state_dict()
+    weights = {}
+    for key, stored in init["model"].items():
+        if key not in own:
+            continue
+        if key == "decoder.instance_embedding.weight" and stored.shape != own[key].shape:
+            rows = min(stored.shape[0], own[key].shape[0])
+            weights[key] = torch.cat([stored[:rows].to(own[key]), own[key][rows:]])
+        else:
+            weights[key] = stored
+    missing = [k for k in own if k not in weights and not _training_only(k)]
+    if missing:
+        msg = f"--init-weights {path}: lacks {', '.join(missing[:5])}"
+        raise CheckpointError(msg)
+    model.load_state_dict(weights, strict=False)
+
+
+def _training_only(key: str) -> bool:
+    return key.startswith("dense_heads.")
