@@ -89,6 +89,12 @@ def _synth_parser() -> argparse.ArgumentParser:
         "--night-fraction", type=float, default=d.night_fraction, help="share of low-light scenes"
     )
     gen.add_argument("--jpeg-quality", type=int, default=d.jpeg_quality, help="JPEG quality")
+    gen.add_argument(
+        "--lidar-azimuths",
+        type=int,
+        default=d.lidar_azimuths,
+        help="LIDAR_TOP firings per turn of each of its 32 beams (default %(default)s)",
+    )
     gen.add_argument("--workers", type=int, default=1, help="processes rendering scenes")
     prev = parser.add_argument_group("preview")
     prev.add_argument("--preview", metavar="DIR", help="also write preview PNGs to DIR")
@@ -111,6 +117,7 @@ def _synth_args_problem(args: argparse.Namespace) -> str | None:
         (1 <= args.jpeg_quality <= 100, "--jpeg-quality must be in [1, 100]"),
         (0.0 <= args.night_fraction <= 1.0, "--night-fraction must be in [0, 1]"),
         (args.workers >= 1, "--workers must be at least 1"),
+        (args.lidar_azimuths >= 8, "--lidar-azimuths must be at least 8"),
         (bool(args.preview) or not args.preview_only, "--preview-only needs --preview DIR"),
     )
     return next((msg for ok, msg in checks if not ok), None)
@@ -146,6 +153,7 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
                 scene_seconds=args.scene_seconds,
                 jpeg_quality=args.jpeg_quality,
                 night_fraction=args.night_fraction,
+                lidar_azimuths=args.lidar_azimuths,
             )
             generate_dataset(root, config, workers=args.workers, progress=not args.quiet)
             if not args.quiet:

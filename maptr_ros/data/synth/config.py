@@ -32,6 +32,8 @@ class SynthConfig:
         keyframe_hz: sample rate (nuScenes key frames: 2 Hz).
         jpeg_quality: JPEG quality of the camera images.
         night_fraction: share of scenes rendered in low light.
+        lidar_azimuths: ``LIDAR_TOP`` firings per turn of each of its 32 beams
+            (``maptr_ros.data.synth.lidar``); about 28k points, 0.55 MB per key frame at 1024.
     """
 
     scenes: int = 1
@@ -43,6 +45,7 @@ class SynthConfig:
     keyframe_hz: float = 2.0
     jpeg_quality: int = 88
     night_fraction: float = 0.15
+    lidar_azimuths: int = 1024
 
     @property
     def samples_per_scene(self) -> int:

@@ -122,6 +122,21 @@ class Props:
     statics: list[Prism]
     vehicles: list[Vehicle]
 
+    def vehicle_prisms(self, net: Network, t: float, ego_xy: np.ndarray) -> list[Prism]:
+        """The prisms of every vehicle on its road at time ``t`` (seconds), global metres,
+        leaving out those in the ego's own space (``Vehicle.clear_of_ego``): what the cameras
+        and the LiDAR of a key frame see."""
+        out: list[Prism] = []
+        for veh in self.vehicles:
+            at = veh.pose(net, t)
+            if at is None:
+                continue
+            center, yaw = at
+            if not veh.clear_of_ego(center, ego_xy):
+                continue
+            out.extend(veh.prisms(center, yaw))
+        return out
+
 
 def _box(center: np.ndarray, heading: float, along: float, across: float) -> np.ndarray:
     t = np.array([np.cos(heading), np.sin(heading)])

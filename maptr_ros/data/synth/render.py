@@ -56,17 +56,7 @@ class SceneRenderer:
         self.static_centers = cen
 
     def _dynamic(self, pose: EgoPose) -> list[Prism]:
-        net = self.world.network
-        out = []
-        for veh in self.world.props.vehicles:
-            at = veh.pose(net, pose.t)
-            if at is None:
-                continue
-            center, yaw = at
-            if not veh.clear_of_ego(center, pose.xy):
-                continue
-            out.extend(veh.prisms(center, yaw))
-        return out
+        return self.world.props.vehicle_prisms(self.world.network, pose.t, pose.xy)
 
     def _shadows(self, prisms: list[Prism], ego: np.ndarray) -> list[np.ndarray]:
         sun = self.light.sun

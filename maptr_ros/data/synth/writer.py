@@ -23,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
+from maptr_ros.data.synth.lidar import LidarPattern, LidarScanner
 from maptr_ros.data.synth.lighting import scene_lighting
 from maptr_ros.data.synth.mapexp import MapBuilder, make_token
 from maptr_ros.data.synth.render import SceneRenderer
@@ -37,7 +38,7 @@ from maptr_ros.data.synth.tables import (
 from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, EgoPose, drive
 from maptr_ros.data.synth.truth import save_truth, truth_path
 from maptr_ros.data.synth.world import World, build_world
-from maptr_ros.frames import matrix_to_quaternion
+from maptr_ros.frames import matrix_to_quaternion, transform_from_pose
 from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
 
 #: Spacing of the scenes' worlds inside a location's map, metres.
@@ -79,25 +80,6 @@ def scene_plan(config: SynthConfig) -> list[tuple[str, np.ndarray]]:
         )
         out.append((loc, offset))
     return out
-
-
-def _lidar_points() -> np.ndarray:
-    """A tiny LiDAR cloud: rings on the ground, (N, 5) float32 x, y, z, intensity, ring."""
-    ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
-    pts = [
-        np.stack(
-            [
-                r * np.cos(ang),
-                r * np.sin(ang),
-                np.full_like(ang, -1.84),
-                np.full_like(ang, 10.0),
-                np.full_like(ang, i),
-            ],
-            1,
-        )
-        for i, r in enumerate((5.0, 10.0, 20.0))
-    ]
-    return np.concatenate(pts).astype(np.float32)
 
 
 @dataclass
@@ -169,15 +151,21 @@ def make_scene(
     key = f"synth/{config.seed}"
     name = scene_name(index)
     st = SceneTables(key, index, name, plan.location, plan.offset)
-    st.add_calibration(plan.cameras, *lidar_calibration())
-    lidar_bytes = _lidar_points().tobytes()
+    lidar_mount = lidar_calibration()
+    st.add_calibration(plan.cameras, *lidar_mount)
+    T_ego_from_lidar = transform_from_pose(*lidar_mount)
+    scanner = LidarScanner(world.props.statics, LidarPattern(azimuths=config.lidar_azimuths))
     for k, pose in enumerate(plan.poses):
         ts = timestamp_us(index, pose.t)
         images = renderer.render(pose)
         files = _write_images(out, st, images, plan.cameras, ts, config.jpeg_quality)
+        points = scanner.scan(
+            pose.T_global_from_ego() @ T_ego_from_lidar,
+            world.props.vehicle_prisms(world.network, pose.t, pose.xy),
+        )
         rel = f"samples/{LIDAR_NAME}/{st.logfile}__{LIDAR_NAME}__{ts}.pcd.bin"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        (out / rel).write_bytes(lidar_bytes)
+        (out / rel).write_bytes(points.tobytes())
         files[LIDAR_NAME] = (rel, 0, 0)
         rotation = [float(v) for v in matrix_to_quaternion(pose.T_global_from_ego()[:3, :3])]
         sample_tok = st.add_sample(k, pose.t, pose.xy, rotation, files)
