@@ -3,7 +3,8 @@
 ``NuScenesReader`` turns every key-frame sample of a split into a ``SampleRecord``: the six
 camera images, their intrinsics, the camera-from-BEV transforms (each camera at its own
 timestamp, through the global frame, as the reference does), and the LiDAR and ego poses.
-``NuScenesReader.map_elements`` extracts a sample's ground truth (``maptr_ros.data.map_gt``).
+``NuScenesReader.map_elements`` extracts a sample's ground truth (``maptr_ros.data.map_gt``),
+``NuScenesReader.lidar_points`` reads its ``LIDAR_TOP`` key-frame sweep (``read_pcd_bin``).
 
 Splits: for the official versions (``OFFICIAL_VERSIONS``) the devkit's splits (``train``, ``val``,
 ``test``, ``mini_train``, ``mini_val``; on ``v1.0-mini`` ``train`` and ``val`` mean the mini
@@ -27,6 +28,8 @@ from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
 from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
 
 ALL_SPLIT = "all"
+#: Values per point of a nuScenes ``.pcd.bin`` file: x, y, z, intensity, ring (float32).
+PCD_BIN_FIELDS: tuple[str, ...] = ("x", "y", "z", "intensity", "ring")
 OFFICIAL_VERSIONS: tuple[str, ...] = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 
 
@@ -53,6 +56,8 @@ class SampleRecord:
         T_ego_from_bev: ``(4, 4)`` LiDAR mounting on the ego vehicle (``T_base_from_bev``).
         ego_rotation_wxyz: ``(4,)`` the ego pose's quaternion as the dataset stores it (its
             sign is part of the reference's ``can_bus`` input).
+        lidar_path: absolute path of the key frame's ``LIDAR_TOP`` sweep (``.pcd.bin``; its
+            points are in the LiDAR frame, which is the BEV frame).
     """
 
     sample_token: str
@@ -68,6 +73,24 @@ class SampleRecord:
     T_global_from_ego: np.ndarray
     T_ego_from_bev: np.ndarray
     ego_rotation_wxyz: np.ndarray
+    lidar_path: str
+
+
+def read_pcd_bin(path: str | Path) -> np.ndarray:
+    """The points ``(P, 5)`` float32 of a nuScenes ``.pcd.bin`` file (``PCD_BIN_FIELDS``).
+
+    Raises DatasetError when the file is missing or its size is not a whole number of points.
+    """
+    try:
+        raw = np.fromfile(path, dtype=np.float32)
+    except OSError as err:
+        msg = f"cannot read LiDAR file {path}: {err.strerror or err}"
+        raise DatasetError(msg) from None
+    width = len(PCD_BIN_FIELDS)
+    if raw.size % width:
+        msg = f"LiDAR file {path} holds {raw.size} floats, not a multiple of {width}"
+        raise DatasetError(msg)
+    return raw.reshape(-1, width)
 
 
 def _official_split_scenes(version: str, split: str) -> list[str]:
@@ -227,6 +250,7 @@ class NuScenesReader:
             T_global_from_ego=T_global_from_ego,
             T_ego_from_bev=T_ego_from_bev,
             ego_rotation_wxyz=np.asarray(ego_pose["rotation"], dtype=np.float64),
+            lidar_path=str(self.dataroot / lidar_sd["filename"]),
         )
 
     def __len__(self) -> int:
@@ -237,6 +261,11 @@ class NuScenesReader:
 
     def __iter__(self) -> Iterator[SampleRecord]:
         return iter(self.records)
+
+    def lidar_points(self, record: SampleRecord) -> np.ndarray:
+        """The sample's ``LIDAR_TOP`` key-frame points ``(P, 3)`` float64, x, y, z in metres in
+        the LiDAR (BEV) frame, at the LiDAR's timestamp (``read_pcd_bin``)."""
+        return read_pcd_bin(record.lidar_path)[:, :3].astype(np.float64)
 
     def map_layers(self, location: str) -> MapLayers:
         """The map of a location, loaded on first use."""

@@ -22,7 +22,7 @@ import numpy as np
 from maptr_ros.data.nuscenes import SampleRecord
 from maptr_ros.elements import MapElement
 
-_STRING_FIELDS = ("sample_token", "scene_name", "location")
+_STRING_FIELDS = ("sample_token", "scene_name", "location", "lidar_path")
 _ARRAY_FIELDS = (
     "intrinsics",
     "T_camera_from_bev",
@@ -103,11 +103,7 @@ def load_records(stem: Path) -> list[SampleRecord] | None:
         meta = json.loads(stem.with_suffix(".json").read_text())
         with np.load(stem.with_suffix(".npz"), allow_pickle=False) as npz:
             arrays = {f: npz[f] for f in _ARRAY_FIELDS}
-    except (OSError, ValueError, KeyError):
-        return None
-    out = []
-    for i, m in enumerate(meta["records"]):
-        out.append(
+        return [
             SampleRecord(
                 **{f: m[f] for f in _STRING_FIELDS},
                 timestamp=int(m["timestamp"]),
@@ -116,8 +112,10 @@ def load_records(stem: Path) -> list[SampleRecord] | None:
                 image_sizes=tuple((int(w), int(h)) for w, h in m["image_sizes"]),
                 **{f: arrays[f][i] for f in _ARRAY_FIELDS},
             )
-        )
-    return out
+            for i, m in enumerate(meta["records"])
+        ]
+    except (OSError, ValueError, KeyError):  # a file written before a field existed: re-read
+        return None
 
 
 def save_ground_truth(path: Path, gt: dict[str, list[MapElement]]) -> None:
