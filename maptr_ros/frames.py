@@ -137,6 +137,38 @@ def projection_matrix(
     return scale @ k4 @ T_camera_from_bev
 
 
+def project_polyline(lidar2img: np.ndarray, pts_bev: np.ndarray, near: float) -> list[np.ndarray]:
+    """The pixels of a polyline ``(N, 3)`` of BEV points seen through ``lidar2img`` ``(4, 4)``.
+
+    The polyline is cut where it passes the camera's near plane (depth ``near``, metres): each
+    part in front of it becomes one run of pixels ``(K, 2)`` (``(u, v)``, K >= 2), the cut
+    segments ending exactly on the plane. Parts behind the camera give nothing.
+    """
+    pts = np.asarray(pts_bev, dtype=np.float64)
+    p = pts @ lidar2img[:3, :3].T + lidar2img[:3, 3]  # (N, 3): u * d, v * d, depth d
+    front = p[:, 2] >= near
+    if not front.any():
+        return []
+    edges = np.diff(np.concatenate([[0], front.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # [start, end)
+
+    def cut(i: int, j: int) -> np.ndarray:  # the point on the near plane between i and j
+        t = (near - p[i, 2]) / (p[j, 2] - p[i, 2])
+        return p[i] + t * (p[j] - p[i])
+
+    runs = []
+    for s, e in zip(starts, ends, strict=True):
+        run = [p[s:e]]
+        if s > 0:
+            run.insert(0, cut(s - 1, s)[None])
+        if e < len(p):
+            run.append(cut(e - 1, e)[None])
+        r = np.concatenate(run)
+        if len(r) >= 2:
+            runs.append(r[:, :2] / r[:, 2:3])
+    return runs
+
+
 def bev_points_to_base_link(pts_bev: np.ndarray, T_base_from_bev: np.ndarray) -> np.ndarray:
     """BEV points ``(..., 2)`` (metres, z = 0 in the BEV frame) to ``base_link`` ``(..., 3)``."""
     return apply_transform(T_base_from_bev, pts_bev)

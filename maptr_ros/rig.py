@@ -121,3 +121,11 @@ NUSCENES_LIDAR = SensorCalibration(
 def T_camera_from_bev(camera: SensorCalibration, lidar: SensorCalibration) -> np.ndarray:
     """4x4 transform from the BEV (LiDAR) frame to a camera's optical frame."""
     return invert_transform(camera.T_base_from_sensor) @ lidar.T_base_from_sensor
+
+
+#: Height of the ground in the BEV frame with the nuScenes ``LIDAR_TOP`` mounting, metres: the
+#: ego frame's origin is on the ground (nuScenes ego poses have z = 0 on the road, and so has
+#: ``maptr-synth``), the LiDAR 1.84 m above it. The mounting's tilt of about 1 degree makes
+#: the true ground a slightly inclined plane of the BEV frame
+#: (``maptr_ros.data.map_gt.ground_points``).
+GROUND_Z_BEV: float = -float(NUSCENES_LIDAR.translation[2])

@@ -17,11 +17,9 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_COLORS, CLASS_NAMES
 from maptr_ros.elements import MapElement
-from maptr_ros.frames import PC_RANGE
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_LIDAR
+from maptr_ros.frames import PC_RANGE, project_polyline
+from maptr_ros.rig import CAMERA_NAMES, GROUND_Z_BEV
 
-#: Height of the ground in the BEV frame with the nuScenes LiDAR mounting, metres.
-GROUND_Z_BEV: float = -float(NUSCENES_LIDAR.translation[2])
 #: Six-camera layout: front row left to right, back row as nuScenes shows it.
 MOSAIC_LAYOUT: tuple[tuple[str, ...], ...] = (
     ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"),
@@ -165,25 +163,6 @@ def _densify(pts: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _visible_runs(p: np.ndarray) -> list[np.ndarray]:
-    """Split homogeneous pixels ``(N, 3)`` into runs in front of the camera (near-plane cut)."""
-    runs, cur = [], []
-    for i in range(len(p)):
-        if p[i, 2] >= _NEAR:
-            if not cur and i > 0 and p[i - 1, 2] < _NEAR:
-                t = (_NEAR - p[i - 1, 2]) / (p[i, 2] - p[i - 1, 2])
-                cur.append(p[i - 1] + t * (p[i] - p[i - 1]))
-            cur.append(p[i])
-        elif cur:
-            t = (_NEAR - p[i - 1, 2]) / (p[i, 2] - p[i - 1, 2])
-            cur.append(p[i - 1] + t * (p[i] - p[i - 1]))
-            runs.append(np.array(cur))
-            cur = []
-    if cur:
-        runs.append(np.array(cur))
-    return [r[:, :2] / r[:, 2:3] for r in runs if len(r) >= 2]
-
-
 def lidar2img_from(intrinsics: np.ndarray, T_camera_from_bev: np.ndarray) -> np.ndarray:
     """``(4, 4)`` projection of BEV points to pixels from a camera matrix and its extrinsics."""
     k4 = np.eye(4)
@@ -218,9 +197,8 @@ def draw_elements_on_image(
         pts = ground_points_bev(
             _densify(np.asarray(e.pts_bev, dtype=np.float64)[:, :2], step), T_ego_from_bev
         )
-        p = np.concatenate([pts, np.ones((len(pts), 1))], 1) @ lidar2img.T
         color = class_color(e.class_id)
-        for run in _visible_runs(p[:, :3]):
+        for run in project_polyline(lidar2img, pts, _NEAR):
             px = np.round(np.clip(run, -1e5, 1e5) * 8).astype(np.int32)
             cv2.polylines(out, [px], False, color, thickness, cv2.LINE_AA, 3)
     return out
