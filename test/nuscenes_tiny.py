@@ -144,8 +144,13 @@ def write_dataset(
     step: float = 5.0,
     image_size: tuple[int, int] = (1600, 900),
     splits: dict[str, list[str]] | None = None,
+    lidar_points: np.ndarray | None = None,
 ) -> Path:
-    """Write the tables, the map and the images; returns ``dataroot``."""
+    """Write the tables, the map and the images; returns ``dataroot``.
+
+    ``lidar_points`` ``(P, 5)`` (x, y, z, intensity, ring in the LiDAR frame) is written as
+    every key frame's ``LIDAR_TOP`` sweep; None writes empty sweeps.
+    """
     dataroot = Path(dataroot)
     table_dir = dataroot / VERSION
     table_dir.mkdir(parents=True, exist_ok=True)
@@ -206,7 +211,8 @@ def write_dataset(
                 img = cv2.resize(img.astype(np.uint8), image_size, interpolation=cv2.INTER_NEAREST)
                 cv2.imwrite(str(dataroot / filename), img)
             else:
-                (dataroot / filename).write_bytes(b"")
+                sweep = np.zeros((0, 5)) if lidar_points is None else lidar_points
+                (dataroot / filename).write_bytes(np.asarray(sweep, np.float32).tobytes())
             sd_tab.append(
                 {
                     "token": f"sd_{n}_{i}",

@@ -16,6 +16,7 @@ from maptr_ros.frames import (
     make_transform,
     matrix_to_quaternion,
     normalize_bev,
+    project_polyline,
     projection_matrix,
     quaternion_to_matrix,
     transform_from_pose,
@@ -104,3 +105,22 @@ def test_make_transform_matches_pose():
     np.testing.assert_allclose(
         make_transform(quaternion_to_matrix(q), [1, 2, 3]), transform_from_pose([1, 2, 3], q)
     )
+
+
+def test_project_polyline_cuts_at_the_near_plane():
+    # A camera at the origin looking along +y of the BEV frame (x right, z up -> image down).
+    k = np.array([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]])
+    T_cam_from_bev = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
+    lidar2img = projection_matrix(k, T_cam_from_bev)
+    # From 5 m behind to 10 m ahead, 1.5 m below, then back behind: one run, both ends cut.
+    line = np.array([[0.0, -5.0, -1.5], [0.0, 10.0, -1.5], [2.0, -3.0, -1.5]])
+    (run,) = project_polyline(lidar2img, line, near=0.5)
+    assert run.shape == (3, 2)
+    np.testing.assert_allclose(run[0], [50.0, 40.0 + 100.0 * 1.5 / 0.5])  # on the near plane
+    np.testing.assert_allclose(run[1], [50.0, 40.0 + 100.0 * 1.5 / 10.0])
+    np.testing.assert_allclose(run[-1, 1], 40.0 + 100.0 * 1.5 / 0.5)
+    # A dip behind the camera splits a line into two runs; wholly behind gives none.
+    dip = np.array([[-1.0, 5.0, -1.5], [0.0, -5.0, -1.5], [1.0, 5.0, -1.5]])
+    assert len(project_polyline(lidar2img, dip, near=0.5)) == 2
+    behind = np.array([[0.0, -5.0, -1.5], [1.0, -3.0, -1.5]])
+    assert project_polyline(lidar2img, behind, near=0.5) == []

@@ -13,6 +13,19 @@ A sample (contract 1) is a dict:
 * ``gt_perm_mask``: bool ``(M, P_max)``, True for real orders.
 * ``gt_elements``: list of ``MapElement``, raw vertices in metres (for evaluation).
 * ``sample_token``: str.
+
+With ``dense_targets`` (a ``maptr_ros.data.dense_targets.DenseTargetConfig``; off by default,
+and then nothing of it is computed), MapTRv2's dense targets, on the grids the config names
+(the network's), for the images as the sample holds them:
+
+* ``gt_bev_seg``: uint8 ``(C, bev_h, bev_w)``, 1 on the map elements of class ``c``
+  (lines about 1 m wide; row 0 at the rear, as the network's BEV grid).
+* ``gt_pv_seg``: uint8 ``(N_cam, C, Hf, Wf)``, 1 where an element lies in an image feature
+  cell.
+* ``gt_depth``: float32 ``(N_cam, Hf, Wf)``, metres, the nearest ``LIDAR_TOP`` point's depth
+  in each feature cell, 0 where no point falls (the loss ignores those).
+
+``C`` is ``maptr_ros.classes.NUM_CLASSES``; cameras with ``camera_mask`` False get zeros.
 """
 
 from __future__ import annotations
@@ -27,6 +40,7 @@ import torch
 from torch.utils.data import Dataset
 
 from maptr_ros.can_bus import can_bus_of_track
+from maptr_ros.data.dense_targets import DenseTargetConfig, sample_targets
 from maptr_ros.data.image_cache import ImageCache, default_cache_root
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader, SampleRecord
 from maptr_ros.data.transforms import (
@@ -108,6 +122,9 @@ class MapDataset(Dataset):
         preload_gt: extract every sample's ground truth when the dataset is built (once, in
             the main process, so that data-loader workers need no map); else on first use.
         verbose: progress bars while reading the tables and the ground truth.
+        dense_targets: add MapTRv2's dense targets (module docstring) on these grids; build
+            it from the network config, ``DenseTargetConfig.for_network(model_config)``.
+            None (the default) adds none and costs nothing.
     """
 
     def __init__(
@@ -130,6 +147,7 @@ class MapDataset(Dataset):
         pc_range: Sequence[float] = PC_RANGE,
         preload_gt: bool = True,
         verbose: bool = False,
+        dense_targets: DenseTargetConfig | None = None,
     ) -> None:
         root = Path(cache_dir) if cache_dir is not None else default_cache_root()
         self.reader = NuScenesReader(
@@ -150,6 +168,7 @@ class MapDataset(Dataset):
         self.augment = augment if augment is not None else (AugmentConfig() if train else None)
         self.cache = ImageCache(root / "images", enabled=use_cache, fast_jpeg=fast_jpeg)
         self.pc_range = tuple(pc_range)
+        self.dense_targets = dense_targets
         self._gt: dict[int, list[MapElement]] = {}
         self._rng: tuple[int, np.random.Generator] | None = None
         if preload_gt:
@@ -214,12 +233,13 @@ class MapDataset(Dataset):
             T_cam = perturb_extrinsics(
                 T_cam, rng, aug.extrinsic_noise_translation, aug.extrinsic_noise_rotation
             )
-        images, lidar2img = [], []
+        images, lidar2img, sizes = [], [], []
         for i, path in enumerate(rec.image_paths):
             full = rec.image_sizes[i]
             size = self.image_size or scaled_size(*full, self.image_scale)
             img = self.cache.load(path, size, source_size=full)
             h, w = img.shape[:2]
+            sizes.append((h, w))
             lidar2img.append(scaled_projection(rec.intrinsics[i], T_cam[i], full, (w, h)))
             if aug is not None and aug.photometric:
                 img = photometric_distortion(img.astype(np.float32), rng)
@@ -237,7 +257,7 @@ class MapDataset(Dataset):
         labels, pts, perm_mask = element_targets(
             elements, self.permutation_group, pc_range=self.pc_range
         )
-        return {
+        out = {
             "images": torch.from_numpy(batch),
             "lidar2img": torch.from_numpy(np.stack(lidar2img).astype(np.float32)),
             "camera_mask": torch.from_numpy(camera_mask),
@@ -248,16 +268,70 @@ class MapDataset(Dataset):
             "gt_elements": list(elements),
             "sample_token": rec.sample_token,
         }
+        if self.dense_targets is not None:
+            dense = self._dense_targets(rec, elements, camera_mask, sizes, batch.shape[-2:])
+            out.update({key: torch.from_numpy(value) for key, value in dense.items()})
+        return out
+
+    def _dense_targets(
+        self,
+        rec: SampleRecord,
+        elements: list[MapElement],
+        camera_mask: np.ndarray,
+        sizes: list[tuple[int, int]],
+        padded: tuple[int, int],
+    ) -> dict[str, np.ndarray]:
+        """The sample's dense targets (module docstring), for images of ``sizes`` ``(h, w)``
+        padded to ``padded``.
+
+        They follow the images' true projections: extrinsic noise (``AugmentConfig``) changes
+        the ``lidar2img`` the network is given, not what the pixels show, so the targets of
+        the image features use the unperturbed calibration.
+        """
+        config = self.dense_targets
+        if tuple(padded) != tuple(config.input_size):
+            msg = (
+                f"images pad to {tuple(padded)} but the dense targets are for input_size "
+                f"{tuple(config.input_size)}: give the dataset the network's image size"
+            )
+            raise ValueError(msg)
+        true_lidar2img = np.stack(
+            [
+                scaled_projection(k, t, full, (w, h))
+                for k, t, full, (h, w) in zip(
+                    rec.intrinsics, rec.T_camera_from_bev, rec.image_sizes, sizes, strict=True
+                )
+            ]
+        )
+        points = self.reader.lidar_points(rec) if config.depth else None
+        return sample_targets(
+            config,
+            elements,
+            true_lidar2img,
+            camera_mask,
+            sizes,
+            rec.T_global_from_bev,
+            points,
+            self.pc_range,
+        )
+
+
+#: Sample keys of equal shape in every sample, stacked by ``collate``; the dense targets only
+#: where the samples have them.
+STACKED_KEYS: tuple[str, ...] = ("images", "lidar2img", "camera_mask", "can_bus")
+DENSE_TARGET_KEYS: tuple[str, ...] = ("gt_bev_seg", "gt_pv_seg", "gt_depth")
 
 
 def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Batch samples: images ``(B, N_cam, 3, H, W)``, lidar2img ``(B, N_cam, 4, 4)``,
-    camera_mask ``(B, N_cam)``, can_bus ``(B, 18)`` stacked; gt_labels, gt_pts,
-    gt_perm_mask, gt_elements and sample_token as lists of length B.
+    camera_mask ``(B, N_cam)``, can_bus ``(B, 18)`` stacked, and the dense targets where the
+    samples carry them: gt_bev_seg ``(B, C, bev_h, bev_w)``, gt_pv_seg ``(B, N_cam, C, Hf,
+    Wf)``, gt_depth ``(B, N_cam, Hf, Wf)``; gt_labels, gt_pts, gt_perm_mask, gt_elements and
+    sample_token as lists of length B.
     """
+    dense = [key for key in DENSE_TARGET_KEYS if key in samples[0]]
     out: dict[str, Any] = {
-        key: torch.stack([s[key] for s in samples])
-        for key in ("images", "lidar2img", "camera_mask", "can_bus")
+        key: torch.stack([s[key] for s in samples]) for key in (*STACKED_KEYS, *dense)
     }
     for key in ("gt_labels", "gt_pts", "gt_perm_mask", "gt_elements", "sample_token"):
         out[key] = [s[key] for s in samples]
