@@ -314,3 +314,15 @@ def test_ground_is_given_once():
     line = MapElement(int(MapClass.DIVIDER), np.array([[0.0, 5.0], [0.0, 20.0]]))
     with pytest.raises(ValueError, match="not both"):
         pv_segmentation([line], np.eye(4)[None], (6, 10), (192, 320), None, -1.8, np.eye(4))
+
+
+def test_picture_of_the_targets(synth_root, tmp_path):
+    from maptr_ros.data.dense_preview import depth_colors, render_dense_targets
+
+    ds = _dataset(synth_root, tmp_path, DenseTargetConfig.for_network(NANO))
+    picture = render_dense_targets(ds, 0)
+    assert picture.dtype == np.uint8 and picture.shape[2] == 3
+    assert picture.shape[0] == 2 * (22 + 2 * 225)  # two titled 2 x 3 mosaics of 400 x 225
+    assert picture.shape[1] > 1200  # the BEV beside them
+    near, far = depth_colors(np.array([1.0, 35.0]), (1.0, 35.0))
+    assert near[0] > near[2] and far[2] > far[0]  # near red, far blue

@@ -3,6 +3,8 @@
 * ``nuscenes``: ``NuScenesReader`` and ``SampleRecord`` (key frames, calibration, poses, splits).
 * ``map_gt``: the reference's ground-truth extraction from the map expansion.
 * ``dataset``: ``MapDataset`` and ``collate`` (the network's samples, contract 1).
+* ``dense_targets``: MapTRv2's BEV/PV segmentation and depth targets (``dense_preview``:
+  their picture).
 * ``transforms``: image/projection preparation shared with inference, and augmentations.
 * ``image_cache``: the disk cache of scaled images.
 * ``synth``: the synthetic nuScenes-format generator.

@@ -3,6 +3,7 @@
 Modules: ``network`` (roads and junctions), ``paint`` (dividers and markings), ``props``
 (buildings, trees, people, vehicles), ``world`` (surfaces and the map truth), ``trajectory``
 (the ego's drive), ``sensors`` (the rig), ``texture``/``lighting``/``render`` (images),
+``lidar`` (the ray-cast LIDAR_TOP sweeps),
 ``mapexp``/``tables``/``truth``/``writer`` (files), ``preview`` (pictures with the GT).
 """
 
