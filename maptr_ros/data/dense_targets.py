@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -35,7 +35,8 @@ from maptr_ros.frames import PC_RANGE, project_polyline
 from maptr_ros.geometry import polyline_length, resample_polyline
 from maptr_ros.rig import GROUND_Z_BEV
 
-#: Width of the BEV segmentation lines, metres (MapTRv2: 3 cells of 0.3 m).
+#: Width of the BEV segmentation lines, metres (MapTRv2 means 3 cells of 0.3 m; OpenCV draws
+#: its ``thickness=3`` 5 cells wide, see ``_cv2_thickness``).
 BEV_LINE_WIDTH_M: float = 1.0
 #: Spacing of the points a PV target element is resampled to before projection, metres.
 PV_SPACING_M: float = 0.5
@@ -308,14 +309,26 @@ class DenseTargetConfig:
     depth_range: tuple[float, float] = DEPTH_RANGE_M
 
     @classmethod
-    def for_network(cls, config: NetworkGrids, **options: Any) -> DenseTargetConfig:
-        """The grids of a network config; ``options`` set the other fields
-        (e.g. ``depth=False``)."""
+    def for_network(
+        cls,
+        config: NetworkGrids,
+        bev_seg: bool = True,
+        pv_seg: bool = True,
+        depth: bool = True,
+        bev_width_px: int | None = None,
+        depth_range: tuple[float, float] = DEPTH_RANGE_M,
+    ) -> DenseTargetConfig:
+        """The targets on a network config's grids (``bev_h``, ``bev_w``, ``feature_size``,
+        ``input_size``); the other arguments as the attributes."""
         return cls(
             bev_size=(config.bev_h, config.bev_w),
             feature_size=tuple(config.feature_size),
             input_size=tuple(config.input_size),
-            **options,
+            bev_seg=bev_seg,
+            pv_seg=pv_seg,
+            depth=depth,
+            bev_width_px=bev_width_px,
+            depth_range=depth_range,
         )
 
 
