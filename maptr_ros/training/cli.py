@@ -112,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--keep-every", type=int, help="epochs between kept copies (0: none)")
     out.add_argument("--val-every", type=int, help="epochs between validations (1)")
     out.add_argument("--stop-after", type=int, help="stop after this many steps in total")
+    opt.add_argument(
+        "--max-steps", type=int, help="schedule length in steps, instead of whole epochs"
+    )
     return p
 
 

@@ -57,6 +57,8 @@ class TrainConfig:
             optimiser and schedule: to train a model further, or fine-tune it on other data.
         stop_after: stop (and save) after this many optimiser steps in total, for
             time-boxed runs; the schedule still follows ``epochs``.
+        max_steps: the schedule's length in optimiser steps, instead of ``epochs`` whole
+            epochs (the last epoch is cut short; it still ends with a validation).
         one2many: extra instance queries trained by one-to-many matching (MapTRv2's hybrid
             matching: 300 beside 50); 0 = off. Training only: inference never runs them.
         one2many_k: how often the GT is repeated for them (MapTRv2: 6).
@@ -100,6 +102,7 @@ class TrainConfig:
     keep_every: int = 0
     val_every: int = 1
     stop_after: int | None = None
+    max_steps: int | None = None
     init_weights: str | None = None
     one2many: int = 0
     one2many_k: int = 6

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import random
 import signal
 import sys
@@ -264,7 +265,10 @@ def _fit(
             f"{cfg.batch_size} x {cfg.accum} x {info.world_size} processes"
         )
         raise ValueError(msg)
-    total_steps = steps_per_epoch * cfg.epochs
+    # ``max_steps`` sets the schedule's length in steps (for budgets measured in steps or
+    # time); the epochs are then as many as those steps need, the last one cut short.
+    total_steps = cfg.max_steps or steps_per_epoch * cfg.epochs
+    num_epochs = math.ceil(total_steps / steps_per_epoch)
 
     if ckpt is None and cfg.init_weights:
         _load_initial_weights(model, mcfg, cfg.init_weights)
@@ -345,8 +349,10 @@ def _fit(
                     log.write("train", step=state.step, epoch=state.epoch, **record)
                 window.clear()
                 tic = now
-            want_stop = stop_flag.requested or (
-                cfg.stop_after is not None and state.step >= cfg.stop_after
+            want_stop = (
+                stop_flag.requested
+                or (cfg.stop_after is not None and state.step >= cfg.stop_after)
+                or state.step >= total_steps
             )
             flag = all_reduce_sum(torch.tensor(float(want_stop), device=device))
             periodic = cfg.ckpt_every > 0 and state.step % cfg.ckpt_every == 0
@@ -354,19 +360,20 @@ def _fit(
                 save(LAST, all_gather_objects(capture_rng_state()))
             return flag.item() > 0
 
-        while state.epoch < cfg.epochs and not stopped:
+        while state.epoch < num_epochs and state.step < total_steps and not stopped:
             seeded_train.epoch = state.epoch
             sampler.set_epoch(state.epoch, state.batch_in_epoch)
             loader = _loader(seeded_train, sampler, cfg, collate)
             stopped = train_one_epoch(
                 ddp_model, criterion, loader, optimizer, scaler, state, settings, after_step
             )
-            if stopped:
+            finished = state.step >= total_steps
+            if stopped and not finished:
                 break
             state.epoch += 1
             state.batch_in_epoch = 0
             if val_set is not None and (
-                state.epoch % cfg.val_every == 0 or state.epoch == cfg.epochs
+                state.epoch % cfg.val_every == 0 or state.epoch == num_epochs or finished
             ):
                 _validate(model, val_set, cfg, mcfg, collate, state, info, device, amp, log, save)
             rng_states = all_gather_objects(capture_rng_state())
