@@ -33,6 +33,7 @@ from maptr_ros.data.map_gt import ground_points
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, project_polyline
 from maptr_ros.geometry import polyline_length, resample_polyline
+from maptr_ros.model.aux_heads import DEPTH_BINS
 from maptr_ros.rig import GROUND_Z_BEV
 
 #: Width of the BEV segmentation lines, metres (MapTRv2 means 3 cells of 0.3 m; OpenCV draws
@@ -43,7 +44,7 @@ PV_SPACING_M: float = 0.5
 #: Points closer to a camera than this (depth along its axis, metres) are cut off.
 NEAR_DEPTH_M: float = 0.1
 #: Depth range of the depth targets, metres (MapTRv2's ``dbound``: 1 <= d < 35 m).
-DEPTH_RANGE_M: tuple[float, float] = (1.0, 35.0)
+DEPTH_RANGE_M: tuple[float, float] = (DEPTH_BINS[0], DEPTH_BINS[1])
 _SHIFT = 3  # sub-pixel bits of the cv2 drawing calls
 _FIX = float(1 << _SHIFT)
 _LIMIT = 1e5  # pixel coordinates are clipped to +-this before fixed-point conversion

@@ -121,9 +121,18 @@ class _StopFlag:
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
     """The training (augmented) and validation ``MapDataset`` of a run."""
     from maptr_ros.data.dataset import MapDataset
+    from maptr_ros.data.dense_targets import DenseTargetConfig
 
     # The Predictor fits any camera image to the same size.
     image_size = model_config.image_size
+    dense = None
+    if model_config.has_dense_heads:
+        dense = DenseTargetConfig.for_network(
+            model_config,
+            bev_seg=model_config.aux_bev_seg,
+            pv_seg=model_config.aux_pv_seg,
+            depth=model_config.aux_depth,
+        )
 
     def make(split: str, train: bool) -> Dataset:
         return MapDataset(
@@ -137,6 +146,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             permutation_group=cfg.permutation_group,
             train=train,
             pc_range=model_config.pc_range,
+            dense_targets=dense if train else None,
         )
 
     train_set = make(cfg.train_split, cfg.augment)
