@@ -160,7 +160,7 @@ def _collate() -> Callable[[list[dict]], dict]:
     return collate
 
 
-def _resolve_model_config(
+def resolve_model_config(
     cfg: TrainConfig, model_config: MapTRConfig | None, ckpt: dict[str, Any] | None
 ) -> MapTRConfig:
     if ckpt is not None:
@@ -238,7 +238,7 @@ def _fit(
 ) -> Path:
     run_dir = Path(cfg.out)
     ckpt = load_checkpoint(run_dir / LAST) if resume else None
-    mcfg = _resolve_model_config(cfg, model_config, ckpt)
+    mcfg = resolve_model_config(cfg, model_config, ckpt)
     if train_set is None:
         train_set, val_set = build_datasets(cfg, mcfg)
     collate = collate or _collate()
