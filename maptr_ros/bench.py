@@ -93,7 +93,7 @@ def benchmark_inputs(
     predictor: Predictor, seed: int = 0
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """Six 1600x900 camera images (smooth random texture) with the nuScenes rig's matrices."""
-    from maptr_ros.rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+    from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
 
     rng = np.random.default_rng(seed)
     images, intrinsics, extrinsics = [], [], []

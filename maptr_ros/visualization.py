@@ -18,7 +18,7 @@ import numpy as np
 from maptr_ros.classes import CLASS_COLORS, CLASS_NAMES
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, project_polyline
-from maptr_ros.rig import CAMERA_NAMES, GROUND_Z_BEV
+from maptr_ros.nuscenes_rig import CAMERA_NAMES, GROUND_Z_BEV
 
 #: Six-camera layout: front row left to right, back row as nuScenes shows it.
 MOSAIC_LAYOUT: tuple[tuple[str, ...], ...] = (

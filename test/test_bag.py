@@ -16,8 +16,8 @@ from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.bag.offline import run_offline
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
+from maptr_ros.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.predictor import Predictor
-from maptr_ros.rig import CAMERA_NAMES
 
 SYNTH_VERSION = "v1.0-synth"
 NUM_SAMPLES = 6  # a 3 s scene at 2 Hz

@@ -21,7 +21,12 @@ from maptr_ros.frames import (
     quaternion_to_matrix,
     transform_from_pose,
 )
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.nuscenes_rig import (
+    CAMERA_NAMES,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
 
 
 def _random_quaternions(n: int, seed: int = 0) -> np.ndarray:

@@ -11,7 +11,12 @@ from maptr_ros.data.map_gt import CLIP_MARGIN, MapLayers, extract_map_elements
 from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
 from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
 from maptr_ros.geometry import signed_area
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.nuscenes_rig import (
+    CAMERA_NAMES,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
 
 
 def _flat_pose(x: float, y: float, yaw: float) -> np.ndarray:

@@ -13,7 +13,12 @@ import torch
 from maptr_ros.frames import projection_matrix
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.backbone import ResNet, load_torchvision_resnet
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.nuscenes_rig import (
+    CAMERA_NAMES,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
 
 
 def nuscenes_lidar2img(image_scale: float, batch: int = 1) -> torch.Tensor:

@@ -9,13 +9,13 @@ import pytest
 import yaml
 from visualization_msgs.msg import Marker
 
-from maptr_ros.calibration import (
+from maptr_ros.elements import MapElement
+from maptr_ros.rig_calibration import (
     CalibrationError,
     load_calibration,
     nuscenes_rig,
     save_calibration,
 )
-from maptr_ros.elements import MapElement
 from maptr_ros.ros.messages import elements_msg_to_markers, elements_to_msg, msg_to_elements
 from maptr_ros.ros.node import PARAMETERS
 

@@ -8,7 +8,12 @@ import numpy as np
 from maptr_ros.classes import MapClass
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import projection_matrix
-from maptr_ros.rig import CAMERA_NAMES, NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.nuscenes_rig import (
+    CAMERA_NAMES,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
 from maptr_ros.visualization import (
     GROUND_Z_BEV,
     camera_mosaic,

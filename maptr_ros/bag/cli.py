@@ -145,7 +145,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 0
     from maptr_ros.bag.calibration import rig_from_bag
-    from maptr_ros.calibration import save_calibration
+    from maptr_ros.rig_calibration import save_calibration
 
     save_calibration(args.out, rig_from_bag(args.bag))
     print(f"wrote {args.out}")
@@ -155,8 +155,8 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``maptr-bag``."""
     args = _parser().parse_args(argv)
-    from maptr_ros.calibration import CalibrationError
     from maptr_ros.predictor import CheckpointError, PredictorError
+    from maptr_ros.rig_calibration import CalibrationError
 
     try:
         return _run(args)

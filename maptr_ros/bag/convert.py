@@ -24,7 +24,7 @@ from tqdm import tqdm
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter
 from maptr_ros.frames import invert_transform, matrix_to_quaternion
-from maptr_ros.rig import LIDAR_NAME
+from maptr_ros.nuscenes_rig import LIDAR_NAME
 from maptr_ros.ros.messages import elements_to_msg, ns_to_stamp
 from maptr_ros.ros.topics import (
     CAMERA_INFO_TOPIC,

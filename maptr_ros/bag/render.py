@@ -20,7 +20,7 @@ from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
 from maptr_ros.ros.pipeline import CameraInput

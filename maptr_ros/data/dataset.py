@@ -63,7 +63,7 @@ from maptr_ros.geometry import (
     padded_permutation_group,
     resample_polyline,
 )
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.nuscenes_rig import CAMERA_NAMES
 
 
 def element_targets(

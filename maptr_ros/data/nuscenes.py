@@ -25,7 +25,7 @@ from tqdm import tqdm
 from maptr_ros.data.map_gt import MapLayers, extract_map_elements
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
-from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 ALL_SPLIT = "all"
 #: Values per point of a nuScenes ``.pcd.bin`` file: x, y, z, intensity, ring (float32).
@@ -46,7 +46,7 @@ class SampleRecord:
         scene_name: name of the sample's scene.
         location: map location (the map expansion file's name).
         timestamp: LiDAR key-frame timestamp, microseconds.
-        camera_names: the cameras, in ``maptr_ros.rig.CAMERA_NAMES`` order.
+        camera_names: the cameras, in ``maptr_ros.nuscenes_rig.CAMERA_NAMES`` order.
         image_paths: absolute image paths, one per camera.
         image_sizes: ``(width, height)`` per camera, pixels.
         intrinsics: ``(N_cam, 3, 3)`` camera matrices of the full-resolution images.

@@ -14,7 +14,7 @@ from typing import Any
 from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.nuscenes_rig import CAMERA_NAMES
 
 #: ImageNet statistics on the 0-255 scale, RGB, as the reference normalises its images.
 PIXEL_MEAN: tuple[float, float, float] = (123.675, 116.28, 103.53)
@@ -161,7 +161,7 @@ class MapTRConfig:
         """``(width, height)`` of the camera images the network sees: nuScenes' 1600 x 900
         scaled by ``image_scale`` (before padding to ``input_size``), whatever size a dataset
         stores them at (synthetic datasets are often written smaller)."""
-        from maptr_ros.rig import IMAGE_HEIGHT, IMAGE_WIDTH
+        from maptr_ros.nuscenes_rig import IMAGE_HEIGHT, IMAGE_WIDTH
 
         return round(IMAGE_WIDTH * self.image_scale), round(IMAGE_HEIGHT * self.image_scale)
 

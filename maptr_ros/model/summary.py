@@ -26,7 +26,7 @@ def example_inputs(
     import numpy as np
 
     from maptr_ros.frames import projection_matrix
-    from maptr_ros.rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+    from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
 
     mats = [
         projection_matrix(

@@ -24,8 +24,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
-from maptr_ros.calibration import default_calibration_path, load_calibration
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.rig_calibration import default_calibration_path, load_calibration
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from maptr_msgs.msg import MapElementArray
 
-from maptr_ros.calibration import CalibrationError, RigCalibration
 from maptr_ros.elements import MapElement
+from maptr_ros.rig_calibration import CalibrationError, RigCalibration
 from maptr_ros.ros.camera_sync import CameraFrame, CameraSet
 from maptr_ros.ros.images import (
     InvalidMessageError,

@@ -39,7 +39,7 @@ from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, EgoPose
 from maptr_ros.data.synth.truth import save_truth, truth_path
 from maptr_ros.data.synth.world import World, build_world
 from maptr_ros.frames import matrix_to_quaternion, transform_from_pose
-from maptr_ros.rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 #: Spacing of the scenes' worlds inside a location's map, metres.
 SLOT = 2500.0

@@ -19,7 +19,7 @@ The node takes intrinsics from ``CameraInfo`` and uses the file's only where a c
 not sent one. Images whose header ``frame_id`` is neither empty nor the camera's
 ``frame_id`` (default: the camera's name) are rejected as coming from an uncalibrated
 camera. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
-``maptr_ros.rig``.
+``maptr_ros.nuscenes_rig``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 
 from maptr_ros.frames import invert_transform
-from maptr_ros.rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
+from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
 
 
 class CalibrationError(ValueError):
@@ -67,7 +67,7 @@ class RigCalibration:
 
 
 def nuscenes_rig() -> RigCalibration:
-    """The nuScenes rig of ``maptr_ros.rig`` (the node's default calibration)."""
+    """The nuScenes rig of ``maptr_ros.nuscenes_rig`` (the node's default calibration)."""
     return RigCalibration("base_link", replace(NUSCENES_LIDAR, name="bev"), dict(NUSCENES_CAMERAS))
 
 
@@ -167,7 +167,9 @@ def save_calibration(path: str | Path, rig: RigCalibration) -> None:
             for name, cam in rig.cameras.items()
         },
     }
-    header = "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/calibration.py)\n"
+    header = (
+        "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/rig_calibration.py)\n"
+    )
     Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
