@@ -30,12 +30,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.model.inference import cpu_supports_bf16
 from maptr_ros.model.postprocess import postprocess
 from maptr_ros.predictor import Predictor, PredictorError
-from maptr_ros.training.checkpoint import CheckpointError, model_payload, save_checkpoint
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
 #: The sample bag the node overhead is measured with (source tree only).

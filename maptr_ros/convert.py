@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from maptr_ros.model.config import get_config
-from maptr_ros.model.maptr import MapTR, build_model
+from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
+from maptr_ros.model.from_checkpoint import load_network
+from maptr_ros.model.maptr import MapTR
 from maptr_ros.model.official import (
     OFFICIAL_CONFIGS,
     OfficialCheckpointError,
@@ -41,12 +42,6 @@ from maptr_ros.model.official import (
     read_official,
 )
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, topk_pairs
-from maptr_ros.training.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    model_payload,
-    save_checkpoint,
-)
 
 #: Default tolerances of ``--check`` (max absolute differences).
 LOGITS_TOLERANCE = 1e-3
@@ -142,13 +137,7 @@ class CheckReport:
 
 def load_converted(path: str | Path) -> MapTR:
     """The network of a maptr_ros checkpoint, fp32, eval mode (CheckpointError if bad)."""
-    ckpt = load_checkpoint(path)
-    model = build_model(get_config(dict(ckpt["config"])))
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as exc:
-        msg = f"{path}: weights do not fit its config: {str(exc).splitlines()[0]}"
-        raise CheckpointError(msg) from None
+    model, _ = load_network(path)
     return model.eval()
 
 

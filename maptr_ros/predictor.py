@@ -16,13 +16,12 @@ import numpy as np
 import torch
 
 from maptr_ros.can_bus import CAN_BUS_SIZE
-from maptr_ros.classes import CLASS_NAMES
+from maptr_ros.checkpoint import CheckpointError
 from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
 from maptr_ros.elements import MapElement
-from maptr_ros.model import MapTRConfig, build_model
+from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel, cpu_supports_bf16
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
-from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
 
 __all__ = ["CheckpointError", "Predictor", "PredictorError"]
 
@@ -124,29 +123,8 @@ class Predictor:
         self.precision = precision
         self.top_k = top_k
         self.checkpoint_path = Path(checkpoint)
-        ckpt = load_checkpoint(self.checkpoint_path)
-        self.config = _config_of(ckpt, self.checkpoint_path)
-        if config is not None and self.config.name != config:
-            msg = (
-                f"checkpoint {self.checkpoint_path} was trained with config "
-                f"{self.config.name!r}, not {config!r}"
-            )
-            raise CheckpointError(msg)
-        if tuple(ckpt["class_names"]) != CLASS_NAMES:
-            msg = (
-                f"checkpoint {self.checkpoint_path} predicts classes {list(ckpt['class_names'])}"
-                f", this package {list(CLASS_NAMES)}"
-            )
-            raise CheckpointError(msg)
-        self.model = build_model(self.config)
-        try:
-            self.model.load_state_dict(ckpt["model"])
-        except RuntimeError as exc:
-            msg = (
-                f"checkpoint {self.checkpoint_path}: weights do not fit config "
-                f"{self.config.name!r}: {str(exc).splitlines()[0]}"
-            )
-            raise CheckpointError(msg) from None
+        self.model, ckpt = load_network(self.checkpoint_path, config)
+        self.config = self.model.config
         self.model.to(self.device).eval()
         self.backend = backend
         self.runner = InferenceModel(
@@ -316,14 +294,6 @@ class Predictor:
         return postprocess(
             cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
         )
-
-
-def _config_of(ckpt: dict[str, Any], path: Path) -> MapTRConfig:
-    try:
-        return MapTRConfig.from_dict(dict(ckpt["config"]))
-    except (TypeError, ValueError) as exc:
-        msg = f"checkpoint {path} holds an invalid model config: {exc}"
-        raise CheckpointError(msg) from None
 
 
 def _matrix(value: np.ndarray | None, shape: tuple[int, int], what: str) -> np.ndarray:

@@ -36,8 +36,8 @@ def small_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained ``small`` model saved as a checkpoint (seeded: the same every run)."""
     import torch
 
+    from maptr_ros.checkpoint import model_payload, save_checkpoint
     from maptr_ros.model import build_model, get_config
-    from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
     torch.manual_seed(0)
     config = get_config("small")

@@ -8,10 +8,10 @@ import pytest
 import torch
 from nuscenes_tiny import VERSION, write_dataset
 
+from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.evaluation import evaluate, load_gt_json, load_results_json
 from maptr_ros.evaluation.cli import main
 from maptr_ros.model import build_model, get_config
-from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 
 def test_checkpoint_route_evaluates_saves_and_draws(tmp_path, capsys):

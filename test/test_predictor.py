@@ -9,11 +9,11 @@ import pytest
 import torch
 from nuscenes_tiny import VERSION, write_dataset
 
+from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.model import build_model, get_config
 from maptr_ros.predictor import CheckpointError, Predictor, PredictorError
-from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.predictor import Predictor
-from maptr_ros.training.checkpoint import load_checkpoint
 from maptr_ros.training.release import main as release_main
 
 

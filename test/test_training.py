@@ -13,8 +13,8 @@ import pytest
 import torch
 from nuscenes_tiny import VERSION, write_dataset
 
+from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.model import MapTRConfig, build_model
-from maptr_ros.training.checkpoint import load_checkpoint
 from maptr_ros.training.cli import main
 from maptr_ros.training.optim import lr_factor, param_groups
 from maptr_ros.training.sampler import ResumableBatchSampler
@@ -172,8 +172,8 @@ def test_init_weights_starts_from_a_checkpoint_and_checks_its_config(
         if "running_" not in key and "num_batches" not in key:
             torch.testing.assert_close(after[key], value, atol=1e-6, rtol=0)
     nano = tmp_path / "nano.pt"
+    from maptr_ros.checkpoint import model_payload, save_checkpoint
     from maptr_ros.model import build_model, get_config
-    from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
     save_checkpoint(nano, model_payload(build_model("nano"), get_config("nano")))
     assert main([*_args(tiny_root, tmp_path / "bad"), "--init-weights", str(nano)]) == 2

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
+from maptr_ros.checkpoint import CheckpointError, load_checkpoint
 from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
 
 #: CLI flag destinations that map onto ``TrainConfig`` fields of another name.

@@ -14,22 +14,24 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from maptr_ros.model.config import MapTRConfig
-from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from maptr_ros.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from maptr_ros.model.from_checkpoint import checkpoint_config
 
 #: Keys of a training checkpoint that a released model keeps.
 KEPT_KEYS: tuple[str, ...] = ("format_version", "config", "class_names", "normalization")
 
 
-def release_payload(ckpt: dict[str, Any], half: bool = True) -> dict[str, Any]:
+def release_payload(
+    ckpt: dict[str, Any], half: bool = True, path: str | Path = "in memory"
+) -> dict[str, Any]:
     """The inference part of a checkpoint, with fp16 floating-point weights if ``half``.
 
     The training-only parts are dropped: the one-to-many instance queries (rows past
     ``num_queries`` of the instance embedding) and the dense heads; the config says so
     (``MapTRConfig.for_inference``). Also records where it came from: ``release = {step,
-    epoch, best_map, train_config}``.
+    epoch, best_map, train_config}``. ``path`` names the checkpoint in error messages.
     """
-    config = MapTRConfig.from_dict(dict(ckpt["config"]))
+    config = checkpoint_config(ckpt, path)
     weights = {}
     for key, value in ckpt["model"].items():
         if key.startswith("dense_heads."):
@@ -59,10 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         ckpt = load_checkpoint(args.checkpoint)
+        payload = release_payload(ckpt, half=not args.fp32, path=args.checkpoint)
     except CheckpointError as exc:
         print(f"release: {exc}", file=sys.stderr)
         return 1
-    save_checkpoint(args.out, release_payload(ckpt, half=not args.fp32))
+    save_checkpoint(args.out, payload)
     size = args.out.stat().st_size / 1e6
     print(f"wrote {args.out} ({size:.1f} MB, from {args.checkpoint})")
     return 0

@@ -27,16 +27,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from maptr_ros.checkpoint import CheckpointError, load_checkpoint, model_payload, save_checkpoint
 from maptr_ros.model import MapTRConfig, build_model, get_config
+from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import build_criterion
-from maptr_ros.training.checkpoint import (
-    CheckpointError,
-    capture_rng_state,
-    load_checkpoint,
-    model_payload,
-    restore_rng_state,
-    save_checkpoint,
-)
 from maptr_ros.training.config import TrainConfig
 from maptr_ros.training.distributed import (
     DistInfo,
@@ -58,6 +52,7 @@ from maptr_ros.training.engine import (
 )
 from maptr_ros.training.metrics import MetricsLog, plot_loss_curve
 from maptr_ros.training.optim import build_optimizer
+from maptr_ros.training.rng_state import capture_rng_state, restore_rng_state
 from maptr_ros.training.sampler import ResumableBatchSampler
 
 LAST = "last.pt"
@@ -164,14 +159,7 @@ def resolve_model_config(
     cfg: TrainConfig, model_config: MapTRConfig | None, ckpt: dict[str, Any] | None
 ) -> MapTRConfig:
     if ckpt is not None:
-        stored = MapTRConfig.from_dict(ckpt["config"])
-        if stored.name != cfg.model:
-            msg = (
-                f"the checkpoint in {cfg.out} was trained with config {stored.name!r}, "
-                f"not {cfg.model!r}"
-            )
-            raise CheckpointError(msg)
-        return stored
+        return checkpoint_config(ckpt, Path(cfg.out) / LAST, cfg.model)
     mcfg = model_config if model_config is not None else get_config(cfg.model)
     if cfg.dropout is not None:
         mcfg = mcfg.replace(dropout=cfg.dropout)
@@ -283,7 +271,7 @@ def _fit(
     if ckpt is None and cfg.init_weights:
         _load_initial_weights(model, mcfg, cfg.init_weights)
     if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
+        load_weights(model, ckpt, run_dir / LAST)
         optimizer.load_state_dict(ckpt["optimizer"])
         if scaler is not None and ckpt.get("scaler"):
             scaler.load_state_dict(ckpt["scaler"])
@@ -432,7 +420,7 @@ def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) 
     """Copy the weights of a checkpoint whose network config equals ``mcfg`` (except its name
     and dropout) into ``model``; CheckpointError otherwise."""
     init = load_checkpoint(path)
-    theirs = MapTRConfig.from_dict(dict(init["config"]))
+    theirs = checkpoint_config(init, path)
     ignored = {"name": mcfg.name, "dropout": mcfg.dropout, "attn_dropout": mcfg.attn_dropout}
     if theirs.replace(**ignored).for_inference() != mcfg.for_inference():
         msg = f"--init-weights {path}: its network config differs from {mcfg.name!r}"

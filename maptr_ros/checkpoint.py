@@ -8,18 +8,20 @@ A checkpoint is a plain dict saved with ``torch.save`` and loadable with
   from the config for readers that want them without the config class);
 * training state: ``train_config``, ``optimizer``, ``scaler``, ``step`` (optimiser steps
   done), ``epoch`` and ``batch_in_epoch`` (where the data order continues), ``rng`` (one
-  entry per rank: torch, CUDA, numpy and Python generator states), ``best_map``.
+  entry per rank: torch, CUDA, numpy and Python generator states,
+  ``maptr_ros.training.rng_state``), ``best_map``.
+
+This module reads and writes the file; ``maptr_ros.model.from_checkpoint`` checks that what
+it holds builds a network (config, class names, weights).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import random
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from maptr_ros.classes import CLASS_NAMES
@@ -29,36 +31,6 @@ FORMAT_VERSION = 1
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable, or does not fit what it is loaded into."""
-
-
-def capture_rng_state() -> dict[str, Any]:
-    """The random generator states of this process, in weights-only-loadable types."""
-    np_state = np.random.get_state()
-    state: dict[str, Any] = {
-        "torch": torch.get_rng_state(),
-        "numpy": {
-            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-            "pos": int(np_state[2]),
-            "has_gauss": int(np_state[3]),
-            "cached_gaussian": float(np_state[4]),
-        },
-        "python": random.getstate(),
-    }
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def restore_rng_state(state: dict[str, Any]) -> None:
-    """Undo ``capture_rng_state``."""
-    torch.set_rng_state(state["torch"])
-    npst = state["numpy"]
-    keys = npst["keys"].numpy().astype(np.uint32)
-    np.random.set_state(("MT19937", keys, npst["pos"], npst["has_gauss"], npst["cached_gaussian"]))
-    version, internal, gauss = state["python"]
-    random.setstate((version, tuple(internal), gauss))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def model_payload(model: torch.nn.Module, config: Any) -> dict[str, Any]:
