@@ -15,14 +15,14 @@ from maptr_ros.evaluation import (
     evaluate,
     load_gt_json,
     load_results_json,
-    pts_reader,
     save_gt_json,
     save_results_json,
 )
 from maptr_ros.evaluation.bench import random_dataset
 from maptr_ros.evaluation.cli import main
-from maptr_ros.evaluation.io import _fast_samples, gt_from_dict, results_from_dict
-from maptr_ros.evaluation.pts_reader import split_point_arrays
+from maptr_ros.formats import pts_reader
+from maptr_ros.formats.pts_reader import split_point_arrays
+from maptr_ros.formats.reference_json import _fast_samples, gt_from_dict, results_from_dict
 
 
 def _same(a: dict, b: dict, scores: bool) -> None:

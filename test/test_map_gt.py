@@ -171,7 +171,7 @@ def test_reader_ground_truth_uses_the_lidar_pose(tiny_root, layers):
 
 def test_maptr_gt_writes_the_reference_layout(tiny_root, tmp_path, capsys):
     from maptr_ros.data.cli import gt_main
-    from maptr_ros.evaluation.io import load_gt_json
+    from maptr_ros.formats.reference_json import load_gt_json
 
     out = tmp_path / "gt.json"
     assert gt_main(["--dataroot", str(tiny_root), "--version", VERSION, "--out", str(out)]) == 0

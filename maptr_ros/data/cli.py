@@ -35,7 +35,7 @@ def _gt_parser() -> argparse.ArgumentParser:
 
 def gt_main(argv: Sequence[str] | None = None) -> int:
     """``maptr-gt``: write a dataset split's ground truth as the evaluator's GT JSON."""
-    from maptr_ros.evaluation.io import save_gt_json
+    from maptr_ros.formats.reference_json import save_gt_json
 
     args = _gt_parser().parse_args(argv)
     verbose = not args.quiet

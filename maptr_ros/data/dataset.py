@@ -42,7 +42,8 @@ from torch.utils.data import Dataset
 from maptr_ros.can_bus import can_bus_of_track
 from maptr_ros.data.dense_targets import DenseTargetConfig, sample_targets
 from maptr_ros.data.image_cache import ImageCache, default_cache_root
-from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader, SampleRecord
+from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.data.transforms import (
     PIXEL_MEAN,
     PIXEL_STD,

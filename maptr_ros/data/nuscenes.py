@@ -16,13 +16,21 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from maptr_ros.data.map_gt import MapLayers, extract_map_elements
+from maptr_ros.data.records_cache import (
+    RECORD_TABLES,
+    cache_key,
+    load_ground_truth,
+    load_records,
+    save_ground_truth,
+    save_records,
+)
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
 from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
@@ -35,45 +43,6 @@ OFFICIAL_VERSIONS: tuple[str, ...] = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 
 class DatasetError(ValueError):
     """A dataset is missing, incomplete, or a split is unknown."""
-
-
-@dataclass(frozen=True, eq=False)
-class SampleRecord:
-    """One key-frame sample, everything the dataset and the ground truth need.
-
-    Attributes:
-        sample_token: the nuScenes sample token.
-        scene_name: name of the sample's scene.
-        location: map location (the map expansion file's name).
-        timestamp: LiDAR key-frame timestamp, microseconds.
-        camera_names: the cameras, in ``maptr_ros.nuscenes_rig.CAMERA_NAMES`` order.
-        image_paths: absolute image paths, one per camera.
-        image_sizes: ``(width, height)`` per camera, pixels.
-        intrinsics: ``(N_cam, 3, 3)`` camera matrices of the full-resolution images.
-        T_camera_from_bev: ``(N_cam, 4, 4)`` BEV (LiDAR) frame to each camera's optical frame.
-        T_global_from_bev: ``(4, 4)`` LiDAR pose in the global map frame.
-        T_global_from_ego: ``(4, 4)`` ego (``base_link``) pose at the LiDAR timestamp.
-        T_ego_from_bev: ``(4, 4)`` LiDAR mounting on the ego vehicle (``T_base_from_bev``).
-        ego_rotation_wxyz: ``(4,)`` the ego pose's quaternion as the dataset stores it (its
-            sign is part of the reference's ``can_bus`` input).
-        lidar_path: absolute path of the key frame's ``LIDAR_TOP`` sweep (``.pcd.bin``; its
-            points are in the LiDAR frame, which is the BEV frame).
-    """
-
-    sample_token: str
-    scene_name: str
-    location: str
-    timestamp: int
-    camera_names: tuple[str, ...]
-    image_paths: tuple[str, ...]
-    image_sizes: tuple[tuple[int, int], ...]
-    intrinsics: np.ndarray
-    T_camera_from_bev: np.ndarray
-    T_global_from_bev: np.ndarray
-    T_global_from_ego: np.ndarray
-    T_ego_from_bev: np.ndarray
-    ego_rotation_wxyz: np.ndarray
-    lidar_path: str
 
 
 def read_pcd_bin(path: str | Path) -> np.ndarray:
@@ -174,15 +143,11 @@ class NuScenesReader:
         self.records = self._cached_records(verbose)
 
     def _table_files(self) -> list[Path]:
-        from maptr_ros.data.records_cache import RECORD_TABLES
-
         return [self.dataroot / self.version / f"{t}.json" for t in RECORD_TABLES]
 
     def _cached_records(self, verbose: bool) -> list[SampleRecord]:
         if self.cache_dir is None:
             return self._load_records(verbose)
-        from maptr_ros.data.records_cache import cache_key, load_records, save_records
-
         parts = (str(self.dataroot.resolve()), self.version, self.split, self.camera_names)
         self._key = cache_key(parts, self._table_files())
         stem = self.cache_dir / f"records_{self._key}"
@@ -295,8 +260,6 @@ class NuScenesReader:
         """
         path = None
         if self.cache_dir is not None:
-            from maptr_ros.data.records_cache import cache_key, load_ground_truth
-
             locations = sorted({r.location for r in self.records})
             maps = [self.dataroot / "maps" / "expansion" / f"{loc}.json" for loc in locations]
             path = self.cache_dir / f"gt_{cache_key((self._key, tuple(pc_range)), maps)}.json"
@@ -308,7 +271,5 @@ class NuScenesReader:
             for rec in tqdm(self.records, desc="extracting ground truth", disable=not progress)
         }
         if path is not None:
-            from maptr_ros.data.records_cache import save_ground_truth
-
             save_ground_truth(path, gt)
         return gt

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from maptr_ros.data.nuscenes import SampleRecord
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
+from maptr_ros.formats.reference_json import EvalFormatError, load_gt_json, save_gt_json
 
 _STRING_FIELDS = ("sample_token", "scene_name", "location", "lidar_path")
 _ARRAY_FIELDS = (
@@ -120,15 +121,11 @@ def load_records(stem: Path) -> list[SampleRecord] | None:
 
 def save_ground_truth(path: Path, gt: dict[str, list[MapElement]]) -> None:
     """Write ground truth in the evaluator's GT JSON layout (atomically)."""
-    from maptr_ros.evaluation.io import save_gt_json
-
     _atomic_write(path, lambda tmp: save_gt_json(tmp, gt))
 
 
 def load_ground_truth(path: Path) -> dict[str, list[MapElement]] | None:
     """Ground truth written by ``save_ground_truth``, or None if absent or unreadable."""
-    from maptr_ros.evaluation.io import EvalFormatError, load_gt_json
-
     if not path.is_file():
         return None
     try:

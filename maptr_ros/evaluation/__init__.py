@@ -36,7 +36,7 @@ resampled lines, then of runs of 10 points); the rest get a float32 distance wit
 error bound, recomputed exactly (float64, bit for bit the reference's) wherever the bound
 touches a threshold or a competing GT, so every decision is the exact one. The classes run
 in threads.
-Reading the JSON files, ``maptr_ros.evaluation.pts_reader`` converts the ``"pts"`` arrays in
+Reading the JSON files, ``maptr_ros.formats.pts_reader`` converts the ``"pts"`` arrays in
 vectorised passes (exactly as ``json`` would) and ``json`` reads only the rest.
 ``reference_loop`` holds a plain loop implementation of the same protocol that the tests
 compare against.
@@ -45,7 +45,7 @@ compare against.
 from __future__ import annotations
 
 from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
-from maptr_ros.evaluation.io import (
+from maptr_ros.formats.reference_json import (
     EvalFormatError,
     load_gt_json,
     load_results_json,

@@ -116,8 +116,8 @@ def _children_cpu() -> float:
 def main(argv: list[str] | None = None) -> int:
     """Time ``maptr-eval --pred --gt`` at val size and the loop reference on a subset."""
     from maptr_ros.evaluation.evaluator import evaluate
-    from maptr_ros.evaluation.io import save_gt_json, save_results_json
     from maptr_ros.evaluation.reference_loop import evaluate_loop
+    from maptr_ros.formats.reference_json import save_gt_json, save_results_json
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--samples", type=int, default=6019, help="samples (nuScenes val: 6019)")

@@ -3,7 +3,7 @@
 Two routes:
 
 - ``maptr-eval --pred results.json --gt gt.json``: both files in the reference layouts
-  (``maptr_ros.evaluation.io``), paired by ``sample_token``.
+  (``maptr_ros.formats.reference_json``), paired by ``sample_token``.
 - ``maptr-eval --checkpoint C --dataroot D --version V --split val``: runs the network
   (``maptr_ros.predictor.Predictor``) over the split's key frames, with a progress bar, and
   evaluates against the split's ground truth; ``--save-results`` / ``--save-gt`` keep the
@@ -25,7 +25,7 @@ from typing import Any
 
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
-from maptr_ros.evaluation.io import (
+from maptr_ros.formats.reference_json import (
     EvalFormatError,
     load_gt_json,
     load_results_json,

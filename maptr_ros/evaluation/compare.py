@@ -26,7 +26,7 @@ from maptr_ros.evaluation.evaluator import (
     match_detections,
     score_detections,
 )
-from maptr_ros.evaluation.io import EvalFormatError, load_gt_json, load_results_json
+from maptr_ros.formats.reference_json import EvalFormatError, load_gt_json, load_results_json
 
 
 def _parser() -> argparse.ArgumentParser:

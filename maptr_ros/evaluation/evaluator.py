@@ -25,8 +25,8 @@ from maptr_ros.evaluation.chamfer import (
     candidate_pairs,
     decisive_chamfer,
 )
-from maptr_ros.evaluation.io import gc_paused
 from maptr_ros.evaluation.matching import nearest_gt, sample_ranks, tp_fp
+from maptr_ros.formats.reference_json import gc_paused
 from maptr_ros.geometry import resample_polylines_xy
 
 #: Chamfer thresholds of the reference protocol, metres.

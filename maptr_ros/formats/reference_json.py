@@ -36,7 +36,7 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES, class_id_from_name
 from maptr_ros.elements import MapElement
-from maptr_ros.evaluation.pts_reader import split_point_arrays
+from maptr_ros.formats.pts_reader import split_point_arrays
 from maptr_ros.geometry import is_closed
 
 ElementsByToken = dict[str, list[MapElement]]
@@ -216,7 +216,7 @@ def gc_paused() -> Iterator[None]:
 def _fast_samples(raw: bytes, key: str, with_score: bool) -> ElementsByToken | None:
     """Parse a reference-layout file with its ``"pts"`` arrays read by numpy in one go.
 
-    ``maptr_ros.evaluation.pts_reader`` cuts out and converts the arrays; the skeleton left
+    ``maptr_ros.formats.pts_reader`` cuts out and converts the arrays; the skeleton left
     goes through ``json``. Gives exactly what the plain ``json`` route gives, or None
     whenever anything is unusual (the caller then takes that route, which also words the
     error of a malformed file).
