@@ -34,9 +34,9 @@ setup(
             "maptr-eval = maptr_ros.evaluation.cli:main",
             "maptr-compare = maptr_ros.evaluation.compare:main",
             "maptr-bag = maptr_ros.bag.cli:main",
-            "maptr-bench = maptr_ros.bench:main",
+            "maptr-bench = maptr_ros.inference_bench:main",
             "maptr-export = maptr_ros.export:main",
-            "maptr-convert = maptr_ros.convert:main",
+            "maptr-convert = maptr_ros.convert_official:main",
         ],
     },
 )

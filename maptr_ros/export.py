@@ -22,8 +22,8 @@ import torch
 
 from maptr_ros.model import build_model
 from maptr_ros.model.config import CONFIGS
-from maptr_ros.model.export import export_onnx
 from maptr_ros.model.maptr import MapTR
+from maptr_ros.model.onnx_export import export_onnx
 
 #: Largest point difference (normalised BEV units) the check accepts.
 POINTS_TOLERANCE = 1e-3

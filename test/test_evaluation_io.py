@@ -18,8 +18,8 @@ from maptr_ros.evaluation import (
     save_gt_json,
     save_results_json,
 )
-from maptr_ros.evaluation.bench import random_dataset
 from maptr_ros.evaluation.cli import main
+from maptr_ros.evaluation.evaluator_bench import random_dataset
 from maptr_ros.formats import pts_reader
 from maptr_ros.formats.pts_reader import split_point_arrays
 from maptr_ros.formats.reference_json import _fast_samples, gt_from_dict, results_from_dict

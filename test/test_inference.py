@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import torch
 
-from maptr_ros.bench import main as bench_main
 from maptr_ros.export import main as export_main
+from maptr_ros.inference_bench import main as bench_main
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.inference import InferenceModel, fold_batchnorm
 from maptr_ros.model.summary import example_inputs
@@ -147,7 +147,7 @@ def test_maptr_bench_prints_every_stage_and_the_node_overhead(small_checkpoint, 
 
 
 def test_bench_inputs_are_deterministic(small_checkpoint):
-    from maptr_ros.bench import benchmark_inputs
+    from maptr_ros.inference_bench import benchmark_inputs
 
     predictor = Predictor(small_checkpoint, device="cpu", backend="reference")
     a, b = benchmark_inputs(predictor), benchmark_inputs(predictor)

@@ -317,7 +317,7 @@ def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
 def test_onnx_export_matches_torch(micro: torch.nn.Module, tmp_path: Path) -> None:
     pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
-    from maptr_ros.model.export import export_onnx
+    from maptr_ros.model.onnx_export import export_onnx
 
     path = export_onnx(micro, tmp_path / "small.onnx")
     micro.eval()

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from maptr_ros.can_bus import can_bus_vector
-from maptr_ros.convert import check, convert, main, run_reference_inputs
+from maptr_ros.convert_official import check, convert, main, run_reference_inputs
 from maptr_ros.model.config import LEGACY, MapTRConfig, get_config
 from maptr_ros.model.official import (
     OfficialCheckpointError,

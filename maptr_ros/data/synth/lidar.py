@@ -6,7 +6,7 @@ turn, the whole turn taken at the key frame's instant (no motion distortion), no
 no drop-outs. Every ray stops at the nearest of
 
 * the ground, the plane z = 0 of the global frame (the plane the cameras' ground texture lies
-  on, ``maptr_ros.data.synth.render``), and
+  on, ``maptr_ros.data.synth.camera_renderer``), and
 * the props' vertical prisms (``maptr_ros.data.synth.props``: buildings, poles, trees, people
   and the vehicles where they are at that instant), each a convex footprint extruded between
   two heights, intersected exactly (Cyrus-Beck clipping against the footprint's edges and the

@@ -22,11 +22,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from maptr_ros.data.synth.camera_renderer import SceneRenderer
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
 from maptr_ros.data.synth.lidar import LidarPattern, LidarScanner
 from maptr_ros.data.synth.lighting import scene_lighting
 from maptr_ros.data.synth.mapexp import MapBuilder, make_token
-from maptr_ros.data.synth.render import SceneRenderer
 from maptr_ros.data.synth.sensors import CameraModel, lidar_calibration, scene_cameras
 from maptr_ros.data.synth.tables import (
     TABLES,
