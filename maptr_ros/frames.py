@@ -11,7 +11,8 @@ Frames used in this package:
   (``T_base_from_bev``); with the nuScenes rig's ``LIDAR_TOP`` this is a yaw of about -90
   degrees and an offset of 0.94 m forward, 1.84 m up.
 * ``camera``: OpenCV optical frame, x right, y down, z along the optical axis.
-* ``image``: pixels of the (scaled, padded) network input image.
+* ``image``: pixels of the (scaled, padded) network input image; ``lidar2img`` matrices map
+  BEV points to them (the one rule: ``maptr_ros.model.preprocess.lidar2img_matrix``).
 
 Transforms are 4x4 homogeneous matrices named ``T_<to>_from_<from>``, so that
 ``p_to = T_to_from_from @ p_from`` and names chain: ``T_a_from_c = T_a_from_b @ T_b_from_c``.
@@ -119,22 +120,6 @@ def apply_transform(transform: np.ndarray, pts: np.ndarray) -> np.ndarray:
     if pts.shape[-1] == 2:
         pts = np.concatenate([pts, np.zeros((*pts.shape[:-1], 1))], axis=-1)
     return pts @ transform[:3, :3].T + transform[:3, 3]
-
-
-def projection_matrix(
-    intrinsics: np.ndarray, T_camera_from_bev: np.ndarray, image_scale: float = 1.0
-) -> np.ndarray:
-    """The ``lidar2img`` matrix ``(4, 4)``: BEV points to pixels of an image scaled by a factor.
-
-    ``intrinsics`` is the camera matrix ``(3, 3)`` of the full-resolution image. Scaling the
-    image by ``image_scale`` (then padding at the bottom/right, which moves no pixel) premultiplies
-    by ``diag(s, s, 1, 1)``. Pixels are ``(u, v) = (p[0] / p[2], p[1] / p[2])`` for
-    ``p = lidar2img @ [x, y, z, 1]``; ``p[2]`` is the depth along the optical axis.
-    """
-    k4 = np.eye(4)
-    k4[:3, :3] = intrinsics
-    scale = np.diag([image_scale, image_scale, 1.0, 1.0])
-    return scale @ k4 @ T_camera_from_bev
 
 
 def project_polyline(lidar2img: np.ndarray, pts_bev: np.ndarray, near: float) -> list[np.ndarray]:

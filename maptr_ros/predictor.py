@@ -17,11 +17,11 @@ import torch
 
 from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.checkpoint import CheckpointError
-from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
 from maptr_ros.elements import MapElement
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel, cpu_supports_bf16
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
+from maptr_ros.model.preprocess import lidar2img_matrix, normalize_image, scale_image
 
 __all__ = ["CheckpointError", "Predictor", "PredictorError"]
 
@@ -219,7 +219,7 @@ class Predictor:
             batch[i, :, :sh, :sw] = normalize_image(
                 scaled[:sh, :sw], self.config.pixel_mean, self.config.pixel_std
             )
-            lidar2img[i] = scaled_projection(k, t, (w, h), (scaled.shape[1], scaled.shape[0]))
+            lidar2img[i] = lidar2img_matrix(k, t, (w, h), (scaled.shape[1], scaled.shape[0]))
             mask[i] = True
         if not mask.any():
             msg = "no camera image given: at least one camera is needed"

@@ -163,13 +163,6 @@ def _densify(pts: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def lidar2img_from(intrinsics: np.ndarray, T_camera_from_bev: np.ndarray) -> np.ndarray:
-    """``(4, 4)`` projection of BEV points to pixels from a camera matrix and its extrinsics."""
-    k4 = np.eye(4)
-    k4[:3, :3] = intrinsics
-    return k4 @ T_camera_from_bev
-
-
 def draw_elements_on_image(
     image: np.ndarray,
     elements: Sequence[MapElement],
@@ -184,8 +177,8 @@ def draw_elements_on_image(
     Args:
         image: ``(H, W, 3)`` uint8 RGB.
         elements: map elements, BEV metres.
-        lidar2img: ``(4, 4)`` BEV points to pixels of this image (``lidar2img_from`` or
-            ``maptr_ros.frames.projection_matrix``).
+        lidar2img: ``(4, 4)`` BEV points to pixels of this image
+            (``maptr_ros.model.preprocess.lidar2img_matrix``).
         T_ego_from_bev: the LiDAR mounting, to put the elements on the ego's ground plane.
         thickness: line width, pixels.
         score_threshold: elements scoring below it are left out.

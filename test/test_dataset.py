@@ -1,4 +1,4 @@
-"""The training/evaluation dataset (contract 1), its transforms and the image cache."""
+"""The training/evaluation dataset (contract 1), its augmentations and the image cache."""
 
 from __future__ import annotations
 
@@ -9,20 +9,18 @@ import torch
 from nuscenes_tiny import VERSION, write_dataset
 
 from maptr_ros.classes import MapClass
-from maptr_ros.data.dataset import MapDataset, collate, element_targets
-from maptr_ros.data.image_cache import ImageCache, read_rgb
-from maptr_ros.data.transforms import (
+from maptr_ros.data.augment import (
     AugmentConfig,
     grid_mask,
-    pad_images,
     perturb_extrinsics,
     photometric_distortion,
-    scale_image,
-    scaled_projection,
 )
+from maptr_ros.data.dataset import MapDataset, collate, element_targets
+from maptr_ros.data.image_cache import ImageCache, read_rgb
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, denormalize_bev
 from maptr_ros.geometry import PERMUTATION_FILL, max_permutations
+from maptr_ros.model.preprocess import lidar2img_matrix, prepare_inputs, scale_image
 
 NO_AUG = AugmentConfig(photometric=False, gridmask=False)
 
@@ -177,25 +175,6 @@ def test_grid_mask_keeps_stripes():
     assert grid_mask(imgs, rng, prob=0.0) is imgs
 
 
-def test_pad_normalize_and_projection_helpers():
-    from maptr_ros.data.transforms import PIXEL_MEAN, PIXEL_STD, normalize_image, normalized_batch
-
-    rgb = np.random.default_rng(0).integers(0, 256, (20, 30, 3)).astype(np.uint8)
-    naive = ((rgb - np.array(PIXEL_MEAN)) / np.array(PIXEL_STD)).transpose(2, 0, 1)
-    np.testing.assert_allclose(normalize_image(rgb), naive, rtol=1e-5, atol=1e-5)
-    batch = normalized_batch([rgb, None], 32)
-    assert batch.shape == (2, 3, 32, 32)
-    np.testing.assert_allclose(batch[0, :, :20, :30], naive, rtol=1e-5, atol=1e-5)
-    assert not batch[0, :, 20:].any() and not batch[1].any()
-    imgs = [np.ones((3, 180, 320), np.float32), np.ones((3, 100, 330), np.float32)]
-    out = pad_images(imgs, 32)
-    assert out.shape == (2, 3, 192, 352)
-    assert out[1, :, 100:].sum() == 0 and out[1, :, :100, :330].min() == 1
-    k = np.array([[1000.0, 0, 800], [0, 1000.0, 450], [0, 0, 1]])
-    p = scaled_projection(k, np.eye(4), (1600, 900), (320, 180))
-    np.testing.assert_allclose(p[:2, :3], 0.2 * k[:2])
-
-
 def test_perturb_extrinsics_is_rigid_and_sized():
     rng = np.random.default_rng(0)
     t = np.stack([np.eye(4)] * 6)
@@ -217,8 +196,6 @@ def test_data_loader_with_a_worker(tiny_root, tmp_path):
 
 
 def test_prepare_inputs_matches_the_dataset(tiny_root, tmp_path):
-    from maptr_ros.data.transforms import prepare_inputs
-
     ds = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, augment=NO_AUG, preload_gt=False)
     rec = ds.records[0]
     raw = [read_rgb(p) for p in rec.image_paths]
@@ -242,7 +219,7 @@ def test_image_size_overrides_the_scale(tmp_path):
     assert s["images"].shape == (6, 3, 192, 320)
     rec = ds.records[0]
     # The tables hold intrinsics of the stored 320x180 images: no further scaling.
-    expected = scaled_projection(
+    expected = lidar2img_matrix(
         rec.intrinsics[0], rec.T_camera_from_bev[0], (320, 180), (320, 180)
     )
     np.testing.assert_allclose(s["lidar2img"][0].numpy(), expected, rtol=1e-6)

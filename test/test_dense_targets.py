@@ -11,6 +11,7 @@ import torch
 from nuscenes_tiny import VERSION, write_dataset
 
 from maptr_ros.classes import NUM_CLASSES, MapClass
+from maptr_ros.data.augment import AugmentConfig
 from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.data.dense_targets import (
     DenseTargetConfig,
@@ -21,7 +22,6 @@ from maptr_ros.data.dense_targets import (
 )
 from maptr_ros.data.synth.config import SynthConfig
 from maptr_ros.data.synth.writer import generate_dataset, plan_scene
-from maptr_ros.data.transforms import AugmentConfig
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, invert_transform, normalize_bev
 from maptr_ros.model.config import get_config

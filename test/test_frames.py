@@ -17,10 +17,10 @@ from maptr_ros.frames import (
     matrix_to_quaternion,
     normalize_bev,
     project_polyline,
-    projection_matrix,
     quaternion_to_matrix,
     transform_from_pose,
 )
+from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import (
     CAMERA_NAMES,
     NUSCENES_CAMERAS,
@@ -99,7 +99,7 @@ def test_projection_sees_points_in_front_of_each_camera(camera):
     T = T_camera_from_bev(cam, NUSCENES_LIDAR)
     # A point 8 m along the camera's optical axis, expressed in BEV, lands at the principal point.
     on_axis = apply_transform(invert_transform(T), np.array([[0.0, 0.0, 8.0]]))[0]
-    p = projection_matrix(cam.camera_matrix, T, 0.2) @ np.append(on_axis, 1.0)
+    p = lidar2img_matrix(cam.camera_matrix, T, (1600, 900), (320, 180)) @ np.append(on_axis, 1.0)
     k = cam.camera_matrix
     np.testing.assert_allclose(p[:2] / p[2], 0.2 * k[:2, 2], atol=1e-9)
     np.testing.assert_allclose(p[2], 8.0, atol=1e-9)
@@ -116,7 +116,7 @@ def test_project_polyline_cuts_at_the_near_plane():
     # A camera at the origin looking along +y of the BEV frame (x right, z up -> image down).
     k = np.array([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]])
     T_cam_from_bev = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
-    lidar2img = projection_matrix(k, T_cam_from_bev)
+    lidar2img = lidar2img_matrix(k, T_cam_from_bev)
     # From 5 m behind to 10 m ahead, 1.5 m below, then back behind: one run, both ends cut.
     line = np.array([[0.0, -5.0, -1.5], [0.0, 10.0, -1.5], [2.0, -3.0, -1.5]])
     (run,) = project_polyline(lidar2img, line, near=0.5)

@@ -10,24 +10,27 @@ import numpy as np
 import pytest
 import torch
 
-from maptr_ros.frames import projection_matrix
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.backbone import ResNet, load_torchvision_resnet
+from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import (
     CAMERA_NAMES,
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
     T_camera_from_bev,
 )
 
 
-def nuscenes_lidar2img(image_scale: float, batch: int = 1) -> torch.Tensor:
-    """``(B, 6, 4, 4)`` projections of the nuScenes rig for images scaled by ``image_scale``."""
+def nuscenes_lidar2img(image_size: tuple[int, int], batch: int = 1) -> torch.Tensor:
+    """``(B, 6, 4, 4)`` projections of the nuScenes rig for images of ``image_size``."""
     mats = [
-        projection_matrix(
+        lidar2img_matrix(
             NUSCENES_CAMERAS[n].camera_matrix,
             T_camera_from_bev(NUSCENES_CAMERAS[n], NUSCENES_LIDAR),
-            image_scale,
+            (IMAGE_WIDTH, IMAGE_HEIGHT),
+            image_size,
         )
         for n in CAMERA_NAMES
     ]
@@ -37,7 +40,7 @@ def nuscenes_lidar2img(image_scale: float, batch: int = 1) -> torch.Tensor:
 def random_inputs(config: MapTRConfig, batch: int = 1, seed: int = 0) -> tuple[torch.Tensor, ...]:
     gen = torch.Generator().manual_seed(seed)
     images = torch.randn(batch, config.num_cameras, 3, *config.input_size, generator=gen)
-    return images, nuscenes_lidar2img(config.image_scale, batch)
+    return images, nuscenes_lidar2img(config.image_size, batch)
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +168,7 @@ def test_gkt_matches_direct_gather(micro: torch.nn.Module) -> None:
     query_pos = torch.randn(1, cells, config.embed_dims, generator=gen)
     feat_h, feat_w = config.feature_size
     features = torch.randn(2, 6, config.embed_dims, feat_h, feat_w, generator=gen)
-    lidar2img = nuscenes_lidar2img(config.image_scale, 2)
+    lidar2img = nuscenes_lidar2img(config.image_size, 2)
     from maptr_ros.model.bev_encoder import bev_cell_centres
 
     xy, _ = bev_cell_centres(config.bev_h, config.bev_w, config.pc_range)
@@ -224,7 +227,7 @@ def test_tiny_config_builds_and_decodes() -> None:
     assert model.backbone.out_channels == 2048
     params = sum(p.numel() for p in model.parameters())
     print(f"tiny parameters: {params}")
-    lidar2img = nuscenes_lidar2img(config.image_scale)
+    lidar2img = nuscenes_lidar2img(config.image_size)
     index, valid = model.encoder.layers[0].cross_attn.kernel_taps(
         lidar2img, config.input_size, config.feature_size, None
     )
@@ -336,7 +339,7 @@ def test_onnx_export_matches_torch(micro: torch.nn.Module, tmp_path: Path) -> No
 def test_gkt_geometry_matches_the_rig() -> None:
     config = get_config("nano")
     attn = build_model(config).encoder.layers[0].cross_attn
-    lidar2img = nuscenes_lidar2img(config.image_scale)
+    lidar2img = nuscenes_lidar2img(config.image_size)
     _, valid = attn.kernel_taps(lidar2img, config.input_size, config.feature_size, None)
     seen = valid.any(-1)[0, 0]  # (cells, N) for the lowest anchor
     from maptr_ros.model.bev_encoder import bev_cell_centres

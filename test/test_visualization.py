@@ -7,7 +7,7 @@ import numpy as np
 
 from maptr_ros.classes import MapClass
 from maptr_ros.elements import MapElement
-from maptr_ros.frames import projection_matrix
+from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import (
     CAMERA_NAMES,
     NUSCENES_CAMERAS,
@@ -58,7 +58,7 @@ def test_ground_points_follow_the_lidar_mounting():
 def test_elements_are_drawn_where_the_camera_sees_them():
     cam = NUSCENES_CAMERAS["CAM_FRONT"]
     T = T_camera_from_bev(cam, NUSCENES_LIDAR)
-    l2i = projection_matrix(cam.camera_matrix, T, 0.5)
+    l2i = lidar2img_matrix(cam.camera_matrix, T, (1600, 900), (800, 450))
     image = np.zeros((450, 800, 3), np.uint8)
     # A crossing line 10 m ahead of the LiDAR, across the road.
     across = MapElement(int(MapClass.PED_CROSSING), np.array([[-4.0, 10.0], [4.0, 10.0]]))

@@ -20,6 +20,7 @@ from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
+from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
@@ -120,7 +121,7 @@ def render_outputs(
             summary.problems.append(f"{message.topic}: {exc}")
             continue
         best[(i, camera)] = gap
-        lidar2img = vis.lidar2img_from(frame.intrinsics, rig.T_camera_from_bev(camera))
+        lidar2img = lidar2img_matrix(frame.intrinsics, rig.T_camera_from_bev(camera))
         frames[i][camera] = (frame.image, lidar2img)
     spread = np.linspace(0, len(outputs) - 1, pictures) if pictures else np.zeros(0)
     chosen = set(spread.round().astype(int).tolist())

@@ -1,11 +1,13 @@
 """Data: reading nuScenes-format datasets, ground truth, synthetic data, training datasets.
 
-* ``nuscenes``: ``NuScenesReader`` and ``SampleRecord`` (key frames, calibration, poses, splits).
+* ``nuscenes``: ``NuScenesReader`` (key frames, calibration, poses, splits), giving
+  ``sample_record.SampleRecord`` s (``records_cache`` keeps them on disk).
 * ``map_gt``: the reference's ground-truth extraction from the map expansion.
 * ``dataset``: ``MapDataset`` and ``collate`` (the network's samples, contract 1).
 * ``dense_targets``: MapTRv2's BEV/PV segmentation and depth targets (``dense_preview``:
   their picture).
-* ``transforms``: image/projection preparation shared with inference, and augmentations.
+* ``augment``: the random augmentations of training (the deterministic preprocessing is the
+  network's, ``maptr_ros.model.preprocess``).
 * ``image_cache``: the disk cache of scaled images.
 * ``synth``: the synthetic nuScenes-format generator.
 * ``cli``: ``maptr-gt`` and ``maptr-synth``.

@@ -40,21 +40,16 @@ import torch
 from torch.utils.data import Dataset
 
 from maptr_ros.can_bus import can_bus_of_track
+from maptr_ros.data.augment import (
+    AugmentConfig,
+    grid_mask,
+    perturb_extrinsics,
+    photometric_distortion,
+)
 from maptr_ros.data.dense_targets import DenseTargetConfig, sample_targets
 from maptr_ros.data.image_cache import ImageCache, default_cache_root
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.sample_record import SampleRecord
-from maptr_ros.data.transforms import (
-    PIXEL_MEAN,
-    PIXEL_STD,
-    AugmentConfig,
-    grid_mask,
-    normalized_batch,
-    perturb_extrinsics,
-    photometric_distortion,
-    scaled_projection,
-    scaled_size,
-)
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, normalize_bev
 from maptr_ros.geometry import (
@@ -63,6 +58,13 @@ from maptr_ros.geometry import (
     max_permutations,
     padded_permutation_group,
     resample_polyline,
+)
+from maptr_ros.model.preprocess import (
+    PIXEL_MEAN,
+    PIXEL_STD,
+    lidar2img_matrix,
+    normalized_batch,
+    scaled_size,
 )
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
 
@@ -241,7 +243,7 @@ class MapDataset(Dataset):
             img = self.cache.load(path, size, source_size=full)
             h, w = img.shape[:2]
             sizes.append((h, w))
-            lidar2img.append(scaled_projection(rec.intrinsics[i], T_cam[i], full, (w, h)))
+            lidar2img.append(lidar2img_matrix(rec.intrinsics[i], T_cam[i], full, (w, h)))
             if aug is not None and aug.photometric:
                 img = photometric_distortion(img.astype(np.float32), rng)
             images.append(img)
@@ -298,7 +300,7 @@ class MapDataset(Dataset):
             raise ValueError(msg)
         true_lidar2img = np.stack(
             [
-                scaled_projection(k, t, full, (w, h))
+                lidar2img_matrix(k, t, full, (w, h))
                 for k, t, full, (h, w) in zip(
                     rec.intrinsics, rec.T_camera_from_bev, rec.image_sizes, sizes, strict=True
                 )

@@ -25,11 +25,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from maptr_ros.data.augment import AugmentConfig
 from maptr_ros.data.dataset import MapDataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
-from maptr_ros.data.transforms import AugmentConfig, resize_image, scaled_size
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE
+from maptr_ros.model.preprocess import resize_image, scaled_size
 from maptr_ros.visualization import camera_mosaic, class_color, save_png, side_by_side
 
 _TILE_WIDTH = 400

@@ -2,7 +2,7 @@
 
 Decoding 1600x900 JPEGs every epoch is the bottleneck of training on few cores, and the network
 only sees them scaled (0.2 by default: 320x180). Each image is decoded once, resized with
-``maptr_ros.data.transforms.resize_image`` and stored as a lossless PNG (or ``.npy``) under
+``maptr_ros.model.preprocess.resize_image`` and stored as a lossless PNG (or ``.npy``) under
 the cache folder, keyed by the source file's path, size and modification time and the
 target size.
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.data.transforms import resize_image
+from maptr_ros.model.preprocess import resize_image
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")

@@ -8,13 +8,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
+import cv2
 import numpy as np
 
+from maptr_ros import visualization as vis
 from maptr_ros.classes import CLASS_COLORS
+from maptr_ros.data.image_cache import read_rgb
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.evaluator import EvalResult
+from maptr_ros.model.preprocess import lidar2img_matrix
 
 
 def save_pr_curves(path: str | Path, result: EvalResult) -> Path:
@@ -108,10 +112,6 @@ def save_comparison_pictures(
 ) -> Path:
     """``<token>_compare.png``: one BEV panel per run (its name on top), predictions over
     the same ground truth. Returns the file written."""
-    import cv2
-
-    from maptr_ros import visualization as vis
-
     panels = []
     for name, preds in runs:
         panel = np.ascontiguousarray(bev_picture(preds, gts, score_threshold))
@@ -134,32 +134,27 @@ def bev_picture(
     preds: Sequence[MapElement], gts: Sequence[MapElement], score_threshold: float = 0.3
 ) -> np.ndarray:
     """BEV ``(H, W, 3)`` RGB of predictions (class colours, scores) over the ground truth."""
-    from maptr_ros import visualization as vis
-
     return vis.draw_bev(
         pred=preds, gt=gts, score_threshold=score_threshold, show_scores=True, px_per_m=10.0
     )
 
 
 def camera_picture(
-    record: Any, preds: Sequence[MapElement], score_threshold: float = 0.3
+    record: SampleRecord, preds: Sequence[MapElement], score_threshold: float = 0.3
 ) -> np.ndarray:
     """The sample's camera images with the predictions projected, as one RGB mosaic.
 
     Args:
-        record: a ``maptr_ros.data.nuscenes.SampleRecord`` (image paths, intrinsics,
-            ``T_camera_from_bev``, ``T_ego_from_bev``).
+        record: the sample (image paths, intrinsics, ``T_camera_from_bev``,
+            ``T_ego_from_bev``).
         preds: predictions, metres BEV.
         score_threshold: predictions below this score are not drawn.
     """
-    from maptr_ros import visualization as vis
-    from maptr_ros.data.image_cache import read_rgb
-
     images = [
         vis.draw_elements_on_image(
             read_rgb(path),
             preds,
-            vis.lidar2img_from(record.intrinsics[i], record.T_camera_from_bev[i]),
+            lidar2img_matrix(record.intrinsics[i], record.T_camera_from_bev[i]),
             T_ego_from_bev=record.T_ego_from_bev,
             thickness=3,
             score_threshold=score_threshold,
@@ -174,15 +169,13 @@ def save_sample_pictures(
     token: str,
     preds: Sequence[MapElement],
     gts: Sequence[MapElement],
-    record: Any = None,
+    record: SampleRecord | None = None,
     score_threshold: float = 0.3,
 ) -> list[Path]:
     """``<token>_bev.png`` (predictions over GT) and, given the record, ``<token>_cameras.jpg``.
 
     Returns the files written.
     """
-    from maptr_ros import visualization as vis
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = [out_dir / f"{token}_bev.png"]
@@ -195,7 +188,7 @@ def save_sample_pictures(
 
 def save_scene_video(
     path: str | Path,
-    records: Sequence[Any],
+    records: Sequence[SampleRecord],
     preds: dict[str, list[MapElement]],
     gts: dict[str, list[MapElement]],
     fps: float = 2.0,
@@ -204,8 +197,6 @@ def save_scene_video(
 ) -> Path:
     """An MP4 of one scene's key frames: camera mosaic (optional) beside the BEV."""
     import imageio.v2 as imageio
-
-    from maptr_ros import visualization as vis
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,6 +219,4 @@ def _even(img: np.ndarray) -> np.ndarray:
 
 
 def _write_jpeg(path: Path, rgb: np.ndarray) -> None:
-    import cv2
-
     cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))

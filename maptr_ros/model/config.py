@@ -14,11 +14,8 @@ from typing import Any
 from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
+from maptr_ros.model.preprocess import PIXEL_MEAN, PIXEL_STD
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
-
-#: ImageNet statistics on the 0-255 scale, RGB, as the reference normalises its images.
-PIXEL_MEAN: tuple[float, float, float] = (123.675, 116.28, 103.53)
-PIXEL_STD: tuple[float, float, float] = (58.395, 57.12, 57.375)
 
 
 @dataclass(frozen=True)

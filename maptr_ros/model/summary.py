@@ -12,27 +12,32 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from maptr_ros.model.config import CONFIGS, MapTRConfig, get_config
 from maptr_ros.model.maptr import MapTR, build_model
+from maptr_ros.model.preprocess import lidar2img_matrix
+from maptr_ros.nuscenes_rig import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
 
 
 def example_inputs(
     config: MapTRConfig, batch: int = 1, device: str | torch.device = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Random images and the nuScenes rig's ``lidar2img`` for a config, on ``device``."""
-    import numpy as np
-
-    from maptr_ros.frames import projection_matrix
-    from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-
     mats = [
-        projection_matrix(
+        lidar2img_matrix(
             NUSCENES_CAMERAS[name].camera_matrix,
             T_camera_from_bev(NUSCENES_CAMERAS[name], NUSCENES_LIDAR),
-            config.image_scale,
+            (IMAGE_WIDTH, IMAGE_HEIGHT),
+            config.image_size,
         )
         for name in config.camera_names
     ]

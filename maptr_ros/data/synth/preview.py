@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
+from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.visualization import (
     camera_mosaic,
     draw_bev,
     draw_elements_on_image,
-    lidar2img_from,
     save_png,
     side_by_side,
 )
@@ -54,9 +54,14 @@ def render_preview(reader: NuScenesReader, index: int, tile_width: int = 320) ->
             (round(img.shape[1] * scale), round(img.shape[0] * scale)),
             interpolation=cv2.INTER_AREA,
         )
-        k = np.diag([scale, scale, 1.0]) @ rec.intrinsics[i]
+        lidar2img = lidar2img_matrix(
+            rec.intrinsics[i],
+            rec.T_camera_from_bev[i],
+            rec.image_sizes[i],
+            (small.shape[1], small.shape[0]),
+        )
         images[name] = draw_elements_on_image(
-            small, gt, lidar2img_from(k, rec.T_camera_from_bev[i]), rec.T_ego_from_bev, thickness=2
+            small, gt, lidar2img, rec.T_ego_from_bev, thickness=2
         )
     mosaic = camera_mosaic(images, rec.camera_names, tile_width)
     bev = draw_bev(pred=gt, px_per_m=mosaic.shape[0] / 60.0)

@@ -1,45 +1,33 @@
-"""Image and calibration transforms of the training and evaluation pipeline.
+"""The one camera preprocessing of the network: image scaling, normalisation, padding and
+the ``lidar2img`` projection.
 
-The deterministic steps (``scale_image``, ``scaled_projection``, ``normalize_image``,
-``pad_images``) are shared with inference: the predictor must prepare camera images exactly as
-the dataset does. The random ones are the reference's augmentations (``photometric_distortion``
-as in mmdet's ``PhotoMetricDistortion``, ``grid_mask`` as MapTR's ``GridMask``) and two of this
-project's (``perturb_extrinsics``, camera dropout in the dataset).
+Training (``maptr_ros.data.dataset``), the ``Predictor`` and every picture of projected
+elements use these functions, so a camera image reaches the network the same way on every
+path:
+
+* ``lidar2img_matrix`` is the one projection rule: BEV points to pixels of an image resized from
+  the size its camera matrix was calibrated at, ``diag(sx, sy, 1, 1) @ K @ T_camera_from_bev``
+  with ``(sx, sy)`` the ratio of the two sizes (the reference's rule, which treats a pixel
+  coordinate as scaling with the image from its corner). A camera's images therefore get the
+  same ``lidar2img`` however they were decoded on the way (full size, or a JPEG decoded at a
+  reduced size): only the calibrated size and the network's image size enter.
+* ``PIXEL_MEAN`` and ``PIXEL_STD`` are the normalisation (the reference's, RGB, 0-255).
+* Images are resized with an area filter when shrinking (``resize_image``), normalised into
+  ``(3, H, W)`` float32 and zero-padded at the bottom and right, which moves no pixel.
+
+The random augmentations of training are in ``maptr_ros.data.augment``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-#: The reference's normalisation (RGB, 0-255 scale).
+#: ImageNet statistics on the 0-255 scale, RGB, as the reference normalises its images.
 PIXEL_MEAN: tuple[float, float, float] = (123.675, 116.28, 103.53)
 PIXEL_STD: tuple[float, float, float] = (58.395, 57.12, 57.375)
-
-
-@dataclass(frozen=True)
-class AugmentConfig:
-    """Random augmentations of training samples.
-
-    Attributes:
-        photometric: mmdet-style photometric distortion per image.
-        gridmask: MapTR's GridMask on the normalised, padded images of a sample.
-        gridmask_prob: probability that GridMask is applied to a sample (reference: 0.7).
-        extrinsic_noise_translation: sigma of the noise added to each camera's position, m.
-        extrinsic_noise_rotation: sigma of the noise rotation of each camera, radians per axis.
-        camera_dropout: probability that a camera is dropped (image zeroed, mask False); at
-            least one camera is always kept.
-    """
-
-    photometric: bool = True
-    gridmask: bool = True
-    gridmask_prob: float = 0.7
-    extrinsic_noise_translation: float = 0.0
-    extrinsic_noise_rotation: float = 0.0
-    camera_dropout: float = 0.0
 
 
 def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
@@ -62,20 +50,33 @@ def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
     return resize_image(image, scaled_size(w, h, scale))
 
 
-def scaled_projection(
+def lidar2img_matrix(
     intrinsics: np.ndarray,
     T_camera_from_bev: np.ndarray,
-    full_size: tuple[int, int],
-    scaled: tuple[int, int],
+    camera_size: tuple[int, int] | None = None,
+    image_size: tuple[int, int] | None = None,
 ) -> np.ndarray:
-    """``lidar2img`` ``(4, 4)``: BEV points to pixels of an image resized to ``scaled``.
+    """``lidar2img`` ``(4, 4)``: BEV points to pixels of a camera's image.
 
-    ``full_size`` and ``scaled`` are ``(width, height)``; the per-axis factors are the exact
-    ratios of the sizes, so rounding the scaled size to whole pixels costs no accuracy.
+    Args:
+        intrinsics: the camera matrix ``(3, 3)`` of images of ``camera_size``.
+        T_camera_from_bev: ``(4, 4)`` BEV frame to the camera's optical frame.
+        camera_size: ``(width, height)`` the camera matrix was calibrated at.
+        image_size: ``(width, height)`` of the image the pixels are in, resized from
+            ``camera_size``. Give both sizes or neither (then the image is the calibrated one).
+
+    The per-axis factors are the exact ratios of the sizes, so rounding a scaled size to
+    whole pixels costs no accuracy. Pixels are ``(u, v) = (p[0] / p[2], p[1] / p[2])`` for
+    ``p = lidar2img @ [x, y, z, 1]``; ``p[2]`` is the depth along the optical axis.
     """
+    if (camera_size is None) != (image_size is None):
+        msg = "lidar2img_matrix needs both camera_size and image_size, or neither"
+        raise ValueError(msg)
     k4 = np.eye(4)
     k4[:3, :3] = intrinsics
-    sx, sy = scaled[0] / full_size[0], scaled[1] / full_size[1]
+    if camera_size is None or image_size is None:
+        return k4 @ T_camera_from_bev
+    sx, sy = image_size[0] / camera_size[0], image_size[1] / camera_size[1]
     return np.diag([sx, sy, 1.0, 1.0]) @ k4 @ T_camera_from_bev
 
 
@@ -177,88 +178,7 @@ def prepare_inputs(
         h, w = img.shape[:2] if img is not None else (ref_h, ref_w)
         size = tuple(image_size) if image_size is not None else scaled_size(w, h, image_scale)
         resized.append(None if img is None else resize_image(img, size))
-        lidar2img.append(scaled_projection(k, np.asarray(t, dtype=np.float64), (w, h), size))
+        lidar2img.append(lidar2img_matrix(k, np.asarray(t, dtype=np.float64), (w, h), size))
     batch = normalized_batch(resized, pad_divisor, mean, std)
     mask = np.array([im is not None for im in resized])
     return batch, np.stack(lidar2img).astype(np.float32), mask
-
-
-def photometric_distortion(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """mmdet's ``PhotoMetricDistortion`` on an RGB float32 image ``(H, W, 3)``, 0-255.
-
-    Each step happens with probability 0.5: brightness (add U(-32, 32)), contrast (multiply
-    by U(0.5, 1.5), before or after the colour steps, at random), saturation (multiply by
-    U(0.5, 1.5)), hue (shift by U(-18, 18) degrees), and a random channel permutation. As in
-    mmdet, values are not clipped.
-    """
-    img = np.array(image, dtype=np.float32)
-    if rng.integers(2):
-        img += rng.uniform(-32.0, 32.0)
-    contrast_first = bool(rng.integers(2))
-    if contrast_first and rng.integers(2):
-        img *= rng.uniform(0.5, 1.5)
-    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)  # float32: H in [0, 360), S in [0, 1]
-    if rng.integers(2):
-        hsv[..., 1] *= rng.uniform(0.5, 1.5)
-    if rng.integers(2):
-        hsv[..., 0] = np.mod(hsv[..., 0] + rng.uniform(-18.0, 18.0), 360.0)
-    img = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-    if not contrast_first and rng.integers(2):
-        img *= rng.uniform(0.5, 1.5)
-    if rng.integers(2):
-        img = img[..., rng.permutation(3)]
-    return img
-
-
-def grid_mask(
-    images: np.ndarray, rng: np.random.Generator, ratio: float = 0.5, prob: float = 0.7
-) -> np.ndarray:
-    """MapTR's GridMask (``use_h``, ``use_w``, no rotation, ``mode=1``) on ``(N, C, H, W)``.
-
-    With probability ``prob``, draws a grid period ``d`` in [2, H) and keeps only horizontal
-    and vertical stripes of width ``l = clip(round(d * ratio), 1, d - 1)`` every ``d``
-    pixels (the rest is zeroed), on a 1.5x larger canvas with random phase whose centre is
-    cut out. One mask per call, shared by all images, as in the reference.
-    """
-    if rng.uniform() > prob:
-        return images
-    h, w = images.shape[-2:]
-    hh, ww = int(1.5 * h), int(1.5 * w)
-    d = int(rng.integers(2, h))
-    stripe = min(max(int(d * ratio + 0.5), 1), d - 1)
-    st_h, st_w = int(rng.integers(d)), int(rng.integers(d))
-
-    def stripes(n: int, start: int) -> np.ndarray:
-        idx = np.arange(n) - start
-        return (idx >= 0) & (idx % d < stripe) & (idx // d < n // d)
-
-    rows, cols = stripes(hh, st_h), stripes(ww, st_w)
-    keep = rows[:, None] | cols[None, :]  # (hh, ww): mode 1 keeps the stripes
-    top, left = (hh - h) // 2, (ww - w) // 2
-    mask = keep[top : top + h, left : left + w].astype(images.dtype)
-    return images * mask
-
-
-def _small_rotation(rotvec: np.ndarray) -> np.ndarray:
-    rot, _ = cv2.Rodrigues(np.asarray(rotvec, dtype=np.float64).reshape(3, 1))
-    return rot
-
-
-def perturb_extrinsics(
-    T_camera_from_bev: np.ndarray,
-    rng: np.random.Generator,
-    sigma_translation: float,
-    sigma_rotation: float,
-) -> np.ndarray:
-    """Add Gaussian noise to camera extrinsics ``(N, 4, 4)`` (as a camera-frame perturbation).
-
-    Each camera gets its own rotation (a rotation vector with ``sigma_rotation`` radians per
-    axis) and translation (``sigma_translation`` metres per axis), applied in its optical frame.
-    """
-    out = np.array(T_camera_from_bev, dtype=np.float64)
-    for i in range(len(out)):
-        delta = np.eye(4)
-        delta[:3, :3] = _small_rotation(rng.normal(0.0, sigma_rotation, 3))
-        delta[:3, 3] = rng.normal(0.0, sigma_translation, 3)
-        out[i] = delta @ out[i]
-    return out
