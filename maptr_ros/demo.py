@@ -26,6 +26,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from maptr_ros.bag.errors import BagError
+from maptr_ros.bag.regress import regress
+from maptr_ros.bag.render import render_outputs
+from maptr_ros.bag.replay import replay
 from maptr_ros.predictor import default_checkpoint
 
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / "test" / "data" / "sample_scene"
@@ -35,10 +39,6 @@ def run_demo(
     out: Path, checkpoint: Path, bag: Path, rate: float = 1.0, pictures: int = 3
 ) -> dict[str, object]:
     """Replay, score and draw; returns the regression report as a dict."""
-    from maptr_ros.bag.regress import regress
-    from maptr_ros.bag.render import render_outputs
-    from maptr_ros.bag.replay import replay
-
     out.mkdir(parents=True, exist_ok=True)
     recorded = out / "output_bag"
     if recorded.exists():
@@ -93,8 +93,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     start = time.monotonic()
-    from maptr_ros.bag.errors import BagError
-
     try:
         run_demo(args.out, checkpoint, args.bag, args.rate)
     except BagError as exc:

@@ -24,6 +24,8 @@ from maptr_ros.model import build_model
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.model.maptr import MapTR
 from maptr_ros.model.onnx_export import export_onnx
+from maptr_ros.model.summary import example_inputs
+from maptr_ros.predictor import Predictor
 
 #: Largest point difference (normalised BEV units) the check accepts.
 POINTS_TOLERANCE = 1e-3
@@ -31,8 +33,6 @@ POINTS_TOLERANCE = 1e-3
 
 def load_model(checkpoint: Path) -> MapTR:
     """The network of a maptr_ros checkpoint (through the ``Predictor``'s checks)."""
-    from maptr_ros.predictor import Predictor
-
     return Predictor(checkpoint, device="cpu", backend="reference").model
 
 
@@ -40,8 +40,6 @@ def check_onnx(model: MapTR, path: Path, seed: int = 0) -> dict[str, float]:
     """Run the ONNX file in ONNX Runtime and PyTorch on the same random inputs (two cameras
     masked); the largest absolute differences of logits and points."""
     import onnxruntime as ort
-
-    from maptr_ros.model.summary import example_inputs
 
     torch.manual_seed(seed)
     images, lidar2img = example_inputs(model.config, 1)

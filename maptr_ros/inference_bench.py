@@ -30,11 +30,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from maptr_ros.bag.replay import replay
 from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.model.inference import cpu_supports_bf16
 from maptr_ros.model.postprocess import postprocess
+from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
 from maptr_ros.predictor import Predictor, PredictorError
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
@@ -93,8 +95,6 @@ def benchmark_inputs(
     predictor: Predictor, seed: int = 0
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """Six 1600x900 camera images (smooth random texture) with the nuScenes rig's matrices."""
-    from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-
     rng = np.random.default_rng(seed)
     images, intrinsics, extrinsics = [], [], []
     for name in predictor.camera_names:
@@ -166,8 +166,6 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
     isolated localhost ROS graph."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    from maptr_ros.bag.replay import replay
-
     params = {
         "device": spec.device,
         "precision": spec.precision,

@@ -9,8 +9,13 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from maptr_ros.data.nuscenes import ALL_SPLIT, DatasetError, NuScenesReader
+from maptr_ros.data.synth.config import SynthConfig
+from maptr_ros.data.synth.preview import write_previews
+from maptr_ros.data.synth.writer import generate_dataset
+from maptr_ros.formats.reference_json import save_gt_json
 
 
 def _gt_parser() -> argparse.ArgumentParser:
@@ -35,8 +40,6 @@ def _gt_parser() -> argparse.ArgumentParser:
 
 def gt_main(argv: Sequence[str] | None = None) -> int:
     """``maptr-gt``: write a dataset split's ground truth as the evaluator's GT JSON."""
-    from maptr_ros.formats.reference_json import save_gt_json
-
     args = _gt_parser().parse_args(argv)
     verbose = not args.quiet
     try:
@@ -55,8 +58,6 @@ def gt_main(argv: Sequence[str] | None = None) -> int:
 
 
 def _synth_parser() -> argparse.ArgumentParser:
-    from maptr_ros.data.synth.config import SynthConfig
-
     d = SynthConfig()
     parser = argparse.ArgumentParser(
         prog="maptr-synth",
@@ -125,10 +126,6 @@ def _synth_args_problem(args: argparse.Namespace) -> str | None:
 
 def synth_main(argv: Sequence[str] | None = None) -> int:
     """``maptr-synth``: generate a synthetic nuScenes-format dataset and/or its previews."""
-    from pathlib import Path
-
-    from maptr_ros.data.synth.config import SynthConfig
-
     parser = _synth_parser()
     args = parser.parse_args(argv)
     prog = "maptr-synth: error:"
@@ -139,8 +136,6 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
     root = Path(args.out)
     try:
         if not args.preview_only:
-            from maptr_ros.data.synth.writer import generate_dataset
-
             if (root / args.version / "scene.json").exists() and not args.overwrite:
                 print(f"{prog} {root / args.version} exists (use --overwrite)", file=sys.stderr)
                 return 2
@@ -160,8 +155,6 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
                 n = config.scenes * config.samples_per_scene
                 print(f"wrote {config.scenes} scenes, {n} samples to {root}")
         if args.preview:
-            from maptr_ros.data.synth.preview import write_previews
-
             paths = write_previews(root, args.version, args.preview, args.preview_samples)
             if not args.quiet:
                 print(f"wrote {len(paths)} previews to {args.preview}")

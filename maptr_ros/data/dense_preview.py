@@ -28,8 +28,11 @@ import numpy as np
 from maptr_ros.data.augment import AugmentConfig
 from maptr_ros.data.dataset import MapDataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
+from maptr_ros.data.synth.config import SynthConfig
+from maptr_ros.data.synth.writer import generate_dataset
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE
+from maptr_ros.model.config import get_config
 from maptr_ros.model.preprocess import resize_image, scaled_size
 from maptr_ros.visualization import camera_mosaic, class_color, save_png, side_by_side
 
@@ -196,10 +199,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Write the picture; returns the exit status."""
-    from maptr_ros.data.synth.config import SynthConfig
-    from maptr_ros.data.synth.writer import generate_dataset
-    from maptr_ros.model.config import get_config
-
     args = _parser().parse_args(argv)
     net = get_config(args.config)
     with tempfile.TemporaryDirectory() as tmp:

@@ -21,9 +21,10 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
+from maptr_ros.evaluation import plots
 from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
 from maptr_ros.formats.reference_json import (
     EvalFormatError,
@@ -121,52 +122,23 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> st
     return "model"
 
 
-def run_checkpoint(args: argparse.Namespace) -> tuple[ElementsByToken, ElementsByToken, list[Any]]:
-    """Run the checkpoint over the split: ``(preds, gts, records)`` in dataset order."""
-    import torch
-    from torch.utils.data import DataLoader, Subset
-    from tqdm import tqdm
+def _predict_with_checkpoint(
+    args: argparse.Namespace,
+) -> tuple[ElementsByToken, ElementsByToken, list[SampleRecord]]:
+    # Imported here: the checkpoint route needs torch (seconds to import), the file route not.
+    from maptr_ros.evaluation.split_inference import InferenceSettings, predict_split
 
-    from maptr_ros.data.dataset import MapDataset, collate
-    from maptr_ros.predictor import Predictor
-
-    predictor = Predictor(
-        args.checkpoint, device=args.device, precision=args.precision, backend=args.backend
-    )
-    cfg = predictor.config
-    dataset = MapDataset(
-        args.dataroot,
-        args.version,
-        args.split,
-        image_size=cfg.image_size,  # as in training, whatever size the dataset stores
-        pixel_mean=cfg.pixel_mean,
-        pixel_std=cfg.pixel_std,
-        camera_names=cfg.camera_names,
-        pc_range=cfg.pc_range,
-        train=False,
-        verbose=True,
-    )
-    indices = list(range(len(dataset)))
-    if args.limit is not None:
-        indices = indices[: args.limit]
-    loader = DataLoader(
-        Subset(dataset, indices),
+    settings = InferenceSettings(
+        device=args.device,
+        precision=args.precision,
+        backend=args.backend,
         batch_size=args.batch_size,
-        num_workers=args.workers,
-        collate_fn=collate,
+        workers=args.workers,
+        limit=args.limit,
+        score_threshold=args.score_threshold,
     )
-    preds: ElementsByToken = {}
-    gts: ElementsByToken = {}
-    with torch.inference_mode():
-        for batch in tqdm(loader, desc="inference", unit="batch"):
-            out = predictor.predict_batch(batch, score_threshold=args.score_threshold)
-            for token, elements, gt in zip(
-                batch["sample_token"], out, batch["gt_elements"], strict=True
-            ):
-                preds[token] = list(elements)
-                gts[token] = list(gt)
-    records = [dataset.records[i] for i in indices]
-    return preds, gts, records
+    run = predict_split(args.checkpoint, args.dataroot, args.version, args.split, settings)
+    return run.preds, run.gts, run.records
 
 
 def _vis_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
@@ -184,10 +156,8 @@ def _pictures(
     result: EvalResult,
     preds: ElementsByToken,
     gts: ElementsByToken,
-    records: list[Any] | None,
+    records: list[SampleRecord] | None,
 ) -> None:
-    from maptr_ros.evaluation import plots
-
     if args.pr_plot is not None:
         plots.save_pr_curves(args.pr_plot, result)
         print(f"wrote {args.pr_plot}")
@@ -230,13 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if route == "files":
             preds, gts = load_results_json(args.pred), load_gt_json(args.gt)
         else:
-            from maptr_ros.data.nuscenes import DatasetError
-            from maptr_ros.predictor import CheckpointError, PredictorError
-
-            try:
-                preds, gts, records = run_checkpoint(args)
-            except (DatasetError, CheckpointError, PredictorError) as err:
-                raise EvalError(str(err)) from None
+            preds, gts, records = _predict_with_checkpoint(args)
             if args.save_results is not None:
                 save_results_json(args.save_results, preds, {"checkpoint": str(args.checkpoint)})
             if args.save_gt is not None:

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES
+from maptr_ros.data.image_cache import default_cache_root
+from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
 from maptr_ros.evaluation.bootstrap import BootstrapResult, format_comparison, scene_bootstrap
 from maptr_ros.evaluation.evaluator import (
     THRESHOLDS,
@@ -26,6 +28,7 @@ from maptr_ros.evaluation.evaluator import (
     match_detections,
     score_detections,
 )
+from maptr_ros.evaluation.plots import save_comparison_bars, save_comparison_pictures
 from maptr_ros.formats.reference_json import EvalFormatError, load_gt_json, load_results_json
 
 
@@ -73,9 +76,6 @@ def sample_scenes(dataroot: Path, version: str, tokens: Sequence[str]) -> list[s
     Raises:
         EvalError: a token is not a sample of the dataset.
     """
-    from maptr_ros.data.image_cache import default_cache_root
-    from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
-
     try:
         reader = NuScenesReader(
             dataroot, version, camera_names=(), cache_dir=default_cache_root() / "records"
@@ -132,8 +132,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_summary(boot, point), indent=2) + "\n")
     if args.plot is not None:
-        from maptr_ros.evaluation.plots import save_comparison_bars
-
         both = np.concatenate([boot.class_ap, boot.map[:, :, None]], axis=2)  # (R, runs, L)
         spans = [np.percentile(both[:, i], [5, 95], axis=0) for i in range(len(boot.names))]
         save_comparison_bars(
@@ -155,8 +153,6 @@ def _picture_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
 
 
 def _pictures(args: argparse.Namespace, results: dict, gts: dict) -> None:
-    from maptr_ros.evaluation.plots import save_comparison_pictures
-
     for token in _picture_tokens(args.picture_samples, list(gts)):
         runs = [(name, preds.get(token, [])) for name, preds in results.items()]
         path = save_comparison_pictures(args.pictures, token, runs, gts[token], args.picture_score)

@@ -23,6 +23,9 @@ import numpy as np
 
 from maptr_ros.classes import MapClass
 from maptr_ros.elements import MapElement
+from maptr_ros.evaluation.evaluator import evaluate
+from maptr_ros.evaluation.reference_loop import evaluate_loop
+from maptr_ros.formats.reference_json import save_gt_json, save_results_json
 from maptr_ros.geometry import NUM_POINTS, resample_polyline, signed_area
 
 _X_HALF, _Y_HALF = 15.0, 30.0
@@ -115,10 +118,6 @@ def _children_cpu() -> float:
 
 def main(argv: list[str] | None = None) -> int:
     """Time ``maptr-eval --pred --gt`` at val size and the loop reference on a subset."""
-    from maptr_ros.evaluation.evaluator import evaluate
-    from maptr_ros.evaluation.reference_loop import evaluate_loop
-    from maptr_ros.formats.reference_json import save_gt_json, save_results_json
-
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--samples", type=int, default=6019, help="samples (nuScenes val: 6019)")
     parser.add_argument("--preds", type=int, default=50, help="predictions per sample")

@@ -15,7 +15,7 @@ from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
 from maptr_ros.model.preprocess import PIXEL_MEAN, PIXEL_STD
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.nuscenes_rig import CAMERA_NAMES, IMAGE_HEIGHT, IMAGE_WIDTH
 
 
 @dataclass(frozen=True)
@@ -158,8 +158,6 @@ class MapTRConfig:
         """``(width, height)`` of the camera images the network sees: nuScenes' 1600 x 900
         scaled by ``image_scale`` (before padding to ``input_size``), whatever size a dataset
         stores them at (synthetic datasets are often written smaller)."""
-        from maptr_ros.nuscenes_rig import IMAGE_HEIGHT, IMAGE_WIDTH
-
         return round(IMAGE_WIDTH * self.image_scale), round(IMAGE_HEIGHT * self.image_scale)
 
     @property

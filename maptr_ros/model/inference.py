@@ -30,6 +30,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from maptr_ros.can_bus import fallback_can_bus
 from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
 from maptr_ros.model.maptr import MapTR
+from maptr_ros.model.summary import example_inputs
 
 BACKENDS: tuple[str, ...] = ("eager", "compile", "onnxruntime")
 PRECISION_DTYPES: dict[str, torch.dtype | None] = {
@@ -207,8 +208,6 @@ def _onnxruntime_stages(
 ) -> dict[str, Callable[..., torch.Tensor]]:
     """Export each stage to ONNX (in a temporary folder) and wrap an ORT session per stage."""
     import onnxruntime as ort
-
-    from maptr_ros.model.summary import example_inputs
 
     images, lidar2img = example_inputs(config, 1)
     mask = torch.ones(1, config.num_cameras, dtype=torch.bool)

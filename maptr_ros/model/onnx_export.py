@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from maptr_ros.model.maptr import MapTR
+from maptr_ros.model.summary import example_inputs
 
 INPUT_NAMES = ("images", "lidar2img", "camera_mask")
 OUTPUT_NAMES = ("cls_logits", "pts")
@@ -25,8 +26,6 @@ def export_onnx(model: MapTR, path: str | Path, batch: int = 1, opset: int = 17)
     Inputs: ``images (B, N_cam, 3, H, W)`` float32, ``lidar2img (B, N_cam, 4, 4)`` float32,
     ``camera_mask (B, N_cam)`` bool; outputs as ``MapTR.forward``.
     """
-    from maptr_ros.model.summary import example_inputs
-
     config = model.config
     model = model.eval().to(memory_format=torch.contiguous_format)
     images, lidar2img = example_inputs(config, batch)

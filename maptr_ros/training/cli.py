@@ -18,6 +18,7 @@ from typing import Any
 
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint
 from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
+from maptr_ros.training.trainer import fit
 
 #: CLI flag destinations that map onto ``TrainConfig`` fields of another name.
 _RENAMED = {"config": "model"}
@@ -143,8 +144,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not Path(cfg.dataroot).is_dir():
             msg = f"dataset root not found: {cfg.dataroot}"
             raise TrainConfigError(msg)
-        from maptr_ros.training.trainer import fit
-
         run_dir = fit(cfg, resume=resume)
     except (TrainConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
         print(f"maptr-train: error: {exc}", file=sys.stderr)

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from maptr_ros.elements import MapElement
+from maptr_ros.evaluation import evaluate
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
 from maptr_ros.training.distributed import all_gather_objects
@@ -266,8 +267,6 @@ def evaluate_map(
 
     Returns ``(mAP, {"AP_<class>": AP})``.
     """
-    from maptr_ros.evaluation import evaluate
-
     result = evaluate(preds, gts)
     per_class = {
         f"AP_{name}": float(ap)

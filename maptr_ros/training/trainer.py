@@ -28,6 +28,8 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint, model_payload, save_checkpoint
+from maptr_ros.data import dataset as map_dataset
+from maptr_ros.data.dense_targets import DenseTargetConfig
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import build_criterion
@@ -115,9 +117,6 @@ class _StopFlag:
 
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
     """The training (augmented) and validation ``MapDataset`` of a run."""
-    from maptr_ros.data.dataset import MapDataset
-    from maptr_ros.data.dense_targets import DenseTargetConfig
-
     # The Predictor fits any camera image to the same size.
     image_size = model_config.image_size
     dense = None
@@ -130,7 +129,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
         )
 
     def make(split: str, train: bool) -> Dataset:
-        return MapDataset(
+        return map_dataset.MapDataset(
             cfg.dataroot,
             cfg.version,
             split,
@@ -147,12 +146,6 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
     train_set = make(cfg.train_split, cfg.augment)
     val_set = make(cfg.val_split, False) if cfg.val_split else None
     return train_set, val_set
-
-
-def _collate() -> Callable[[list[dict]], dict]:
-    from maptr_ros.data.dataset import collate
-
-    return collate
 
 
 def resolve_model_config(
@@ -229,7 +222,7 @@ def _fit(
     mcfg = resolve_model_config(cfg, model_config, ckpt)
     if train_set is None:
         train_set, val_set = build_datasets(cfg, mcfg)
-    collate = collate or _collate()
+    collate = collate or map_dataset.collate
     amp = resolve_amp(cfg.precision, device)
 
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
