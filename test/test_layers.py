@@ -1,0 +1,238 @@
+"""The import contract of the package: every module imports only from its own layer or the
+layers below it, and no module takes part in an import cycle.
+
+Layers, bottom to top (README, Layout):
+
+0. ``core``: classes, elements, frames, geometry, the nuScenes rig, rig calibration files,
+   can_bus, checkpoint files, the reference's JSON formats.
+1. ``model``: the network and its one camera preprocessing.
+2. ``predictor``: the ``Predictor`` and the pictures of map elements.
+3. ``data``: dataset reading, ground truth, synthetic data, the PyTorch dataset.
+4. ``evaluation``: Chamfer AP and its reports.
+5. ``training``: the training loop.
+6. ``applications``: the ROS node, the bag tools and the command lines.
+
+The checker reads the sources with ``ast`` (nothing is imported), so it sees every import,
+also those inside functions and under ``TYPE_CHECKING``. Each module gets its layer from
+``LAYER_OF``, an explicit table of module-name prefixes (the longest matching one wins); a
+module that no entry covers is an error, so a new package has to be placed deliberately.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+PACKAGE = "maptr_ros"
+PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
+
+LAYERS: tuple[str, ...] = (
+    "core",
+    "model",
+    "predictor",
+    "data",
+    "evaluation",
+    "training",
+    "applications",
+)
+
+#: Module-name prefixes (without ``maptr_ros.``) to layers; the longest matching prefix wins.
+LAYER_OF: dict[str, str] = {
+    "": "core",  # the package's own __init__
+    "classes": "core",
+    "elements": "core",
+    "frames": "core",
+    "geometry": "core",
+    "nuscenes_rig": "core",
+    "rig_calibration": "core",
+    "can_bus": "core",
+    "checkpoint": "core",
+    "formats": "core",
+    "model": "model",
+    "predictor": "predictor",
+    "visualization": "predictor",
+    "data": "data",
+    "data.cli": "applications",
+    "evaluation": "evaluation",
+    "evaluation.cli": "applications",
+    "evaluation.compare": "applications",
+    "evaluation.evaluator_bench": "applications",
+    "training": "training",
+    "training.cli": "applications",
+    "ros": "applications",
+    "bag": "applications",
+    "inference_bench": "applications",
+    "export": "applications",
+    "convert_official": "applications",
+    "demo": "applications",
+}
+
+
+@dataclass(frozen=True)
+class ImportEdge:
+    """One import of a package module by another, with the line it is on."""
+
+    importer: str
+    imported: str
+    line: int
+
+
+def module_name(path: Path, root: Path) -> str:
+    """``maptr_ros.a.b`` of ``root/a/b.py`` (``maptr_ros.a`` of ``root/a/__init__.py``)."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join([PACKAGE, *parts])
+
+
+def read_sources(root: Path) -> dict[str, str]:
+    """Every module of the package under ``root``: module name to source text."""
+    return {module_name(p, root): p.read_text() for p in sorted(root.rglob("*.py"))}
+
+
+def _absolute(importer: str, is_package: bool, node: ast.ImportFrom) -> str:
+    if not node.level:
+        return node.module or ""
+    base = importer.split(".") if is_package else importer.split(".")[:-1]
+    base = base[: len(base) - node.level + 1]
+    return ".".join([*base, node.module] if node.module else base)
+
+
+def package_imports(sources: Mapping[str, str], packages: Iterable[str] = ()) -> list[ImportEdge]:
+    """The imports of package modules by package modules, wherever in a file they are.
+
+    ``from maptr_ros.a import b`` counts as an import of ``maptr_ros.a.b`` when that is a
+    module, else of ``maptr_ros.a``. ``packages`` names the modules that are packages
+    (``__init__``), for relative imports.
+    """
+    is_package = set(packages)
+    edges = []
+    for importer, source in sources.items():
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = _absolute(importer, importer in is_package, node)
+                targets = [
+                    f"{base}.{alias.name}" if f"{base}.{alias.name}" in sources else base
+                    for alias in node.names
+                ]
+            else:
+                continue
+            for target in dict.fromkeys(targets):
+                if target == PACKAGE or target.startswith(f"{PACKAGE}."):
+                    edges.append(ImportEdge(importer, target, node.lineno))
+    return edges
+
+
+def layer_of(module: str) -> str:
+    """The layer of a package module (``LAYER_OF``); LookupError for a module no entry covers."""
+    name = module.removeprefix(PACKAGE).removeprefix(".")
+    matches = [p for p in LAYER_OF if p in ("", name) or name.startswith(f"{p}.")]
+    best = max(matches, key=len)
+    if best == "" and name:
+        msg = f"{module} has no layer: add it to LAYER_OF in test/test_layers.py"
+        raise LookupError(msg)
+    return LAYER_OF[best]
+
+
+def upward_imports(edges: Iterable[ImportEdge]) -> list[str]:
+    """Imports of a higher layer by a lower one, as readable lines."""
+    problems = []
+    for edge in edges:
+        low, high = layer_of(edge.importer), layer_of(edge.imported)
+        if LAYERS.index(high) > LAYERS.index(low):
+            problems.append(
+                f"{edge.importer} ({low}) imports {edge.imported} ({high}), line {edge.line}"
+            )
+    return problems
+
+
+def import_cycles(edges: Iterable[ImportEdge]) -> list[list[str]]:
+    """The import cycles among package modules (each as its modules in import order)."""
+    graph: dict[str, set[str]] = {}
+    for edge in edges:
+        if edge.imported != edge.importer:
+            graph.setdefault(edge.importer, set()).add(edge.imported)
+    cycles, state = [], {}  # state: 1 on the current path, 2 done
+    path: list[str] = []
+
+    def visit(module: str) -> None:
+        state[module] = 1
+        path.append(module)
+        for nxt in sorted(graph.get(module, ())):
+            if state.get(nxt) == 1:
+                cycles.append([*path[path.index(nxt) :], nxt])
+            elif nxt not in state:
+                visit(nxt)
+        path.pop()
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module)
+    return cycles
+
+
+def _packages(root: Path) -> list[str]:
+    return [module_name(p, root) for p in root.rglob("__init__.py")]
+
+
+def _edges() -> list[ImportEdge]:
+    return package_imports(read_sources(PACKAGE_DIR), _packages(PACKAGE_DIR))
+
+
+def test_every_module_has_a_layer() -> None:
+    unplaced = []
+    for module in read_sources(PACKAGE_DIR):
+        try:
+            layer_of(module)
+        except KeyError as exc:
+            unplaced.append(str(exc))
+    assert not unplaced, "\n".join(unplaced)
+
+
+def test_no_module_imports_a_higher_layer() -> None:
+    problems = upward_imports(_edges())
+    assert not problems, "\n".join(problems)
+
+
+def test_there_is_no_import_cycle() -> None:
+    cycles = import_cycles(_edges())
+    assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_checker_sees_a_lower_layer_importing_a_higher_one() -> None:
+    sources = {
+        f"{PACKAGE}.frames": "def f():\n    from maptr_ros.predictor import Predictor\n",
+        f"{PACKAGE}.predictor": "from maptr_ros import frames\n",
+        f"{PACKAGE}.model.maptr": "from ..training import trainer\n",
+        f"{PACKAGE}.training.trainer": "import maptr_ros.model.maptr\n",
+    }
+    problems = upward_imports(package_imports(sources, [f"{PACKAGE}.model"]))
+    assert problems == [
+        f"{PACKAGE}.frames (core) imports {PACKAGE}.predictor (predictor), line 2",
+        f"{PACKAGE}.model.maptr (model) imports {PACKAGE}.training.trainer (training), line 1",
+    ]
+    assert upward_imports(package_imports({f"{PACKAGE}.predictor": sources[
+        f"{PACKAGE}.predictor"]})) == []  # fmt: skip
+
+
+def test_the_checker_sees_an_import_cycle_inside_a_layer() -> None:
+    sources = {
+        f"{PACKAGE}.data.a": "from maptr_ros.data.b import x\n",
+        f"{PACKAGE}.data.b": "def g():\n    from maptr_ros.data import a\n",
+        f"{PACKAGE}.data.c": "from maptr_ros.data.a import y\n",
+    }
+    cycles = import_cycles(package_imports(sources))
+    assert cycles == [[f"{PACKAGE}.data.a", f"{PACKAGE}.data.b", f"{PACKAGE}.data.a"]]
+    assert not upward_imports(package_imports(sources))
+
+
+def test_a_module_without_a_layer_is_an_error() -> None:
+    with pytest.raises(LookupError, match=r"maptr_ros\.newpackage\.thing has no layer"):
+        layer_of(f"{PACKAGE}.newpackage.thing")
