@@ -37,7 +37,8 @@ class TrainConfig:
         weight_decay, backbone_lr_mult, grad_clip: AdamW decay, backbone lr factor, max
             gradient norm (0 disables clipping).
         warmup_steps, warmup_ratio, min_lr_ratio: the cosine schedule with linear warm-up.
-        precision: ``auto`` (bf16 on CPU, bf16 on CUDA if supported else fp16), ``fp32``,
+        precision: ``auto`` (bf16 on CPUs with native bf16, else fp32; bf16 on CUDA if
+            supported else fp16), ``fp32``,
             ``bf16`` or ``fp16`` (CUDA only, with loss scaling).
         cls_weight, pts_weight, dir_weight: loss (and matching) weights.
         permutation_group: GT orders of closed elements (``fixed`` is the ablation).

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from maptr_ros.elements import MapElement
+from maptr_ros.model.inference import cpu_supports_bf16
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
 from maptr_ros.training.distributed import all_gather_objects
@@ -46,12 +47,13 @@ class AmpSettings:
 
 
 def resolve_amp(precision: str, device: torch.device) -> AmpSettings:
-    """``auto``: bf16 on CPU, bf16 on CUDA when supported else fp16."""
+    """``auto``: on CUDA bf16 when supported, else fp16; on a CPU bf16 where it computes
+    bf16 natively (AVX-512-BF16 or AMX), else fp32 (emulated bf16 is slower than fp32)."""
     if precision == "auto":
-        if device.type == "cuda" and not torch.cuda.is_bf16_supported():
-            precision = "fp16"
+        if device.type == "cuda":
+            precision = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
         else:
-            precision = "bf16"
+            precision = "bf16" if cpu_supports_bf16() else "fp32"
     if precision == "fp16" and device.type != "cuda":
         msg = "fp16 training needs a CUDA device; use bf16 or fp32 on the CPU"
         raise ValueError(msg)
