@@ -1,5 +1,7 @@
 # Parameters of the mapper node (ros2 run maptr_ros mapper --ros-args --params-file ...).
-# Descriptions: `ros2 param describe /mapper <name>` or maptr_ros/ros/node.py (PARAMETERS).
+# Descriptions: `ros2 param describe /mapper <name>` or maptr_ros/ros/node_params.py.
+# Parameters marked 'run time' change on the running node (ros2 param set); the others are
+# read-only once the node runs.
 mapper:
   ros__parameters:
     # camera names, a subset of the model's cameras
@@ -12,8 +14,8 @@ mapper:
     camera_info_topic: '/{camera}/camera_info'
     # 'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)
     input_type: raw
-    # 'sensor_data' (best effort, depth 5) or 'reliable'
-    input_qos: sensor_data
+    # 'auto' (match the publishers: reliable when all are), 'reliable', 'best_effort' or 'sensor_data'
+    input_qos: auto
     # model checkpoint; empty: the model shipped in models/
     checkpoint: ''
     # 'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'
@@ -22,21 +24,25 @@ mapper:
     precision: auto
     # 'auto', 'eager', 'compile', 'onnxruntime' or 'reference'
     backend: auto
-    # elements scoring below this are not published [0.0, 1.0]
+    # elements scoring below this are not published [0.0, 1.0] (run time)
     score_threshold: 0.3
-    # largest stamp spread within a camera set, s [0.0, 1.0]
+    # largest stamp spread within a camera set, s [0.0, 1.0] (run time)
     sync_slop: 0.06
-    # a camera silent for this long is left out, s [0.01, 60.0]
+    # a camera silent for this long is left out, s [0.01, 60.0] (run time)
     camera_timeout: 0.5
-    # frames this far from the other cameras are rejected, s [0.01, 3600.0]
+    # frames this far from the other cameras are rejected, s [0.01, 3600.0] (run time)
     max_stamp_skew: 2.0
-    # the fewest cameras a set may have
+    # the fewest cameras a set may have [1, 6] (run time)
     min_cameras: 1
-    # frame_id of the output: the calibration's frame
+    # frame of the output; extrinsics are looked up relative to it
     output_frame: base_link
-    # rig calibration YAML; empty: the shipped nuScenes rig
+    # TF frame of the network's BEV frame (nuScenes LIDAR_TOP); absent: the nuScenes mounting
+    bev_frame: LIDAR_TOP
+    # fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'
+    odom_frame: ''
+    # rig calibration YAML instead of TF; empty: extrinsics from TF
     calibration_file: ''
-    # seconds between /diagnostics messages [0.05, 60.0]
+    # seconds between /diagnostics messages [0.05, 60.0] (run time)
     diagnostics_period: 1.0
-    # shift every output point forward by this (tests only) [-100.0, 100.0]
+    # shift every output point forward by this (tests only) [-100.0, 100.0] (run time)
     debug_offset_m: 0.0

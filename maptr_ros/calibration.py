@@ -16,10 +16,11 @@ A calibration file is YAML (read with ``yaml.safe_load``)::
         height: 900
 
 The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
-not sent one. Images whose header ``frame_id`` is neither empty nor the camera's
-``frame_id`` (default: the camera's name) are rejected as coming from an uncalibrated
-camera. ``config/nuscenes_rig.yaml`` (the default) holds the nuScenes rig of
-``maptr_ros.rig``.
+not sent one. With a file, the node takes the extrinsics from it, not from TF; an image
+whose header ``frame_id`` is neither empty nor the camera's ``frame_id`` (default: the
+camera's name) is a warning (once), and the image is used: the topic says which camera it
+is. ``config/nuscenes_rig.yaml`` holds the nuScenes rig of ``maptr_ros.rig``, the
+fallback for frames TF does not have.
 """
 
 from __future__ import annotations

@@ -263,10 +263,6 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
         info.k = [float("nan")] * 9
         publisher.info_pubs["CAM_BACK"].publish(info)
 
-    def unknown_camera():
-        msg = publisher.image_msg(4, stamp + 1000, frame_id="CAM_ROOF")
-        publisher.image_pubs["CAM_BACK_LEFT"].publish(msg)
-
     def stamp_backwards():
         publisher.image_pubs["CAM_FRONT"].publish(publisher.image_msg(0, stamp - 10**9))
 
@@ -283,7 +279,7 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
     cases = [
         (bad_encoding, "bad_encoding"), (bad_step, "bad_size"),
         (zero_camera_info, "bad_camera_info"), (nan_camera_info, "bad_camera_info"),
-        (unknown_camera, "unknown_camera"), (stamp_backwards, "stamp_backwards"),
+        (stamp_backwards, "stamp_backwards"),
         (stamp_far_away, "stamp_skew"), (wrong_size, "bad_size"),
     ]  # fmt: skip
     wait_until(lambda: bool(raw_node["diagnostics"].messages), 10.0, "diagnostics")
@@ -357,8 +353,12 @@ def test_flood_drops_old_sets_and_keeps_latency_and_memory_bounded(raw_node, cam
     time.sleep(1.5)  # drain and report
     values = last_diagnostics(raw_node)
     assert int(values["sets_dropped"]) > dropped_start
+    # nothing silently lost: one diagnostics message accounts for every set formed, the one
+    # in progress and the one waiting included (the node counts them under one lock)
     formed, processed = int(values["sets_formed"]), int(values["sets_processed"])
-    assert formed == processed + int(values["sets_dropped"])  # nothing silently lost
+    dropped, failed = int(values["sets_dropped"]), int(values["inference_errors"])
+    assert formed == processed + dropped + failed + int(values["sets_in_flight"])
+    assert values["accounting"].startswith("sets_formed = sets_processed + sets_dropped")
     assert rss_end - rss_start < 100.0, (rss_start, rss_end)
     inference_p99 = float(values["inference_ms_p99"])
     # one set may wait for the one in progress: never a growing queue

@@ -17,7 +17,7 @@ from maptr_ros.calibration import (
 )
 from maptr_ros.elements import MapElement
 from maptr_ros.ros.messages import elements_msg_to_markers, elements_to_msg, msg_to_elements
-from maptr_ros.ros.node import PARAMETERS
+from maptr_ros.ros.node_params import PARAMETERS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,4 +68,8 @@ def test_bad_calibration_files_name_the_problem(tmp_path: Path, text: str, match
 def test_parameter_file_matches_the_declared_defaults() -> None:
     data = yaml.safe_load((REPO / "config" / "mapper.yaml").read_text())
     params = data["mapper"]["ros__parameters"]
-    assert params == {name: default for name, default, _, _ in PARAMETERS}
+    assert params == {spec.name: spec.default for spec in PARAMETERS}
+    text = (REPO / "config" / "mapper.yaml").read_text()
+    for spec in PARAMETERS:  # the file says which parameters change at run time
+        comment = text.split(f"    {spec.name}:")[0].rsplit("\n", 2)[-2]
+        assert ("run time" in comment) == spec.runtime, spec.name

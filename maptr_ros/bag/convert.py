@@ -2,13 +2,19 @@
 
 Per key-frame sample and camera: ``CompressedImage`` with the original JPEG bytes (or a raw
 ``rgb8`` ``Image``) and ``CameraInfo`` on the node's default topics, stamped with the
-sample's timestamp; ``/tf`` with the ego pose (``map`` to ``base_link``); ``/hd_map/gt``
-with the ground truth as a ``MapElementArray`` in ``base_link``. ``/tf_static`` once, at the
-start, with every camera and the BEV frame (``LIDAR_TOP``) relative to ``base_link``.
+sample's timestamp; ``/hd_map/gt`` with the ground truth as a ``MapElementArray`` in
+``base_link``. ``/tf`` carries the ego pose (``map`` to ``base_link``) at every camera
+``sample_data`` of the scenes, sweeps included (12 Hz on nuScenes), and at every key frame
+(the LiDAR's pose, which the images' stamp is), with the quaternion as nuScenes stores it,
+each written before the images of its time: a node can difference successive poses for the
+network's ``can_bus`` and finds the pose of a camera set when the set arrives.
+``/tf_static`` once, at the start, with every camera and the BEV frame (``LIDAR_TOP``)
+relative to ``base_link``.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -23,6 +29,7 @@ from tqdm import tqdm
 
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter
+from maptr_ros.data.ego_track import EgoPose, ego_track
 from maptr_ros.frames import invert_transform, matrix_to_quaternion
 from maptr_ros.rig import LIDAR_NAME
 from maptr_ros.ros.messages import elements_to_msg, ns_to_stamp
@@ -41,9 +48,14 @@ GT_MODEL_ID = "ground_truth"
 
 
 def transform_msg(
-    T_parent_from_child: np.ndarray, parent: str, child: str, stamp: Time
+    T_parent_from_child: np.ndarray,
+    parent: str,
+    child: str,
+    stamp: Time,
+    rotation_wxyz: np.ndarray | None = None,
 ) -> TransformStamped:
-    """A ``TransformStamped`` for a 4x4 transform from ``child`` to ``parent``."""
+    """A ``TransformStamped`` for a 4x4 transform from ``child`` to ``parent``; its quaternion
+    is ``rotation_wxyz`` where the source gives one (else the matrix's, w >= 0)."""
     out = TransformStamped()
     out.header = Header(stamp=stamp, frame_id=parent)
     out.child_frame_id = child
@@ -51,7 +63,9 @@ def transform_msg(
     out.transform.translation.x, out.transform.translation.y, out.transform.translation.z = (
         float(t[0]), float(t[1]), float(t[2]),
     )  # fmt: skip
-    w, x, y, z = matrix_to_quaternion(T_parent_from_child[:3, :3])
+    if rotation_wxyz is None:
+        rotation_wxyz = matrix_to_quaternion(T_parent_from_child[:3, :3])
+    w, x, y, z = rotation_wxyz
     out.transform.rotation.w, out.transform.rotation.x = float(w), float(x)
     out.transform.rotation.y, out.transform.rotation.z = float(y), float(z)
     return out
@@ -84,6 +98,18 @@ def raw_image_msg(jpeg: bytes, header: Header, path: str | Path) -> Image:
     )  # fmt: skip
 
 
+def _write_poses(bag: BagWriter, poses: deque[EgoPose], until_ns: int | None) -> None:
+    """``/tf`` (``map`` to ``base_link``) of the poses up to ``until_ns`` (None: all), taken
+    from the front of ``poses`` (in time order)."""
+    while poses and (until_ns is None or poses[0].timestamp * 1000 <= until_ns):
+        pose = poses.popleft()
+        pose_ns = pose.timestamp * 1000
+        tf = transform_msg(
+            pose.T_global_from_ego, MAP_FRAME, BASE_FRAME, ns_to_stamp(pose_ns), pose.rotation_wxyz
+        )
+        bag.write(TF_TOPIC, TFMessage(transforms=[tf]), pose_ns)
+
+
 def convert(
     dataroot: str | Path,
     version: str,
@@ -104,9 +130,10 @@ def convert(
         msg = f"no samples for scenes {list(scenes)} in {dataroot}; scenes there: {known}"
         raise BagError(msg)
     records.sort(key=lambda r: r.timestamp)
+    poses = deque(ego_track(dataroot, version, {r.scene_name for r in records}))
     with BagWriter(out, storage) as bag:
         first = records[0]
-        first_ns = first.timestamp * 1000
+        first_ns = min(first.timestamp, poses[0].timestamp if poses else first.timestamp) * 1000
         static = TFMessage()
         stamp0 = ns_to_stamp(first_ns)
         static.transforms.append(
@@ -119,6 +146,7 @@ def convert(
         for record in tqdm(records, desc="writing bag", unit="sample", disable=not progress):
             stamp_ns = record.timestamp * 1000
             stamp = ns_to_stamp(stamp_ns)
+            _write_poses(bag, poses, stamp_ns)  # the pose of the set before its images
             for cam, path, (width, height), k in zip(
                 record.camera_names,
                 record.image_paths,
@@ -137,10 +165,6 @@ def convert(
                 else:
                     jpeg = CompressedImage(header=header, format="jpeg", data=data)
                     bag.write(COMPRESSED_TOPIC.format(camera=cam), jpeg, stamp_ns)
-            tf = TFMessage(
-                transforms=[transform_msg(record.T_global_from_ego, MAP_FRAME, BASE_FRAME, stamp)]
-            )
-            bag.write(TF_TOPIC, tf, stamp_ns)
             gt = elements_to_msg(
                 reader.map_elements(record),
                 record.T_ego_from_bev,
@@ -149,4 +173,5 @@ def convert(
                 GT_MODEL_ID,
             )
             bag.write(GT_TOPIC, gt, stamp_ns)
+        _write_poses(bag, poses, None)  # the sweeps after the last key frame
     return len(records)

@@ -2,7 +2,9 @@
 
 Camera messages go through the node's own ``CameraInput``, ``CameraSynchronizer`` and
 ``MapInference`` in log-time order, with the log time standing in for the arrival time, so
-the output equals what the live node publishes when it keeps up with the bag.
+the output equals what the live node publishes when it keeps up with the bag. For models
+that take the ``can_bus``, ``/tf`` feeds a ``TransformBuffer`` and the node's
+``CanBusInput`` gives each set's vector, as in the node.
 """
 
 from __future__ import annotations
@@ -16,10 +18,18 @@ from tqdm import tqdm
 from maptr_ros.bag.calibration import rig_from_bag
 from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.ros.camera_sync import CameraSynchronizer, FrameRejected
+from maptr_ros.ros.ego_pose import CanBusInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
 from maptr_ros.ros.pipeline import CameraInput, MapInference
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, MARKERS_TOPIC, parse_camera_topic
+from maptr_ros.ros.tf_buffer import TransformBuffer
+from maptr_ros.ros.topics import (
+    ELEMENTS_TOPIC,
+    MARKERS_TOPIC,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    parse_camera_topic,
+)
 
 
 def run_offline(
@@ -47,9 +57,14 @@ def run_offline(
     bad: Counter[str] = Counter()
     processed = 0
     camera_names = set(cameras)
+    transforms = TransformBuffer()
+    can_bus = CanBusInput(transforms, rig.frame_id, wait_s=0.0) if inference.uses_can_bus else None
     with BagWriter(out, storage) as writer:
         messages = read_bag(bag, report=report)
         for message in tqdm(messages, desc="offline", unit="msg", disable=not progress):
+            if message.topic in (TF_TOPIC, TF_STATIC_TOPIC) and can_bus is not None:
+                transforms.add(message.decode(), static=message.topic == TF_STATIC_TOPIC)
+                continue
             found = parse_camera_topic(message.topic, camera_names)
             if found is None:
                 continue
@@ -66,9 +81,17 @@ def run_offline(
                 continue
             if camera_set is None:
                 continue
-            result = inference.run(camera_set)
+            vector = None if can_bus is None else can_bus.vector(camera_set.stamp_ns)
+            result = inference.run(camera_set, can_bus=vector)
             stamp_ns = stamp_to_ns(result.header.stamp)
             writer.write(ELEMENTS_TOPIC, result, stamp_ns)
             writer.write(MARKERS_TOPIC, elements_msg_to_markers(result), stamp_ns)
             processed += 1
-    return {"sets_processed": processed, "bad_messages": dict(bad), "problems": report.problems}
+    summary: dict[str, Any] = {
+        "sets_processed": processed,
+        "bad_messages": dict(bad),
+        "problems": report.problems,
+    }
+    if can_bus is not None:
+        summary.update(can_bus.counters())
+    return summary

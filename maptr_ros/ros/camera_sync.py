@@ -26,6 +26,7 @@ class CameraFrame:
         image: ``(H, W, 3)`` uint8 RGB at the network's input scale.
         intrinsics: ``(3, 3)`` camera matrix of ``image`` (already scaled).
         received_ns: monotonic clock when it arrived, nanoseconds.
+        frame_id: the image header's ``frame_id`` (the camera's optical frame in TF).
     """
 
     camera: str
@@ -33,6 +34,7 @@ class CameraFrame:
     image: Any
     intrinsics: Any
     received_ns: int
+    frame_id: str = ""
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,15 @@
 """The ``mapper`` node: six cameras in, a vectorized HD map out.
 
 Camera callbacks decode and validate each message and hand it to the synchroniser; complete
-camera sets go into a one-slot mailbox that a worker thread drains, so the newest set always
-wins and latency stays bounded when the network is slower than the cameras. Results go out
+camera sets go into a one-slot mailbox (``maptr_ros.ros.mailbox``) that a worker thread
+drains, so the newest set always wins and latency stays bounded when the network is slower
+than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
+``frame_id`` (or from a calibration file; ``maptr_ros.ros.extrinsics``) and, for models that
+take it, the ``can_bus`` from the ego pose in TF (``maptr_ros.ros.ego_pose``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
-``/hd_map/markers``; ``/diagnostics`` reports rates, latencies, drops and bad input.
+``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
+accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
+publishers' offers (``maptr_ros.ros.qos_match``).
 """
 
 from __future__ import annotations
@@ -17,65 +22,41 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
 from maptr_ros.calibration import default_calibration_path, load_calibration
-from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.ros.camera_health import CameraHealth
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
+from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
+from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
-from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers
+from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
+from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers, stamp_to_ns
+from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
 from maptr_ros.ros.pipeline import CameraInput, MapInference
+from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.stats import NodeStats
-from maptr_ros.ros.topics import (
-    CAMERA_INFO_TOPIC,
-    COMPRESSED_TOPIC,
-    DIAGNOSTICS_TOPIC,
-    ELEMENTS_TOPIC,
-    IMAGE_TOPIC,
-    MARKERS_TOPIC,
-)
+from maptr_ros.ros.tf_listener import tf_listener
+from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
 
 NODE_NAME = "mapper"
+#: Seconds between re-reads of the input publishers' QoS offers.
+QOS_REFRESH_S = 1.0
+#: The synchroniser's attribute for each run-time sync parameter.
+_SYNC_ATTRIBUTES = {
+    "sync_slop": "slop_s",
+    "camera_timeout": "timeout_s",
+    "max_stamp_skew": "max_skew_s",
+    "min_cameras": "min_cameras",
+}
 
-
-#: The node's parameters: name, default, description, (low, high) for floating point ones.
-#: Defaults are repeated in config/mapper.yaml for users; a test keeps the two in step.
-PARAMETERS: tuple[tuple[str, object, str, tuple[float, float] | None], ...] = (
-    ("cameras", list(CAMERA_NAMES), "camera names, a subset of the model's cameras", None),
-    ("image_topic", IMAGE_TOPIC, "sensor_msgs/Image topic pattern", None),
-    ("compressed_topic", COMPRESSED_TOPIC, "CompressedImage topic pattern", None),
-    ("camera_info_topic", CAMERA_INFO_TOPIC, "CameraInfo topic pattern", None),
-    ("input_type", "raw", "'raw' (sensor_msgs/Image) or 'compressed' (JPEG/PNG)", None),
-    ("input_qos", "sensor_data", "'sensor_data' (best effort, depth 5) or 'reliable'", None),
-    ("checkpoint", "", "model checkpoint; empty: the model shipped in models/", None),
-    ("device", "auto", "'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'", None),
-    ("precision", "auto", "'auto', 'fp32', 'bf16' or 'fp16'", None),
-    ("backend", "auto", "'auto', 'eager', 'compile', 'onnxruntime' or 'reference'", None),
-    ("score_threshold", 0.3, "elements scoring below this are not published", (0.0, 1.0)),
-    ("sync_slop", 0.06, "largest stamp spread within a camera set, s", (0.0, 1.0)),
-    ("camera_timeout", 0.5, "a camera silent for this long is left out, s", (0.01, 60.0)),
-    (
-        "max_stamp_skew",
-        2.0,
-        "frames this far from the other cameras are rejected, s",
-        (0.01, 3600.0),
-    ),
-    ("min_cameras", 1, "the fewest cameras a set may have", None),
-    ("output_frame", "base_link", "frame_id of the output: the calibration's frame", None),
-    ("calibration_file", "", "rig calibration YAML; empty: the shipped nuScenes rig", None),
-    ("diagnostics_period", 1.0, "seconds between /diagnostics messages", (0.05, 60.0)),
-    (
-        "debug_offset_m",
-        0.0,
-        "shift every output point forward by this (tests only)",
-        (-100.0, 100.0),
-    ),
-)
+__all__ = ["NODE_NAME", "PARAMETERS", "MapperNode", "main"]
 
 
 def default_checkpoint_path() -> Path:
@@ -85,52 +66,17 @@ def default_checkpoint_path() -> Path:
     return default_checkpoint()
 
 
-class _LatestSetMailbox:
-    """A one-slot mailbox: a new set replaces an unclaimed one, which counts as dropped.
-
-    ``take`` also returns how long the set waited (ms): the queueing the node's latency
-    figures keep apart from its own overhead.
-    """
-
-    def __init__(self, stats: NodeStats) -> None:
-        self._cond = threading.Condition()
-        self._set: CameraSet | None = None
-        self._put_ns = 0
-        self._closed = False
-        self._stats = stats
-
-    def put(self, camera_set: CameraSet) -> None:
-        with self._cond:
-            if self._set is not None:
-                self._stats.count("sets_dropped")
-            self._set, self._put_ns = camera_set, time.monotonic_ns()
-            self._cond.notify()
-
-    def take(self) -> tuple[CameraSet | None, float]:
-        """Block until a set is there (returns it and its wait in ms) or the mailbox is
-        closed (returns None)."""
-        with self._cond:
-            while self._set is None and not self._closed:
-                self._cond.wait()
-            camera_set, self._set = self._set, None
-            return camera_set, (time.monotonic_ns() - self._put_ns) * 1e-6
-
-    def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-
-
 class MapperNode(Node):
     """Runs MapTR on synchronized camera sets and publishes the vector map."""
 
     def __init__(self, predictor_factory=None) -> None:
         super().__init__(NODE_NAME)
-        self._declare_parameters()
+        declare_parameters(self)
         p = self._param
         self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
-        self.rig = load_calibration(p("calibration_file") or default_calibration_path())
+        calibration_file = p("calibration_file")
+        self.rig = load_calibration(calibration_file or default_calibration_path())
 
         from maptr_ros.predictor import Predictor
 
@@ -144,10 +90,23 @@ class MapperNode(Node):
         )
         self.inference.check_cameras(self.cameras)
         self.model_id = self.inference.model_id
-        config = self.predictor.config
-        self.camera_input = CameraInput(self.rig, config.input_size)
+        self.camera_input = CameraInput(self.rig, self.predictor.config.input_size)
 
         self.stats = NodeStats(self.cameras)
+        self.health = CameraHealth(self.cameras)
+        self.tf = tf_listener(self)
+        if calibration_file:
+            self.extrinsics_source = f"calibration file {calibration_file}"
+            self.extrinsics = RigExtrinsics(self.rig, self._report, self.extrinsics_source)
+        else:
+            self.extrinsics_source = "tf"
+            self.extrinsics = TfExtrinsics(
+                self.tf, self.rig, self.output_frame, p("bev_frame"), self._report
+            )
+        self.can_bus: CanBusInput | None = None
+        if self.inference.uses_can_bus:
+            odom_frames = (p("odom_frame"),) if p("odom_frame") else DEFAULT_ODOM_FRAMES
+            self.can_bus = CanBusInput(self.tf, self.output_frame, odom_frames, self._report)
         self.sync = CameraSynchronizer(
             self.cameras,
             slop_s=p("sync_slop"),
@@ -156,72 +115,105 @@ class MapperNode(Node):
             min_cameras=p("min_cameras"),
         )
         self._sync_lock = threading.Lock()
-        self._mailbox = _LatestSetMailbox(self.stats)
+        self._mailbox = LatestSetMailbox()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.elements_pub = self.create_publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-
-        compressed = p("input_type") == "compressed"
-        input_qos = qos_profile_sensor_data
-        if p("input_qos") == "reliable":
-            input_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-        for camera in self.cameras:
-            info_topic = p("camera_info_topic").format(camera=camera)
-            self.create_subscription(
-                CameraInfo,
-                info_topic,
-                lambda msg, c=camera: self._on_camera_info(c, msg),
-                input_qos,
-            )
-            if compressed:
-                topic = p("compressed_topic").format(camera=camera)
-                msg_type = CompressedImage
-            else:
-                topic = p("image_topic").format(camera=camera)
-                msg_type = Image
-            self.create_subscription(
-                msg_type,
-                topic,
-                lambda msg, c=camera: self._on_image(c, msg),
-                input_qos,
-            )
-        self.create_timer(p("diagnostics_period"), self._publish_diagnostics)
+        self.inputs = self._subscribe_inputs()
+        self.create_timer(QOS_REFRESH_S, self._refresh_qos)
+        self._diagnostics_timer = self.create_timer(
+            p("diagnostics_period"), self._publish_diagnostics
+        )
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self._worker = threading.Thread(target=self._run_worker, name="maptr-worker", daemon=True)
         self._worker.start()
         self.get_logger().info(
             f"mapper ready: model {self.model_id} on {getattr(self.predictor, 'device', '?')}, "
-            f"cameras {', '.join(self.cameras)} ({p('input_type')} images), "
+            f"cameras {', '.join(self.cameras)} ({p('input_type')} images, input_qos "
+            f"{p('input_qos')}), extrinsics from {self.extrinsics_source} ({self.tf.backend}), "
             f"output {ELEMENTS_TOPIC} in {self.output_frame}"
         )
 
-    # parameters -------------------------------------------------------------------------
-
-    def _declare_parameters(self) -> None:
-        for name, default, text, value_range in PARAMETERS:
-            descriptor = ParameterDescriptor(description=text)
-            if value_range is not None:
-                low, high = value_range
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=low, to_value=high)
-                ]
-            self.declare_parameter(name, default, descriptor)
-        for name, allowed in (("input_type", ("raw", "compressed")),
-                              ("input_qos", ("sensor_data", "reliable"))):  # fmt: skip
-            value = self._param(name)
-            if value not in allowed:
-                msg = f"parameter {name} must be {' or '.join(map(repr, allowed))}, not {value!r}"
-                raise ValueError(msg)
-
     def _param(self, name: str):
         return self.get_parameter(name).value
+
+    def _subscribe_inputs(self) -> dict[str, MatchedSubscription]:
+        """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
+        ``info_<camera>``."""
+        p = self._param
+        compressed = p("input_type") == "compressed"
+        pattern = p("compressed_topic") if compressed else p("image_topic")
+        image_type = CompressedImage if compressed else Image
+        inputs = {}
+        for camera in self.cameras:
+            inputs[f"info_{camera}"] = MatchedSubscription(
+                self,
+                CameraInfo,
+                p("camera_info_topic").format(camera=camera),
+                lambda msg, c=camera: self._on_camera_info(c, msg),
+                p("input_qos"),
+            )
+            inputs[f"image_{camera}"] = MatchedSubscription(
+                self,
+                image_type,
+                pattern.format(camera=camera),
+                lambda msg, c=camera: self._on_image(c, msg),
+                p("input_qos"),
+            )
+        return inputs
+
+    def _refresh_qos(self) -> None:
+        for subscription in self.inputs.values():
+            change = subscription.refresh()
+            if change is not None:
+                self.stats.count("qos_changes")
+                self.get_logger().info(change)
+
+    # parameters -------------------------------------------------------------------------
+
+    def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate run-time changes (ranges and read-only flags are checked by rclpy)."""
+        for param in params:
+            if param.name == "min_cameras" and int(param.value) > len(self.cameras):
+                reason = f"min_cameras {param.value} is more than the {len(self.cameras)} cameras"
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Put run-time changes into effect (from the next camera set on)."""
+        for param in params:
+            name, value = param.name, param.value
+            if name == "score_threshold":
+                self.inference.score_threshold = float(value)
+            elif name == "debug_offset_m":
+                self.inference.debug_offset_m = float(value)
+            elif name in _SYNC_ATTRIBUTES:
+                with self._sync_lock:
+                    setattr(self.sync, _SYNC_ATTRIBUTES[name], value)
+            elif name == "diagnostics_period":
+                self.destroy_timer(self._diagnostics_timer)
+                self._diagnostics_timer = self.create_timer(
+                    float(value), self._publish_diagnostics
+                )
+            else:
+                continue
+            self.get_logger().info(f"parameter {name} is now {value!r}")
 
     # callbacks --------------------------------------------------------------------------
 
     def _warn(self, kind: str, text: str) -> None:
         self.stats.count(kind)
         self.get_logger().warning(f"{text} (dropped)", throttle_duration_sec=5.0)
+
+    def _report(self, kind: str, message: str) -> None:
+        """A change of where extrinsics or can_bus come from (said once per change)."""
+        if kind.endswith("_from_tf"):
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warning(message)
 
     def _on_camera_info(self, camera: str, msg: CameraInfo) -> None:
         try:
@@ -230,9 +222,11 @@ class MapperNode(Node):
             self._warn(exc.kind, f"{camera}: {exc}")
 
     def _on_image(self, camera: str, msg: Image | CompressedImage) -> None:
+        received_ns = time.monotonic_ns()
         self.stats.count_image(camera)
+        self.health.on_image(camera, stamp_to_ns(msg.header.stamp), received_ns)
         try:
-            frame = self.camera_input.frame(camera, msg, time.monotonic_ns())
+            frame = self.camera_input.frame(camera, msg, received_ns)
             with self._sync_lock:
                 camera_set = self.sync.add(frame)
         except (InvalidMessageError, FrameRejected) as exc:
@@ -240,7 +234,6 @@ class MapperNode(Node):
             return
         if camera_set is None:
             return
-        self.stats.count("sets_formed")
         if camera_set.missing:
             self.stats.count("sets_with_missing_cameras")
             self.get_logger().warning(
@@ -260,13 +253,17 @@ class MapperNode(Node):
             try:
                 self._process(camera_set, queued_ms)
             except Exception as exc:  # a failure on one set must not stop the node
-                self.stats.count("inference_errors")
+                self._mailbox.done(ok=False)
                 self.get_logger().error(
                     f"inference failed: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0
                 )
+            else:
+                self._mailbox.done(ok=True)
 
     def _process(self, camera_set: CameraSet, queued_ms: float = 0.0) -> None:
-        out = self.inference.run(camera_set)
+        extrinsics = self.extrinsics.resolve(camera_set.frames)
+        can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
+        out = self.inference.run(camera_set, extrinsics, can_bus)
         self.elements_pub.publish(out)
         self.markers_pub.publish(elements_msg_to_markers(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
@@ -277,6 +274,8 @@ class MapperNode(Node):
 
     def _publish_diagnostics(self) -> None:
         values = self.stats.snapshot()
+        values.update(self._mailbox.accounting())
+        values["accounting"] = ACCOUNTING
         stamp_ns = self.get_clock().now().nanoseconds
         with self._sync_lock:
             now_ns = time.monotonic_ns()
@@ -285,13 +284,40 @@ class MapperNode(Node):
         for camera, (offset_ms, age_ms) in offsets.items():
             values[f"stamp_offset_ms_{camera}"] = round(offset_ms, 1)
             values[f"age_ms_{camera}"] = round(age_ms, 1)
+        health, behind = self.health.report(now_ns)
+        values.update(health)
+        for key, subscription in self.inputs.items():
+            values[f"qos_{key}"] = subscription.reliability_name
+        values["extrinsics"] = self.extrinsics_source
+        values["tf_backend"] = self.tf.backend
+        extrinsics_status = self.extrinsics.status()
+        values.update(extrinsics_status)
+        values.update(self.extrinsics.counters())
+        if self.can_bus is None:
+            values["can_bus"] = "unused by the model"
+        else:
+            values["can_bus"] = self.can_bus.status()
+            values.update(self.can_bus.counters())
         missing = [c for c in self.cameras if c not in active]
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
-        level = DiagnosticStatus.OK if not missing else DiagnosticStatus.WARN
-        text = "ok" if not missing else f"missing cameras: {', '.join(missing)}"
+        problems = []
+        if missing:
+            problems.append(f"missing cameras: {', '.join(missing)}")
+        for text in behind:
+            problems.append(text)
+            self.get_logger().warning(text, throttle_duration_sec=10.0)
+        fallback = [k.removeprefix("extrinsics_") for k, v in extrinsics_status.items()
+                    if "fallback" in v]  # fmt: skip
+        if fallback:
+            problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
+        if "fallback" in str(values["can_bus"]):
+            problems.append("can_bus fallback: no ego pose in TF")
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         self.diagnostics_pub.publish(
-            diagnostics_msg(stamp_ns, f"{NODE_NAME}: map inference", values, level, text)
+            diagnostics_msg(
+                stamp_ns, f"{NODE_NAME}: map inference", values, level, "; ".join(problems) or "ok"
+            )
         )
 
     def destroy_node(self) -> None:

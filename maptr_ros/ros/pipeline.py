@@ -1,9 +1,10 @@
 """The per-message work shared by the live node and the offline bag runner.
 
 ``CameraInput`` turns camera messages into ``CameraFrame`` s (decode, validate, intrinsics
-for the decoded size); ``MapInference`` runs the predictor on a ``CameraSet`` and builds the
-output ``MapElementArray``. Both are free of rclpy, so the offline path gives exactly what
-the node publishes.
+for the decoded size); ``MapInference`` runs the predictor on a ``CameraSet`` (with the set's
+extrinsics and, for models that take it, the ``can_bus``) and builds the output
+``MapElementArray``. Both are free of rclpy, so the offline path gives exactly what the
+node publishes.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from maptr_msgs.msg import MapElementArray
 from maptr_ros.calibration import CalibrationError, RigCalibration
 from maptr_ros.elements import MapElement
 from maptr_ros.ros.camera_sync import CameraFrame, CameraSet
+from maptr_ros.ros.extrinsics import SetExtrinsics
 from maptr_ros.ros.images import (
     InvalidMessageError,
     compressed_image_to_rgb,
@@ -45,23 +47,22 @@ class CameraInput:
         self._camera_info[camera] = intrinsics_from_camera_info(msg)
 
     def frame(self, camera: str, msg: Any, received_ns: int) -> CameraFrame:
-        """A ``CameraFrame`` of an ``Image`` or ``CompressedImage``; InvalidMessageError if bad."""
+        """A ``CameraFrame`` of an ``Image`` or ``CompressedImage``; InvalidMessageError if bad.
+
+        The header's ``frame_id`` goes with the frame: where the camera is, is the
+        extrinsics' business (``maptr_ros.ros.extrinsics``), not a reason to drop it.
+        """
         if camera not in self.rig.cameras:
             msg_ = f"camera {camera!r} is not in the calibration"
-            raise InvalidMessageError("unknown_camera", msg_)
-        frame_id = msg.header.frame_id
-        if frame_id and frame_id != self.rig.camera_frame_id(camera):
-            msg_ = (
-                f"image frame_id {frame_id!r} is not the calibrated frame of {camera} "
-                f"({self.rig.camera_frame_id(camera)!r})"
-            )
             raise InvalidMessageError("unknown_camera", msg_)
         if hasattr(msg, "format"):
             image = compressed_image_to_rgb(msg, self._jpeg_reduction(camera))
         else:
             image = raw_image_to_rgb(msg)
         intrinsics = self._intrinsics(camera, image.shape[1], image.shape[0])
-        return CameraFrame(camera, stamp_to_ns(msg.header.stamp), image, intrinsics, received_ns)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        frame_id = str(msg.header.frame_id)
+        return CameraFrame(camera, stamp_ns, image, intrinsics, received_ns, frame_id)
 
     def _full_size(self, camera: str) -> tuple[np.ndarray, int, int]:
         if camera in self._camera_info:
@@ -110,7 +111,8 @@ class MapInference:
 
     Args:
         predictor: a ``maptr_ros.predictor.Predictor``.
-        rig: the calibration; the output is in ``rig.frame_id`` coordinates.
+        rig: the calibration used when ``run`` is given no extrinsics; the output is then in
+            ``rig.frame_id`` coordinates.
         output_frame: the ``frame_id`` written into the output header.
         score_threshold: elements scoring less are left out.
         debug_offset_m: shift every output point forward (for regression-check tests).
@@ -131,10 +133,15 @@ class MapInference:
         self.debug_offset_m = float(debug_offset_m)
         self.model_cameras = list(predictor.config.camera_names)
         self.model_id = str(getattr(predictor, "model_id", "maptr"))
-        self.T_camera_from_bev = {}
-        for camera in self.model_cameras:
-            if camera in rig.cameras:
-                self.T_camera_from_bev[camera] = rig.T_camera_from_bev(camera)
+        self.rig_extrinsics = SetExtrinsics(
+            {c: rig.T_camera_from_bev(c) for c in self.model_cameras if c in rig.cameras},
+            rig.T_base_from_bev,
+        )
+
+    @property
+    def uses_can_bus(self) -> bool:
+        """Whether the model takes the ``can_bus`` input (models converted from MapTR's)."""
+        return bool(getattr(self.predictor, "uses_can_bus", False))
 
     def check_cameras(self, cameras: Sequence[str]) -> None:
         """Raise CalibrationError unless every camera is known to the rig and the model."""
@@ -147,19 +154,43 @@ class MapInference:
             msg = f"cameras {', '.join(uncalibrated)} are not in the calibration"
             raise CalibrationError(msg)
 
-    def run(self, camera_set: CameraSet) -> MapElementArray:
-        """The map for one camera set, as the message the node publishes."""
+    def run(
+        self,
+        camera_set: CameraSet,
+        extrinsics: SetExtrinsics | None = None,
+        can_bus: np.ndarray | None = None,
+    ) -> MapElementArray:
+        """The map for one camera set, as the message the node publishes.
+
+        Args:
+            camera_set: the synchronized images.
+            extrinsics: the set's geometry (from TF); None: the rig's.
+            can_bus: ``(18,)`` ego pose and motion (``maptr_ros.can_bus``), passed to models
+                that take it (``uses_can_bus``) and ignored for the others.
+        """
+        geometry = self.rig_extrinsics if extrinsics is None else extrinsics
         by_camera = {f.camera: f for f in camera_set.frames}
-        images, intrinsics, extrinsics = [], [], []
+        images, intrinsics, T_camera_from_bev = [], [], []
         for camera in self.model_cameras:
             frame = by_camera.get(camera)
             images.append(None if frame is None else frame.image)
             intrinsics.append(np.eye(3) if frame is None else frame.intrinsics)
-            extrinsics.append(self.T_camera_from_bev.get(camera, np.eye(4)))
+            T = geometry.T_camera_from_bev.get(camera)
+            if T is None:
+                T = self.rig_extrinsics.T_camera_from_bev.get(camera, np.eye(4))
+            T_camera_from_bev.append(T)
         camera_mask = np.array([c in by_camera for c in self.model_cameras])
+        extra = {}
+        if can_bus is not None and self.uses_can_bus:
+            extra["can_bus"] = np.asarray(can_bus, dtype=np.float64)
         start = time.perf_counter()
         elements = self.predictor.predict(
-            images, intrinsics, extrinsics, camera_mask, score_threshold=self.score_threshold
+            images,
+            intrinsics,
+            T_camera_from_bev,
+            camera_mask,
+            score_threshold=self.score_threshold,
+            **extra,
         )
         inference_ms = (time.perf_counter() - start) * 1e3
         if self.debug_offset_m:
@@ -169,7 +200,7 @@ class MapInference:
             ]
         return elements_to_msg(
             elements,
-            self.rig.T_base_from_bev,
+            geometry.T_output_from_bev,
             camera_set.stamp_ns,
             self.output_frame,
             self.model_id,

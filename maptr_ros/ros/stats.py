@@ -14,7 +14,10 @@ LATENCY_WINDOW = 200
 
 
 class NodeStats:
-    """Counts events (bad messages by kind, sets formed, dropped, processed) and latencies."""
+    """Counts events (bad messages by kind, fallbacks) and latencies of processed sets.
+
+    What becomes of every camera set is counted by the mailbox (``maptr_ros.ros.mailbox``).
+    """
 
     def __init__(self, cameras: Sequence[str]) -> None:
         self._lock = threading.Lock()
@@ -49,7 +52,6 @@ class NodeStats:
         end-to-end time minus the predictor's ``inference_ms`` and the queueing.
         """
         with self._lock:
-            self._counts["sets_processed"] += 1
             self._inference_ms.append(inference_ms)
             self._end_to_end_ms.append(end_to_end_ms)
             self._queued_ms.append(queued_ms)
