@@ -144,8 +144,15 @@ def write_dataset(
     step: float = 5.0,
     image_size: tuple[int, int] = (1600, 900),
     splits: dict[str, list[str]] | None = None,
+    sweeps: int = 0,
 ) -> Path:
-    """Write the tables, the map and the images; returns ``dataroot``."""
+    """Write the tables, the map and the images; returns ``dataroot``.
+
+    ``sweeps`` adds that many non-key-frame camera ``sample_data`` between two key frames
+    (tables only, no image files), each camera 1 ms after the previous one, with its own ego
+    pose on the straight line, its quaternion stored with w < 0 (nuScenes stores either
+    sign).
+    """
     dataroot = Path(dataroot)
     table_dir = dataroot / VERSION
     table_dir.mkdir(parents=True, exist_ok=True)
@@ -223,6 +230,8 @@ def write_dataset(
                     "next": f"sd_{n}_{i + 1}" if i < num_samples - 1 else "",
                 }
             )
+    if sweeps:
+        sd_tab = _with_sweeps(sd_tab, ego_tab, num_samples, sweeps, yaw, step)
     tables = {
         "category": [],
         "attribute": [],
@@ -268,3 +277,46 @@ def write_dataset(
     if splits is not None:
         (table_dir / "splits.json").write_text(json.dumps(splits))
     return dataroot
+
+
+def _with_sweeps(
+    sd_tab: list[dict], ego_tab: list[dict], num_samples: int, sweeps: int, yaw: float, step: float
+) -> list[dict]:
+    """The key-frame ``sample_data`` with camera sweeps in between, chains relinked; the
+    sweeps' ego poses are appended to ``ego_tab``."""
+    by_channel: dict[str, list[dict]] = {}
+    for sd in sd_tab:
+        by_channel.setdefault(sd["calibrated_sensor_token"].removeprefix("calib_"), []).append(sd)
+    out = []
+    for channel, key_frames in by_channel.items():
+        chain = []
+        offset_us = CAMERA_NAMES.index(channel) * 1000 if channel in CAMERA_NAMES else 0
+        for i, key in enumerate(key_frames):
+            chain.append(key)
+            if channel not in CAMERA_NAMES or i == num_samples - 1:
+                continue
+            for j in range(1, sweeps + 1):
+                f = j / (sweeps + 1)
+                ts = key["timestamp"] + int(f * 500_000) + offset_us
+                distance = (i + f) * step
+                pose_token = f"ego_{channel}_{i}_{j}"
+                ego_tab.append(
+                    {
+                        "token": pose_token,
+                        "timestamp": ts,
+                        "translation": [distance * np.cos(yaw), distance * np.sin(yaw), 0.0],
+                        "rotation": [-v for v in _yaw_quat(yaw)],
+                    }
+                )
+                sweep = dict(key, token=f"sd_{channel}_{i}_{j}", timestamp=ts, is_key_frame=False)
+                sweep.update(
+                    sample_token=f"sample{i + 1}",
+                    ego_pose_token=pose_token,
+                    filename=f"sweeps/{channel}/tiny_{channel}_{i}_{j}.jpg",
+                )
+                chain.append(sweep)
+        for k, sd in enumerate(chain):
+            sd["prev"] = chain[k - 1]["token"] if k > 0 else ""
+            sd["next"] = chain[k + 1]["token"] if k + 1 < len(chain) else ""
+        out.extend(chain)
+    return out

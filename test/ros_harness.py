@@ -115,16 +115,29 @@ def console_script(name: str) -> str:
     return found
 
 
+def process_env(env: dict[str, str] | None = None, unset: Sequence[str] = ()) -> dict[str, str]:
+    """This process's environment with ``env`` added and the ``unset`` names removed."""
+    full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+    for name in unset:
+        full_env.pop(name, None)
+    return full_env
+
+
 @contextmanager
 def launched(
-    command: Sequence[str], log_path: Path, env: dict[str, str] | None = None
+    command: Sequence[str],
+    log_path: Path,
+    env: dict[str, str] | None = None,
+    unset: Sequence[str] = (),
 ) -> Iterator[subprocess.Popen[bytes]]:
     """Run a command (e.g. ``[console_script('mapper'), '--ros-args', ...]``) for a test.
 
-    Output goes to ``log_path``. On exit the process gets SIGINT, then SIGKILL after 5 s;
-    its log is printed if the test failed so the reason is visible.
+    Output goes to ``log_path``; ``env`` adds variables, ``unset`` removes them (e.g. the
+    suite's ``FASTDDS_BUILTIN_TRANSPORTS`` for a test of the default transport). On exit the
+    process gets SIGINT, then SIGKILL after 5 s; its log is printed if the test failed so
+    the reason is visible.
     """
-    full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+    full_env = process_env(env, unset)
     with log_path.open("wb") as log:
         proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=full_env)
         try:

@@ -8,6 +8,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from maptr_ros.bag.convert import convert
@@ -82,6 +83,61 @@ def test_converted_bag_reads_back_with_independent_readers(bag: Path) -> None:
         message.decode()  # every message decodes with the ROS classes too
     gts = [m.decode() for m in messages if m.topic == "/hd_map/gt"]
     assert all(g.elements for g in gts) and all(g.model_id == "ground_truth" for g in gts)
+
+
+def test_convert_writes_the_ego_pose_of_every_camera_frame_before_the_images(
+    tmp_path: Path,
+) -> None:
+    """Sweeps included, quaternions as stored, each pose before the images of its time: what
+    the node differences into its can_bus (velocity, yaw) when it replays the bag."""
+    from nuscenes_tiny import VERSION, write_dataset
+
+    from maptr_ros.can_bus import GRAVITY
+    from maptr_ros.ros.ego_pose import CanBusInput
+    from maptr_ros.ros.messages import stamp_to_ns
+    from maptr_ros.ros.tf_buffer import TransformBuffer
+
+    yaw, step = 0.3, 5.0  # 5 m per key frame, 0.5 s apart: 10 m/s
+    root = write_dataset(tmp_path / "tiny", num_samples=3, yaw=yaw, step=step, sweeps=2,
+                         image_size=(320, 180))  # fmt: skip
+    out = tmp_path / "bag"
+    assert convert(root, VERSION, out, progress=False) == 3
+    report = ReadReport(out)
+    messages = list(read_bag(out, report=report))
+    assert report.ok and report.out_of_order == 0
+    poses = [(m.decode().transforms[0], m.log_time_ns) for m in messages if m.topic == "/tf"]
+    key_frames = [1_000_000 + i * 500_000 for i in range(3)]
+    sweeps = [t + f + 1000 * c for t in key_frames[:2] for f in (166_666, 333_333)
+              for c in range(6)]  # fmt: skip
+    assert [stamp_to_ns(tf.header.stamp) for tf, _ in poses] == [
+        t * 1000 for t in sorted(key_frames + sweeps)
+    ]
+    for tf, log_time in poses:
+        assert (tf.header.frame_id, tf.child_frame_id) == ("map", "base_link")
+        assert log_time == stamp_to_ns(tf.header.stamp)
+        t = stamp_to_ns(tf.header.stamp) * 1e-9 - 1.0  # seconds since the first key frame
+        np.testing.assert_allclose(
+            [tf.transform.translation.x, tf.transform.translation.y],
+            np.array([np.cos(yaw), np.sin(yaw)]) * step * t / 0.5,
+            atol=0.05,  # the sweeps' camera offsets of up to 5 ms
+        )
+    negative = [tf for tf, _ in poses if tf.transform.rotation.w < 0]
+    assert len(negative) == len(sweeps)  # the sweeps' quaternions keep their stored sign
+    for image in (m for m in messages if m.topic.endswith("/compressed")):
+        stamp = image.decode().header.stamp
+        before = [tf for tf, t in poses if t <= image.log_time_ns]
+        assert stamp_to_ns(before[-1].header.stamp) == stamp_to_ns(stamp)
+
+    buffer = TransformBuffer()  # the node's view of the bag's /tf
+    for m in messages:
+        if m.topic == "/tf":
+            buffer.add(m.decode())
+    can_bus = CanBusInput(buffer, "base_link", ("map", "odom"))
+    vectors = [can_bus.vector(t * 1000) for t in key_frames]
+    np.testing.assert_allclose(vectors[-1][13:16], [2 * step, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(vectors[-1][7:10], [0.0, 0.0, GRAVITY], atol=1e-6)
+    assert vectors[-1][16] == pytest.approx(yaw)
+    assert can_bus.counters()["can_bus_fallback"] == 0
 
 
 def test_sqlite3_storage(dataset: Path, tmp_path: Path) -> None:

@@ -25,6 +25,9 @@ BEHIND_RATIO = 0.8
 WINDOW_S = 5.0
 #: The other cameras need this many images in the window for a verdict.
 MIN_IMAGES = 5
+#: No verdict before the cameras have been watched this long, seconds (start-up, a QoS
+#: change re-subscribing the cameras one after the other).
+MIN_WATCH_S = 3.0
 #: A stamp step longer than this is a pause, not lost images, seconds.
 MAX_GAP_S = 1.0
 
@@ -98,6 +101,7 @@ class CameraHealth:
         with self._lock:
             if self._first_ns is None:
                 return {}, []
+            watched_s = (now_ns - self._first_ns) * 1e-9
             span_s = min(self.window_ns, max(now_ns - self._first_ns, 1)) * 1e-9
             counts = {}
             for camera, state in self._state.items():
@@ -112,8 +116,10 @@ class CameraHealth:
                 others = [n for c, n in counts.items() if c != camera]
                 reference = float(np.median(others)) if others else 0.0
                 mine = counts[camera]
-                if reference < MIN_IMAGES or mine == 0 or mine >= self.behind_ratio * reference:
-                    continue  # no verdict, silent (the synchroniser's business), or keeping up
+                if watched_s < MIN_WATCH_S or reference < MIN_IMAGES:
+                    continue  # too early for a verdict
+                if mine == 0 or mine >= self.behind_ratio * reference:
+                    continue  # silent (the synchroniser's business), or keeping up
                 warnings.append(self._warning(camera, mine, reference, span_s))
             return values, warnings
 

@@ -19,8 +19,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 #: The values of the node's ``input_qos`` parameter.
 INPUT_QOS_CHOICES = ("auto", "reliable", "best_effort", "sensor_data")
-#: Keep-last depth of the input subscriptions.
-INPUT_DEPTH = 5
+#: Keep-last depth of the input subscriptions: a second of a 10 Hz camera, so that a reliable
+#: subscription rides out a busy moment of the node without its history overwriting images.
+INPUT_DEPTH = 10
 
 
 def reliability_for_offers(offered: Sequence[ReliabilityPolicy]) -> ReliabilityPolicy:

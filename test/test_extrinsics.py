@@ -1,0 +1,163 @@
+"""Extrinsics from TF or a calibration file, and can_bus from the ego pose, without DDS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import TransformStamped
+from tf2_msgs.msg import TFMessage
+
+from maptr_ros.calibration import nuscenes_rig
+from maptr_ros.can_bus import GRAVITY, can_bus_vector
+from maptr_ros.frames import matrix_to_quaternion
+from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.ros.camera_sync import CameraFrame
+from maptr_ros.ros.ego_pose import CanBusInput, fallback_can_bus
+from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
+from maptr_ros.ros.messages import ns_to_stamp
+from maptr_ros.ros.tf_buffer import TransformBuffer
+
+
+def tf(parent: str, child: str, T: np.ndarray, stamp_ns: int = 0, wxyz=None) -> TransformStamped:
+    out = TransformStamped()
+    out.header.frame_id, out.child_frame_id = parent, child
+    out.header.stamp = ns_to_stamp(stamp_ns)
+    t = out.transform.translation
+    t.x, t.y, t.z = (float(v) for v in T[:3, 3])
+    w, x, y, z = matrix_to_quaternion(T[:3, :3]) if wxyz is None else wxyz
+    r = out.transform.rotation
+    r.w, r.x, r.y, r.z = float(w), float(x), float(y), float(z)
+    return out
+
+
+def frames(frame_id=lambda camera: f"{camera.lower()}_optical_frame") -> list[CameraFrame]:
+    return [CameraFrame(c, 0, None, None, 0, frame_id(c)) for c in CAMERA_NAMES]
+
+
+def rig_tf(shift_m: float = 0.0, cameras=CAMERA_NAMES) -> TFMessage:
+    """The nuScenes rig on /tf_static under the driver's lower-case names, shifted forward."""
+    rig = nuscenes_rig()
+    sensors = [(f"{c.lower()}_optical_frame", rig.cameras[c]) for c in cameras]
+    out = TFMessage()
+    for name, sensor in [*sensors, ("lidar_top", rig.bev)]:
+        T = sensor.T_base_from_sensor.copy()
+        T[0, 3] += shift_m
+        out.transforms.append(tf("base_link", name, T))
+    return out
+
+
+class Reports(list):
+    def __call__(self, kind: str, message: str) -> None:
+        self.append((kind, message))
+
+
+def test_tf_extrinsics_follow_the_frame_ids_and_a_shift_of_every_sensor():
+    buffer = TransformBuffer()
+    buffer.add(rig_tf(), static=True)
+    reports = Reports()
+    extrinsics = TfExtrinsics(buffer, nuscenes_rig(), "base_link", "lidar_top", reports)
+    got = extrinsics.resolve(frames())
+    rig = nuscenes_rig()
+    for camera in CAMERA_NAMES:
+        np.testing.assert_allclose(
+            got.T_camera_from_bev[camera], rig.T_camera_from_bev(camera), atol=1e-9
+        )
+    np.testing.assert_allclose(got.T_output_from_bev, rig.T_base_from_bev, atol=1e-12)
+    assert {k for k, _ in reports} == {"extrinsics_from_tf"} and len(reports) == 7
+    assert extrinsics.status()["extrinsics_CAM_FRONT"] == "tf cam_front_optical_frame"
+    buffer.add(rig_tf(shift_m=1.0), static=True)
+    shifted = extrinsics.resolve(frames())
+    for camera in CAMERA_NAMES:  # the network sees the same geometry ...
+        np.testing.assert_allclose(
+            shifted.T_camera_from_bev[camera], got.T_camera_from_bev[camera], atol=1e-9
+        )
+    moved = shifted.T_output_from_bev[:3, 3] - got.T_output_from_bev[:3, 3]
+    np.testing.assert_allclose(moved, [1.0, 0.0, 0.0], atol=1e-12)  # ... the map moves 1 m
+    assert len(reports) == 7  # nothing new to say
+    assert extrinsics.counters() == {"extrinsics_fallback": 0}
+
+
+def test_frames_missing_from_tf_fall_back_to_the_rig_once_and_recover():
+    buffer = TransformBuffer()
+    buffer.add(rig_tf(cameras=CAMERA_NAMES[1:]), static=True)  # no CAM_FRONT
+    reports = Reports()
+    extrinsics = TfExtrinsics(buffer, nuscenes_rig(), "base_link", "lidar_top", reports)
+    for _ in range(3):
+        got = extrinsics.resolve(frames())
+    fallbacks = [m for k, m in reports if k == "extrinsics_fallback"]
+    assert len(fallbacks) == 1 and "CAM_FRONT" in fallbacks[0]
+    assert "cam_front_optical_frame" in fallbacks[0] and "/tf_static" in fallbacks[0]
+    assert extrinsics.status()["extrinsics_CAM_FRONT"] == "nuScenes rig (fallback)"
+    assert extrinsics.counters() == {"extrinsics_fallback": 3}
+    np.testing.assert_allclose(
+        got.T_camera_from_bev["CAM_FRONT"], nuscenes_rig().T_camera_from_bev("CAM_FRONT")
+    )
+    buffer.add(rig_tf(), static=True)
+    extrinsics.resolve(frames())
+    assert reports[-1] == ("extrinsics_from_tf", reports[-1][1]) and "CAM_FRONT" in reports[-1][1]
+    unnamed = extrinsics.resolve(frames(lambda camera: ""))
+    assert "no frame_id" in reports[-1][1]
+    np.testing.assert_allclose(
+        unnamed.T_camera_from_bev["CAM_BACK"], nuscenes_rig().T_camera_from_bev("CAM_BACK")
+    )
+
+
+def test_a_frame_id_other_than_the_calibration_files_is_a_warning_not_a_drop():
+    reports = Reports()
+    extrinsics = RigExtrinsics(nuscenes_rig(), reports, "calibration file rig.yaml")
+    for _ in range(4):
+        got = extrinsics.resolve(frames())
+    assert len(reports) == 6 and all(k == "frame_id_mismatch" for k, _ in reports)
+    assert "'cam_front_optical_frame'" in reports[0][1] and "'CAM_FRONT'" in reports[0][1]
+    assert extrinsics.counters() == {"frame_id_mismatch": 24}
+    np.testing.assert_allclose(
+        got.T_camera_from_bev["CAM_BACK"], nuscenes_rig().T_camera_from_bev("CAM_BACK")
+    )
+    extrinsics.resolve(frames(lambda camera: camera))  # the file's own names: nothing to say
+    assert len(reports) == 6
+
+
+def yaw_pose(yaw: float, xy) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:2, 3] = xy
+    return T
+
+
+def test_can_bus_from_successive_ego_poses_in_tf():
+    """A drive at 5 m/s heading north, sampled at 50 Hz; sets at 10 Hz in between."""
+    heading = np.pi / 2
+    buffer = TransformBuffer()
+    for k in range(100):
+        t_ns = k * 20_000_000
+        T = yaw_pose(heading, (0.0, 5.0 * t_ns * 1e-9))
+        q = -matrix_to_quaternion(T[:3, :3])  # the source's sign: w < 0
+        buffer.add(TFMessage(transforms=[tf("odom", "base_link", T, t_ns, wxyz=q)]))
+    reports = Reports()
+    can_bus = CanBusInput(buffer, "base_link", ("map", "odom"), reports)
+    vectors = [can_bus.vector(10_000_000 + k * 100_000_000) for k in range(10)]
+    last = vectors[-1]
+    assert reports == [("can_bus_from_tf", reports[0][1])] and "odom" in reports[0][1]
+    np.testing.assert_allclose(last[:3], 0.0)  # first-frame zeroing, as the reference
+    np.testing.assert_allclose(last[3:7], q, atol=1e-12)  # the quaternion as TF gave it
+    np.testing.assert_allclose(last[13:16], [5.0, 0.0, 0.0], atol=1e-6)  # forward, ego frame
+    np.testing.assert_allclose(last[7:10], [0.0, 0.0, GRAVITY], atol=1e-6)  # no acceleration
+    np.testing.assert_allclose(last[10:13], 0.0, atol=1e-9)
+    assert last[16] == pytest.approx(heading)
+    assert (
+        can_bus.status() == "tf odom -> base_link" and can_bus.counters()["can_bus_fallback"] == 0
+    )
+
+
+def test_without_an_ego_pose_can_bus_is_the_documented_fallback_said_once():
+    reports = Reports()
+    can_bus = CanBusInput(TransformBuffer(), "base_link", ("map", "odom"), reports)
+    for k in range(3):
+        vector = can_bus.vector(k * 100_000_000)
+    np.testing.assert_array_equal(vector, fallback_can_bus())
+    np.testing.assert_array_equal(fallback_can_bus(), can_bus_vector(np.eye(4)))
+    assert fallback_can_bus()[9] == pytest.approx(GRAVITY) and fallback_can_bus()[16] == 0.0
+    assert len(reports) == 1 and reports[0][0] == "can_bus_fallback"
+    assert "'map'" in reports[0][1] and "'odom'" in reports[0][1]
+    assert can_bus.counters() == {"can_bus_fallback": 3}

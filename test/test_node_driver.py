@@ -1,0 +1,296 @@
+"""The mapper with a camera driver written outside the project, over the default transport.
+
+The driver (``ros_scripts/camera_driver.py``, its own process) publishes six raw 640x360
+``rgb8`` cameras at 10 Hz with lower-case optical frame ids, the extrinsics on
+``/tf_static`` only, reliable QoS; the node runs the shipped model with no calibration file.
+Neither process uses the suite's ``FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA``: this is the
+transport a user gets. The tests share one node and one driver, in file order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from maptr_msgs.msg import MapElementArray
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from ros_harness import console_script, launched, process_env, stop_process, wait_until
+from test_node import RELIABLE, stamp_of
+
+from maptr_ros.rig import CAMERA_NAMES
+
+DRIVER = Path(__file__).parent / "ros_scripts" / "camera_driver.py"
+DEFAULT_TRANSPORT = ("FASTDDS_BUILTIN_TRANSPORTS",)  # unset: Fast DDS's default (UDP + SHM)
+BURST = 100  # 10 s of camera sets at 10 Hz
+
+
+class DriverProcess:
+    """The camera driver in its own process, commanded through its stdin."""
+
+    def __init__(self, log_path: Path, reliability: str = "reliable") -> None:
+        self.log = log_path.open("w")
+        command = [sys.executable, str(DRIVER), "--reliability", reliability]
+        self.process = subprocess.Popen(
+            command,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            text=True,
+            env=process_env(unset=DEFAULT_TRANSPORT),
+        )
+        self.replies: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.replies.put(line.strip())
+
+    def command(self, line: str, timeout: float = 120.0) -> str:
+        """Send one command; returns the driver's answer once it is done."""
+        assert self.process.stdin is not None and self.process.poll() is None, "driver died"
+        self.process.stdin.write(line + "\n")
+        self.process.stdin.flush()
+        return self.replies.get(timeout=timeout)
+
+    def burst(self, count: int) -> tuple[int, int]:
+        """Publish ``count`` sets; their first and last stamps."""
+        _, sent, first, last = self.command(f"burst {count}").split()
+        assert int(sent) == count
+        return int(first), int(last)
+
+    def stop(self) -> None:
+        """Quit (idempotent)."""
+        if self.process.poll() is None:
+            assert self.process.stdin is not None
+            with contextlib.suppress(BrokenPipeError):
+                self.process.stdin.write("quit\n")
+                self.process.stdin.close()
+            try:
+                self.process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                stop_process(self.process)
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def mapper(ros_graph, tmp_path_factory) -> Iterator[dict]:
+    """``mapper`` with the shipped model, extrinsics from TF, default transport."""
+    log = tmp_path_factory.mktemp("driver_node") / "mapper.log"
+    outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
+    diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
+    command = [
+        console_script("mapper"), "--ros-args", "-p", "score_threshold:=0.0",
+        "-p", "bev_frame:=lidar_top", "-p", "diagnostics_period:=0.25",
+    ]  # fmt: skip
+    with launched(command, log, unset=DEFAULT_TRANSPORT) as process:
+        ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
+        yield {"process": process, "outputs": outputs, "diagnostics": diagnostics, "log": log}
+
+
+@pytest.fixture(scope="module")
+def driver(mapper, tmp_path_factory) -> Iterator[DriverProcess]:
+    """The reliable driver, streaming until the node has matched it and answered."""
+    process = DriverProcess(tmp_path_factory.mktemp("driver") / "driver.log")
+    try:
+        expected = {f"qos_image_{c}": "reliable" for c in CAMERA_NAMES}
+        expected |= {f"extrinsics_{c}": f"tf {c.lower()}_optical_frame" for c in CAMERA_NAMES}
+        expected["extrinsics_BEV"] = "tf lidar_top"
+
+        def ready(values: dict[str, str]) -> bool:
+            return all(values.get(k) == v for k, v in expected.items())
+
+        wait_for_status(mapper, lambda status: ready(values_of(status)), 120.0)
+        wait_until(lambda: full_outputs(mapper), 60.0, "an answer with six cameras")
+        yield process
+    finally:
+        process.stop()
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def wait_for_status(
+    mapper: dict, predicate: Callable[[DiagnosticStatus], bool], timeout: float
+) -> DiagnosticStatus:
+    """The first node status from now on that satisfies ``predicate``."""
+    start = len(mapper["diagnostics"].messages)
+    found: list[DiagnosticStatus] = []
+
+    def check() -> bool:
+        for message in mapper["diagnostics"].messages[start:]:
+            if predicate(message.status[0]):
+                found.append(message.status[0])
+                return True
+        return False
+
+    try:
+        wait_until(check, timeout, "a diagnostics status")
+    except TimeoutError:
+        last = mapper["diagnostics"].messages[-1:] or [None]
+        raise TimeoutError(f"no such status; the last: {last[0]}") from None
+    return found[0]
+
+
+def image_counts(mapper: dict) -> dict[str, int]:
+    """Images the node received per camera, once no more are arriving (a second still)."""
+    previous: dict[str, int] = {}
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        time.sleep(1.0)
+        values = values_of(mapper["diagnostics"].messages[-1].status[0])
+        counts = {c: int(values[f"images_{c}"]) for c in CAMERA_NAMES}
+        if counts == previous:
+            return counts
+        previous = counts
+    raise TimeoutError("images kept arriving for a minute after the driver stopped")
+
+
+def full_outputs(mapper: dict, first: int = 0, last: int = 2**63) -> list[MapElementArray]:
+    """The node's answers with all six cameras, stamped within [first, last]."""
+    return [
+        m
+        for m in list(mapper["outputs"].messages)
+        if len(m.cameras) == 6 and first <= stamp_of(m) <= last
+    ]
+
+
+def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, driver):
+    driver.command("pause")
+    before = image_counts(mapper)
+    first, last = driver.burst(BURST)
+    after = image_counts(mapper)
+    received = {c: after[c] - before[c] for c in CAMERA_NAMES}
+    assert all(n >= 0.95 * BURST for n in received.values()), str((before, received))
+    assert full_outputs(mapper, first, last), "the node did not answer the burst"
+    status = mapper["diagnostics"].messages[-1].status[0]
+    values = values_of(status)
+    assert values["tf_backend"] and values["extrinsics"] == "tf"
+    assert "receives" not in status.message  # no camera named as lossy
+    assert "Traceback" not in mapper["log"].read_text()
+
+
+def _points(msg: MapElementArray) -> list[tuple[int, np.ndarray]]:
+    return [(e.class_id, np.array([[p.x, p.y, p.z] for p in e.points])) for e in msg.elements]
+
+
+def test_shifting_every_sensor_one_metre_forward_shifts_the_map_one_metre(mapper, driver):
+    first, last = driver.burst(20)
+    before = full_outputs(mapper, first, last)[-1]
+    assert driver.command("shift 1.0") == "ok shift"
+    time.sleep(1.0)  # /tf_static reaches the node long before the next images matter
+    first, last = driver.burst(20)
+    after = full_outputs(mapper, first, last)[-1]  # two seconds after the shift
+    driver.command("shift 0.0")
+    old, new = _points(before), _points(after)
+    assert len(old) == len(new) == 50
+    for class_id, pts in new:
+        moved = pts - np.array([1.0, 0.0, 0.0])
+        errors = [np.abs(moved - p).max() for c, p in old if c == class_id and len(p) == len(pts)]
+        assert errors and min(errors) < 0.2
+    shift = np.mean(np.concatenate([p for _, p in new]), 0) - np.mean(
+        np.concatenate([p for _, p in old]), 0
+    )
+    np.testing.assert_allclose(shift, [1.0, 0.0, 0.0], atol=0.2)
+
+
+def test_a_thinned_out_camera_is_named_with_the_cause_and_the_fixes(mapper, driver):
+    driver.command("thin CAM_BACK 0.5")
+    driver.command("stream")
+    try:
+        status = wait_for_status(mapper, lambda s: "CAM_BACK receives" in s.message, 60.0)
+    finally:
+        driver.command("thin CAM_BACK 0.0")
+        driver.command("pause")
+    assert status.level == DiagnosticStatus.WARN
+    for fix in ("input_qos", "input_type:=compressed", "FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA"):
+        assert fix in status.message
+    values = values_of(status)
+    assert int(values["stamp_gaps_CAM_BACK"]) > 0 and int(values["images_missing_CAM_BACK"]) > 0
+    assert "CAM_FRONT receives" not in status.message
+
+
+def _parameter(name: str, value: object) -> Parameter:
+    if isinstance(value, float):
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    elif isinstance(value, int):
+        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    else:
+        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(value))
+    return Parameter(name=name, value=v)
+
+
+def call(ros_graph, service_type, name: str, request):
+    client = ros_graph.node.create_client(service_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=30.0)
+        future = client.call_async(request)
+        wait_until(future.done, 30.0, f"{name} to answer")
+        return future.result()
+    finally:
+        ros_graph.node.destroy_client(client)
+
+
+def set_parameters(ros_graph, **values) -> list:
+    request = SetParameters.Request(parameters=[_parameter(k, v) for k, v in values.items()])
+    return call(ros_graph, SetParameters, "/mapper/set_parameters", request).results
+
+
+def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driver, ros_graph):
+    first, last = driver.burst(5)
+    reference = full_outputs(mapper, first, last)[-1]
+    confident = [e.score for e in reference.elements if e.score >= 0.5]
+    (result,) = set_parameters(ros_graph, score_threshold=0.5)
+    assert result.successful, result.reason
+    try:
+        first, last = driver.burst(5)
+        after = full_outputs(mapper, first, last)[-1]
+        assert all(e.score >= 0.5 for e in after.elements)
+        np.testing.assert_allclose([e.score for e in after.elements], confident, atol=1e-5)
+    finally:
+        set_parameters(ros_graph, score_threshold=0.0)
+    for name, value in (("input_qos", "best_effort"), ("checkpoint", "/tmp/x.pt"),
+                        ("bev_frame", "base_link"), ("cameras", "CAM_FRONT")):  # fmt: skip
+        (result,) = set_parameters(ros_graph, **{name: value})
+        assert not result.successful and "read-only" in result.reason, (name, result.reason)
+    (result,) = set_parameters(ros_graph, min_cameras=7)
+    assert not result.successful
+    results = set_parameters(ros_graph, sync_slop=0.03, camera_timeout=2.0, diagnostics_period=0.3)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    request = GetParameters.Request(names=["sync_slop", "camera_timeout", "input_qos"])
+    values = call(ros_graph, GetParameters, "/mapper/get_parameters", request).values
+    assert [values[0].double_value, values[1].double_value] == [0.03, 2.0]
+    assert values[2].string_value == "auto"
+    first, last = driver.burst(5)  # the node still answers with the new tolerances
+    assert full_outputs(mapper, first, last)
+    log = mapper["log"].read_text()
+    assert "parameter sync_slop is now 0.03" in log and "parameter diagnostics_period" in log
+
+
+def test_a_best_effort_driver_is_matched_best_effort(mapper, driver, tmp_path):
+    driver.stop()  # its publishers leave: the node re-reads the offers
+    replacement = DriverProcess(tmp_path / "driver.log", reliability="best_effort")
+    try:
+        expected = {f"qos_image_{c}": "best_effort" for c in CAMERA_NAMES}
+        wait_for_status(
+            mapper, lambda s: all(values_of(s).get(k) == v for k, v in expected.items()), 60.0
+        )
+        start = time.time_ns()
+        wait_until(
+            lambda: any(stamp_of(m) > start for m in full_outputs(mapper)), 60.0, "an answer"
+        )
+    finally:
+        replacement.stop()
+    assert "qos_changes" in values_of(mapper["diagnostics"].messages[-1].status[0])
+    assert mapper["process"].poll() is None
