@@ -32,6 +32,8 @@ from maptr_ros.rig import CAMERA_NAMES
 DRIVER = Path(__file__).parent / "ros_scripts" / "camera_driver.py"
 DEFAULT_TRANSPORT = ("FASTDDS_BUILTIN_TRANSPORTS",)  # unset: Fast DDS's default (UDP + SHM)
 BURST = 100  # 10 s of camera sets at 10 Hz
+#: A burst long enough for full camera sets to form whatever the first images' delays.
+SHORT_BURST = 30
 
 
 class DriverProcess:
@@ -143,18 +145,24 @@ def wait_for_status(
     return found[0]
 
 
+#: Seconds without a new image or answer after which the node is done with a burst: longer
+#: than Fast DDS's heartbeat period (3 s), after which a reliable writer repairs lost
+#: fragments of a large image.
+STILL_S = 4.0
+
+
 def image_counts(mapper: dict) -> dict[str, int]:
-    """Images the node received per camera, once no more are arriving (a second still)."""
+    """Images the node received per camera, once no more are arriving."""
     previous: dict[str, int] = {}
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 90.0
     while time.monotonic() < deadline:
-        time.sleep(1.0)
+        time.sleep(STILL_S)
         values = values_of(mapper["diagnostics"].messages[-1].status[0])
         counts = {c: int(values[f"images_{c}"]) for c in CAMERA_NAMES}
         if counts == previous:
             return counts
         previous = counts
-    raise TimeoutError("images kept arriving for a minute after the driver stopped")
+    raise TimeoutError("images kept arriving for 90 s after the driver stopped")
 
 
 def full_outputs(mapper: dict, first: int = 0, last: int = 2**63) -> list[MapElementArray]:
@@ -166,6 +174,22 @@ def full_outputs(mapper: dict, first: int = 0, last: int = 2**63) -> list[MapEle
     ]
 
 
+def answers(mapper: dict, first: int, last: int) -> list[MapElementArray]:
+    """The full answers to a burst stamped [first, last], once the node is done with it (an
+    answer there, then none new for ``STILL_S``)."""
+    try:
+        wait_until(lambda: full_outputs(mapper, first, last), 60.0, "an answer to the burst")
+    except TimeoutError as exc:
+        last_status = mapper["diagnostics"].messages[-1].status[0]
+        stamps = [(stamp_of(m), list(m.cameras)) for m in mapper["outputs"].messages[-5:]]
+        raise TimeoutError(f"{exc}; last answers {stamps}; {last_status}") from None
+    count = -1
+    while count != len(full_outputs(mapper, first, last)):
+        count = len(full_outputs(mapper, first, last))
+        time.sleep(STILL_S)
+    return full_outputs(mapper, first, last)
+
+
 def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, driver):
     driver.command("pause")
     before = image_counts(mapper)
@@ -173,7 +197,7 @@ def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, drive
     after = image_counts(mapper)
     received = {c: after[c] - before[c] for c in CAMERA_NAMES}
     assert all(n >= 0.95 * BURST for n in received.values()), str((before, received))
-    assert full_outputs(mapper, first, last), "the node did not answer the burst"
+    assert answers(mapper, first, last), "the node did not answer the burst"
     status = mapper["diagnostics"].messages[-1].status[0]
     values = values_of(status)
     assert values["tf_backend"] and values["extrinsics"] == "tf"
@@ -186,12 +210,12 @@ def _points(msg: MapElementArray) -> list[tuple[int, np.ndarray]]:
 
 
 def test_shifting_every_sensor_one_metre_forward_shifts_the_map_one_metre(mapper, driver):
-    first, last = driver.burst(20)
-    before = full_outputs(mapper, first, last)[-1]
+    first, last = driver.burst(SHORT_BURST)
+    before = answers(mapper, first, last)[-1]
     assert driver.command("shift 1.0") == "ok shift"
     time.sleep(1.0)  # /tf_static reaches the node long before the next images matter
-    first, last = driver.burst(20)
-    after = full_outputs(mapper, first, last)[-1]  # two seconds after the shift
+    first, last = driver.burst(SHORT_BURST)
+    after = answers(mapper, first, last)[-1]  # seconds after the shift
     driver.command("shift 0.0")
     old, new = _points(before), _points(after)
     assert len(old) == len(new) == 50
@@ -248,14 +272,14 @@ def set_parameters(ros_graph, **values) -> list:
 
 
 def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driver, ros_graph):
-    first, last = driver.burst(5)
-    reference = full_outputs(mapper, first, last)[-1]
+    first, last = driver.burst(SHORT_BURST)
+    reference = answers(mapper, first, last)[-1]
     confident = [e.score for e in reference.elements if e.score >= 0.5]
     (result,) = set_parameters(ros_graph, score_threshold=0.5)
     assert result.successful, result.reason
     try:
-        first, last = driver.burst(5)
-        after = full_outputs(mapper, first, last)[-1]
+        first, last = driver.burst(SHORT_BURST)
+        after = answers(mapper, first, last)[-1]
         assert all(e.score >= 0.5 for e in after.elements)
         np.testing.assert_allclose([e.score for e in after.elements], confident, atol=1e-5)
     finally:
@@ -272,8 +296,8 @@ def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driv
     values = call(ros_graph, GetParameters, "/mapper/get_parameters", request).values
     assert [values[0].double_value, values[1].double_value] == [0.03, 2.0]
     assert values[2].string_value == "auto"
-    first, last = driver.burst(5)  # the node still answers with the new tolerances
-    assert full_outputs(mapper, first, last)
+    first, last = driver.burst(SHORT_BURST)  # the node still answers with the new tolerances
+    assert answers(mapper, first, last)
     log = mapper["log"].read_text()
     assert "parameter sync_slop is now 0.03" in log and "parameter diagnostics_period" in log
 

@@ -48,6 +48,8 @@ from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPI
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
 QOS_REFRESH_S = 1.0
+#: The interpreter's thread switch interval in the node process, seconds.
+GIL_SWITCH_INTERVAL_S = 0.0005
 #: The synchroniser's attribute for each run-time sync parameter.
 _SYNC_ATTRIBUTES = {
     "sync_slop": "slop_s",
@@ -329,6 +331,10 @@ class MapperNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Console script ``mapper`` (``ros2 run maptr_ros mapper``)."""
+    # The worker's Python (between torch kernels) holds the GIL for up to a switch interval
+    # whenever the executor wants it; at Python's default 5 ms, 60 images/s of callbacks
+    # starve and the subscriptions' histories overflow. 0.5 ms keeps them served.
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     try:
         node = MapperNode()
