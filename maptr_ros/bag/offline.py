@@ -4,7 +4,9 @@ Camera messages go through the node's own ``CameraInput``, ``CameraSynchronizer`
 ``MapInference`` in log-time order, with the log time standing in for the arrival time, so
 the output equals what the live node publishes when it keeps up with the bag. For models
 that take the ``can_bus``, ``/tf`` feeds a ``TransformBuffer`` and the node's
-``CanBusInput`` gives each set's vector, as in the node.
+``CanBusInput`` gives each set's vector, as in the node; a set runs once the bag has moved
+past its time, so a pose logged at the set's time is in even when written after the images
+(as older ``maptr-bag convert`` bags have it).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from tqdm import tqdm
 
 from maptr_ros.bag.calibration import rig_from_bag
 from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
-from maptr_ros.ros.camera_sync import CameraSynchronizer, FrameRejected
+from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.ego_pose import CanBusInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
@@ -55,13 +57,14 @@ def run_offline(
     sync = CameraSynchronizer(cameras, slop_s=sync_slop, timeout_s=1.0, max_skew_s=2.0)
     report = ReadReport(Path(bag))
     bad: Counter[str] = Counter()
-    processed = 0
     camera_names = set(cameras)
     transforms = TransformBuffer()
     can_bus = CanBusInput(transforms, rig.frame_id, wait_s=0.0) if inference.uses_can_bus else None
     with BagWriter(out, storage) as writer:
+        run = _SetRunner(inference, writer, can_bus)
         messages = read_bag(bag, report=report)
         for message in tqdm(messages, desc="offline", unit="msg", disable=not progress):
+            run.until(message.log_time_ns)
             if message.topic in (TF_TOPIC, TF_STATIC_TOPIC) and can_bus is not None:
                 transforms.add(message.decode(), static=message.topic == TF_STATIC_TOPIC)
                 continue
@@ -79,14 +82,10 @@ def run_offline(
             except (InvalidMessageError, FrameRejected) as exc:
                 bad[exc.kind] += 1
                 continue
-            if camera_set is None:
-                continue
-            vector = None if can_bus is None else can_bus.vector(camera_set.stamp_ns)
-            result = inference.run(camera_set, can_bus=vector)
-            stamp_ns = stamp_to_ns(result.header.stamp)
-            writer.write(ELEMENTS_TOPIC, result, stamp_ns)
-            writer.write(MARKERS_TOPIC, elements_msg_to_markers(result), stamp_ns)
-            processed += 1
+            if camera_set is not None:
+                run.add(camera_set, message.log_time_ns)
+        run.until(None)
+        processed = run.processed
     summary: dict[str, Any] = {
         "sets_processed": processed,
         "bad_messages": dict(bad),
@@ -95,3 +94,28 @@ def run_offline(
     if can_bus is not None:
         summary.update(can_bus.counters())
     return summary
+
+
+class _SetRunner:
+    """Runs formed camera sets once the bag has moved past the time they formed at, so that
+    the messages logged at that same time (a ``/tf`` written after the images) are in."""
+
+    def __init__(self, inference: MapInference, writer: BagWriter, can_bus: Any) -> None:
+        self.inference, self.writer, self.can_bus = inference, writer, can_bus
+        self.pending: list[tuple[CameraSet, int]] = []
+        self.processed = 0
+
+    def add(self, camera_set: CameraSet, log_time_ns: int) -> None:
+        """A set formed by the message logged at ``log_time_ns``."""
+        self.pending.append((camera_set, log_time_ns))
+
+    def until(self, log_time_ns: int | None) -> None:
+        """Run the sets formed before ``log_time_ns`` (None: all)."""
+        while self.pending and (log_time_ns is None or self.pending[0][1] < log_time_ns):
+            camera_set, _ = self.pending.pop(0)
+            vector = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
+            result = self.inference.run(camera_set, can_bus=vector)
+            stamp_ns = stamp_to_ns(result.header.stamp)
+            self.writer.write(ELEMENTS_TOPIC, result, stamp_ns)
+            self.writer.write(MARKERS_TOPIC, elements_msg_to_markers(result), stamp_ns)
+            self.processed += 1
