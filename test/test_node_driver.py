@@ -24,10 +24,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.qos import ReliabilityPolicy
 from ros_harness import console_script, launched, process_env, stop_process, wait_until
 from test_node import RELIABLE, stamp_of
 
 from maptr_ros.rig import CAMERA_NAMES
+from maptr_ros.ros.qos_match import reliability_for_offers
 
 DRIVER = Path(__file__).parent / "ros_scripts" / "camera_driver.py"
 DEFAULT_TRANSPORT = ("FASTDDS_BUILTIN_TRANSPORTS",)  # unset: Fast DDS's default (UDP + SHM)
@@ -188,6 +190,13 @@ def answers(mapper: dict, first: int, last: int) -> list[MapElementArray]:
         count = len(full_outputs(mapper, first, last))
         time.sleep(STILL_S)
     return full_outputs(mapper, first, last)
+
+
+def test_input_qos_follows_the_offers_as_ros2_bag_record_does():
+    reliable, best_effort = ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT
+    assert reliability_for_offers([reliable, reliable]) == reliable
+    assert reliability_for_offers([reliable, best_effort]) == best_effort
+    assert reliability_for_offers([]) == best_effort  # matches whoever comes first
 
 
 def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, driver):

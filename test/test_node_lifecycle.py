@@ -67,7 +67,7 @@ def test_signals_shut_the_node_down_within_two_seconds(ros_graph, checkpoint, tm
         process.send_signal(sig)
         process.wait(timeout=10)
         elapsed = time.monotonic() - start
-    assert elapsed < 2.0
+    assert elapsed < 2.0, elapsed
     assert process.returncode in (0, -sig, 128 + sig)
     assert "Traceback" not in (tmp_path / "mapper.log").read_text()
 

@@ -336,6 +336,7 @@ def main(args: list[str] | None = None) -> None:
     # starve and the subscriptions' histories overflow. 0.5 ms keeps them served.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
+    executor = SingleThreadedExecutor()  # before the node: a signal may come any time after
     try:
         node = MapperNode()
     except KeyboardInterrupt:  # interrupted while loading the model
@@ -347,12 +348,15 @@ def main(args: list[str] | None = None) -> None:
         print(f"[mapper] error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(1)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
     try:
+        executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # a signal shut the context down between the node's start and the spin: a shutdown
     finally:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
