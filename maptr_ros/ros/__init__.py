@@ -1,5 +1,8 @@
 """The ROS side of maptr_ros: camera synchronisation, message conversion and the mapper node.
 
-Only ``maptr_ros.ros.node`` imports rclpy; the other modules use message types alone, so
-they also serve the bag tools and run in tests without a ROS graph.
+Only the node's own modules import rclpy: ``node`` (the node), ``node_params`` (its
+parameter table), ``qos_match`` (its input subscriptions) and ``tf_listener`` (its TF
+listener). The others use message types alone (``tf_buffer``, ``extrinsics``, ``ego_pose``,
+``camera_health``, ``mailbox``, ``pipeline``, ...), so they also serve the bag tools and run
+in tests without a ROS graph.
 """

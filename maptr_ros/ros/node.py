@@ -96,19 +96,7 @@ class MapperNode(Node):
 
         self.stats = NodeStats(self.cameras)
         self.health = CameraHealth(self.cameras)
-        self.tf = tf_listener(self)
-        if calibration_file:
-            self.extrinsics_source = f"calibration file {calibration_file}"
-            self.extrinsics = RigExtrinsics(self.rig, self._report, self.extrinsics_source)
-        else:
-            self.extrinsics_source = "tf"
-            self.extrinsics = TfExtrinsics(
-                self.tf, self.rig, self.output_frame, p("bev_frame"), self._report
-            )
-        self.can_bus: CanBusInput | None = None
-        if self.inference.uses_can_bus:
-            odom_frames = (p("odom_frame"),) if p("odom_frame") else DEFAULT_ODOM_FRAMES
-            self.can_bus = CanBusInput(self.tf, self.output_frame, odom_frames, self._report)
+        self._geometry_sources(calibration_file)
         self.sync = CameraSynchronizer(
             self.cameras,
             slop_s=p("sync_slop"),
@@ -141,6 +129,25 @@ class MapperNode(Node):
 
     def _param(self, name: str):
         return self.get_parameter(name).value
+
+    def _geometry_sources(self, calibration_file: str) -> None:
+        """TF, where the extrinsics come from, and the can_bus input (models that take it)."""
+        self.tf = tf_listener(self)
+        self.extrinsics: RigExtrinsics | TfExtrinsics
+        if calibration_file:
+            self.extrinsics_source = f"calibration file {calibration_file}"
+            self.extrinsics = RigExtrinsics(self.rig, self._report, self.extrinsics_source)
+        else:
+            self.extrinsics_source = "tf"
+            bev_frame = self._param("bev_frame")
+            self.extrinsics = TfExtrinsics(
+                self.tf, self.rig, self.output_frame, bev_frame, self._report
+            )
+        self.can_bus: CanBusInput | None = None
+        if self.inference.uses_can_bus:
+            odom_frame = self._param("odom_frame")
+            odom_frames = (odom_frame,) if odom_frame else DEFAULT_ODOM_FRAMES
+            self.can_bus = CanBusInput(self.tf, self.output_frame, odom_frames, self._report)
 
     def _subscribe_inputs(self) -> dict[str, MatchedSubscription]:
         """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
@@ -275,10 +282,18 @@ class MapperNode(Node):
     # diagnostics ------------------------------------------------------------------------
 
     def _publish_diagnostics(self) -> None:
+        stamp_ns = self.get_clock().now().nanoseconds
+        values, problems = self._diagnostics()
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        text = "; ".join(problems) or "ok"
+        name = f"{NODE_NAME}: map inference"
+        self.diagnostics_pub.publish(diagnostics_msg(stamp_ns, name, values, level, text))
+
+    def _diagnostics(self) -> tuple[dict[str, object], list[str]]:
+        """Every diagnostics value, and the problems the status message names."""
         values = self.stats.snapshot()
         values.update(self._mailbox.accounting())
         values["accounting"] = ACCOUNTING
-        stamp_ns = self.get_clock().now().nanoseconds
         with self._sync_lock:
             now_ns = time.monotonic_ns()
             active = self.sync.active_cameras(now_ns)
@@ -295,17 +310,15 @@ class MapperNode(Node):
         extrinsics_status = self.extrinsics.status()
         values.update(extrinsics_status)
         values.update(self.extrinsics.counters())
-        if self.can_bus is None:
-            values["can_bus"] = "unused by the model"
-        else:
+        values["can_bus"] = "unused by the model"
+        if self.can_bus is not None:
             values["can_bus"] = self.can_bus.status()
             values.update(self.can_bus.counters())
         missing = [c for c in self.cameras if c not in active]
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
-        problems = []
-        if missing:
-            problems.append(f"missing cameras: {', '.join(missing)}")
+
+        problems = [f"missing cameras: {', '.join(missing)}"] if missing else []
         for text in behind:
             problems.append(text)
             self.get_logger().warning(text, throttle_duration_sec=10.0)
@@ -315,12 +328,7 @@ class MapperNode(Node):
             problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
-        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        self.diagnostics_pub.publish(
-            diagnostics_msg(
-                stamp_ns, f"{NODE_NAME}: map inference", values, level, "; ".join(problems) or "ok"
-            )
-        )
+        return values, problems
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the set in progress) and destroy the node."""
