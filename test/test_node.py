@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import console_script, launched, wait_until
@@ -221,6 +221,13 @@ def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sam
     wait_until(lambda: counter(raw_node, "sets_processed") >= 1, 10.0, "diagnostics")
     values = last_diagnostics(raw_node)
     assert "inference_ms_p50" in values and "end_to_end_ms_p99" in values
+    # no TF in this graph: the nuScenes rig, said once per frame in the log and shown in
+    # the diagnostics (the images carry the rig's own names, which TF does not have)
+    assert values["extrinsics_CAM_FRONT"] == values["extrinsics_BEV"] == "nuScenes rig (fallback)"
+    assert int(values["extrinsics_fallback"]) > 0
+    assert raw_node["diagnostics"].messages[-1].status[0].level == DiagnosticStatus.WARN
+    log = raw_node["log"].read_text()
+    assert log.count("using the nuScenes rig's CAM_FRONT mounting") == 1
 
 
 def publish_stream(
