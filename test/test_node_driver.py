@@ -147,9 +147,9 @@ def wait_for_status(
     return found[0]
 
 
-#: Seconds without a new image or answer after which the node is done with a burst: longer
-#: than Fast DDS's heartbeat period (3 s), after which a reliable writer repairs lost
-#: fragments of a large image.
+#: Seconds without a new image or answer after which the node is done with a burst: a
+#: reliable writer resends lost fragments of a large image after a heartbeat (Fast DDS's
+#: default period is 3 s), so such an image can come seconds late.
 STILL_S = 4.0
 
 

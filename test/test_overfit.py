@@ -3,6 +3,14 @@
 The small config (dropout off, no augmentation) trains on the two samples of the tiny
 nuScenes-format fixture; the loss must fall by at least 80 % and the predictions must
 recover every ground-truth element within a Chamfer distance of 0.5 m.
+
+It trains in fp32. In bf16 the outcome depended on the CPU: with native bf16 matrix units
+(AMX, Sapphire Rapids) the loss only fell to 3.6 % after 260 steps and a crossing ended
+1.98 m off (the failure seen on a second machine), while the same run with oneDNN limited to
+AVX-512 (bf16 emulated) reached 0.6 % and 0.25 m. In fp32 the margins, measured on the
+oneDNN/ATen kernel paths of AVX-512 (default and ``ONEDNN_MAX_CPU_ISA=AVX512_CORE``) and of
+AVX2 (``ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2``), and with another seed:
+OVERFIT_MARGINS
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ STEPS = 260
 MIN_SCORE = 0.3
 
 
-@pytest.mark.timeout(1800)  # about 2 minutes on 2 free cores; generous for loaded CI
+@pytest.mark.timeout(1800)  # a few minutes on 2 free cores; generous for loaded CI
 def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     monkeypatch.setenv("MAPTR_CACHE", str(tmp_path / "cache"))
     root = write_dataset(tmp_path / "data", num_samples=2, image_size=(800, 450))
@@ -34,7 +42,7 @@ def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     cfg = TrainConfig(
         model="small", dataroot=str(root), out=str(tmp_path / "run"), version=VERSION,
         val_split="", epochs=1, batch_size=2, lr=4e-3, backbone_lr_mult=1.0, warmup_steps=10,
-        precision="bf16",
+        precision="fp32",  # bf16's outcome depends on the CPU's bf16 units (see above)
         num_workers=0, log_every=5, ckpt_every=0, device="cpu",
     )  # fmt: skip
     run = fit(cfg, train_set=ConcatDataset([dataset] * STEPS), model_config=config)
