@@ -217,12 +217,15 @@ def test_fast_replay_answers_or_counts_every_set(
                      "diagnostics_period": 0.2},
         linger_s=3.0, progress=False,
     )  # fmt: skip
-    values = summary.diagnostics
+    values = {k: int(v) for k, v in summary.diagnostics.items() if k.startswith("sets_")}
     answered = summary.recorded["/hd_map/elements"]
-    dropped = int(values.get("sets_dropped", 0))
-    assert int(values["sets_formed"]) == NUM_SAMPLES
-    assert answered + dropped == NUM_SAMPLES
-    assert int(values["sets_processed"]) == answered
+    assert values["sets_formed"] == NUM_SAMPLES
+    # the node's last diagnostics account for every set, one still in flight included
+    accounted = values["sets_processed"] + values["sets_dropped"] + values["sets_in_flight"]
+    assert accounted + int(summary.diagnostics["inference_errors"]) == NUM_SAMPLES
+    assert (
+        values["sets_processed"] <= answered <= values["sets_processed"] + values["sets_in_flight"]
+    )
 
 
 def test_truncated_bag_names_the_file_and_keeps_what_it_can(

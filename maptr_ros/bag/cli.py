@@ -107,7 +107,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"published {sum(summary.published.values())} messages; recorded "
               f"{dict(summary.recorded)}")  # fmt: skip
         if summary.diagnostics:
-            keys = ("sets_formed", "sets_processed", "sets_dropped")
+            keys = ("sets_formed", "sets_processed", "sets_dropped", "sets_in_flight")
             print("node: " + ", ".join(f"{k} {summary.diagnostics.get(k, 0)}" for k in keys))
         for problem in summary.problems:
             print(f"problem: {problem}", file=sys.stderr)
