@@ -206,7 +206,11 @@ class TransformBuffer:
         known = set(self._edges) | {e.parent for e in self._edges.values()}
         for frame in (target, source):
             if frame not in known:
-                msg = f"frame {frame!r} is not in TF (known: {', '.join(sorted(known)) or 'none'})"
+                names = sorted(known)
+                listed = ", ".join(names[:8]) + (
+                    f" and {len(names) - 8} more" if names[8:] else ""
+                )
+                msg = f"frame {frame!r} is not in TF (known: {listed or 'none'})"
                 raise TransformError("unknown_frame", msg)
         source_chain, target_chain = self._chain(source), self._chain(target)
         common = next((f for f in source_chain if f in set(target_chain)), None)
