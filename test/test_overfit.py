@@ -7,10 +7,13 @@ recover every ground-truth element within a Chamfer distance of 0.5 m.
 It trains in fp32. In bf16 the outcome depended on the CPU: with native bf16 matrix units
 (AMX, Sapphire Rapids) the loss only fell to 3.6 % after 260 steps and a crossing ended
 1.98 m off (the failure seen on a second machine), while the same run with oneDNN limited to
-AVX-512 (bf16 emulated) reached 0.6 % and 0.25 m. In fp32 the margins, measured on the
-oneDNN/ATen kernel paths of AVX-512 (default and ``ONEDNN_MAX_CPU_ISA=AVX512_CORE``) and of
-AVX2 (``ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2``), and with another seed:
-OVERFIT_MARGINS
+AVX-512 (``ONEDNN_MAX_CPU_ISA=AVX512_CORE``: bf16 emulated) reached 0.6 % and 0.25 m. In
+fp32, on the same Sapphire Rapids CPU with its AVX-512 kernels (default, and oneDNN limited
+to AVX512_CORE: the same result), with PyTorch's and MKL's AVX2 kernels
+(``ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2``: another trajectory), and with
+seed 1 instead of 0, the loss fell to 0.2-0.4 % of its start and the worst ground-truth
+element was 0.15-0.21 m from its prediction: the thresholds (20 %, 0.5 m) leave margins of
+50x and 2.4x.
 """
 
 from __future__ import annotations
