@@ -27,8 +27,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maptr_ros.bag.errors import BagError
+from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.regress import regress
-from maptr_ros.bag.render import render_outputs
 from maptr_ros.bag.replay import replay
 from maptr_ros.predictor import default_checkpoint
 

@@ -37,7 +37,7 @@ from maptr_ros.model.config import CONFIGS
 from maptr_ros.model.inference import cpu_supports_bf16
 from maptr_ros.model.postprocess import postprocess
 from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-from maptr_ros.predictor import Predictor, PredictorError
+from maptr_ros.predictor import CameraView, Predictor, PredictorError
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
 #: The sample bag the node overhead is measured with (source tree only).
@@ -91,19 +91,18 @@ def available_paths(device: str) -> list[PathSpec]:
     return paths
 
 
-def benchmark_inputs(
-    predictor: Predictor, seed: int = 0
-) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
-    """Six 1600x900 camera images (smooth random texture) with the nuScenes rig's matrices."""
+def benchmark_inputs(predictor: Predictor, seed: int = 0) -> dict[str, CameraView]:
+    """Six 1600x900 camera images (smooth random texture) with the nuScenes rig's matrices,
+    by camera name."""
     rng = np.random.default_rng(seed)
-    images, intrinsics, extrinsics = [], [], []
+    views = {}
     for name in predictor.camera_names:
         coarse = rng.integers(0, 256, (9, 16, 3), dtype=np.uint8)
-        images.append(np.repeat(np.repeat(coarse, 100, 0), 100, 1))
+        image = np.repeat(np.repeat(coarse, 100, 0), 100, 1)
         camera = NUSCENES_CAMERAS[name]
-        intrinsics.append(camera.camera_matrix)
-        extrinsics.append(T_camera_from_bev(camera, NUSCENES_LIDAR))
-    return images, intrinsics, extrinsics
+        T = T_camera_from_bev(camera, NUSCENES_LIDAR)
+        views[name] = CameraView(image, camera.camera_matrix, T)
+    return views
 
 
 def _sync(device: torch.device) -> None:
@@ -130,12 +129,12 @@ def time_path(
     predictor = Predictor(
         checkpoint, device=spec.device, precision=spec.precision, backend=spec.backend
     )
-    raw = benchmark_inputs(predictor)
-    inputs = predictor.preprocess(*raw)
+    views = benchmark_inputs(predictor)
+    inputs = predictor.preprocess(views)
     stages = predictor.runner.stages
     images, lidar2img, mask = inputs
     for _ in range(max(warmup, 1)):  # the compile path compiles here
-        predictor.predict(*raw)
+        predictor.predict(views)
     setup_s = time.perf_counter() - start
     features = stages["features"](images, mask)
     bev = stages["bev"](features, lidar2img, mask)
@@ -144,7 +143,7 @@ def time_path(
     device = predictor.device
     result = PathResult(spec.name, setup_s=round(setup_s, 2))
     timed: dict[str, Callable[[], object]] = {
-        "preprocess": lambda: predictor.preprocess(*raw),
+        "preprocess": lambda: predictor.preprocess(views),
         "backbone+neck": lambda: stages["features"](images, mask),
         "encoder": lambda: stages["bev"](features, lidar2img, mask),
         "decoder": lambda: stages["decode"](bev),
@@ -152,7 +151,7 @@ def time_path(
     }
     for name in STAGES:
         result.stages_ms[name] = round(_median_ms(timed[name], device, repeats), 2)
-    result.total_ms = round(_median_ms(lambda: predictor.predict(*raw), device, repeats), 2)
+    result.total_ms = round(_median_ms(lambda: predictor.predict(views), device, repeats), 2)
     result.fps = round(1e3 / result.total_ms, 1)
     final_pts = predictor.forward(*inputs)[1][-1].cpu().numpy()
     if reference_pts is not None:

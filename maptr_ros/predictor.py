@@ -1,14 +1,16 @@
 """``Predictor``: a checkpoint in, map elements in metres out. Used by every consumer
 (the ROS node, the bag tools, the evaluation).
 
-Camera images of any resolution are scaled to fit the network input (the camera matrix
-scaled with them), normalised and zero-padded (bottom, right) to ``config.input_size``,
-exactly as the dataset prepares training images.
+A camera set comes in as ``CameraView`` s keyed by camera name (the cameras that have an
+image). Each image, of any resolution, is fitted into the network input, normalised and
+zero-padded (bottom, right) to ``config.input_size`` by the network's one camera
+preprocessing (``maptr_ros.model.preprocess``), exactly as the dataset prepares training
+images; its ``lidar2img`` follows from its calibrated size alone.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +23,9 @@ from maptr_ros.elements import MapElement
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel, cpu_supports_bf16
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
-from maptr_ros.model.preprocess import lidar2img_matrix, normalize_image, scale_image
+from maptr_ros.model.preprocess import CameraView, camera_set_inputs
 
-__all__ = ["CheckpointError", "Predictor", "PredictorError"]
+__all__ = ["CameraView", "CheckpointError", "Predictor", "PredictorError"]
 
 #: File name of the model shipped in ``models/`` (the node's default checkpoint).
 DEFAULT_CHECKPOINT_NAME = "maptr_default.pt"
@@ -166,66 +168,43 @@ class Predictor:
         return self.config.camera_names
 
     def preprocess(
-        self,
-        images: Sequence[np.ndarray | None],
-        intrinsics: Sequence[np.ndarray | None],
-        T_camera_from_bev: Sequence[np.ndarray | None],
-        camera_mask: Sequence[bool] | None = None,
+        self, views: Mapping[str, CameraView]
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Network inputs of one camera set.
 
         Args:
-            images: per camera (``camera_names`` order) an ``(H, W, 3)`` uint8 RGB image of
-                any size, or None for a missing camera.
-            intrinsics: ``(3, 3)`` camera matrices of those images (None where missing).
-            T_camera_from_bev: ``(4, 4)`` BEV frame to each camera's optical frame.
-            camera_mask: optional extra mask, False to ignore a camera.
+            views: the cameras that have an image, by camera name (any subset of
+                ``camera_names``); each image of any size, fitted into the network input
+                (``maptr_ros.model.preprocess.camera_set_inputs``).
 
         Returns:
             images ``(1, N_cam, 3, H, W)``, lidar2img ``(1, N_cam, 4, 4)``, camera_mask
             ``(1, N_cam)`` bool, on the predictor's device.
+
+        Raises:
+            PredictorError: no camera, a camera the model does not have, an image that is
+                not ``(H, W, 3)`` uint8, or matrices of the wrong shape.
         """
-        n = self.config.num_cameras
-        for name, seq in (("images", images), ("intrinsics", intrinsics)):
-            if len(seq) != n:
-                msg = f"expected {n} {name} ({', '.join(self.camera_names)}), got {len(seq)}"
-                raise PredictorError(msg)
-        if len(T_camera_from_bev) != n:
-            msg = f"expected {n} T_camera_from_bev matrices, got {len(T_camera_from_bev)}"
-            raise PredictorError(msg)
-        if camera_mask is not None and len(camera_mask) != n:
-            msg = f"expected {n} camera_mask entries, got {len(camera_mask)}"
-            raise PredictorError(msg)
-        in_h, in_w = self.config.input_size
-        batch = np.zeros((n, 3, in_h, in_w), dtype=np.float32)
-        lidar2img = np.tile(np.eye(4, dtype=np.float32), (n, 1, 1))
-        mask = np.zeros(n, dtype=bool)
-        for i, raw in enumerate(images):
-            if raw is None or (camera_mask is not None and not camera_mask[i]):
-                continue
-            name = self.camera_names[i]
-            image = np.asarray(raw)
-            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-                msg = (
-                    f"{name}: expected an (H, W, 3) uint8 RGB image, "
-                    f"got {image.shape} {image.dtype}"
-                )
-                raise PredictorError(msg)
-            k = _matrix(intrinsics[i], (3, 3), f"{name} intrinsics")
-            t = _matrix(T_camera_from_bev[i], (4, 4), f"{name} T_camera_from_bev")
-            h, w = image.shape[:2]
-            scaled = scale_image(image, min(in_w / w, in_h / h))
-            sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
-            batch[i, :, :sh, :sw] = normalize_image(
-                scaled[:sh, :sw], self.config.pixel_mean, self.config.pixel_std
+        unknown = [name for name in views if name not in self.camera_names]
+        if unknown:
+            msg = (
+                f"cameras {', '.join(unknown)} are not cameras of the model "
+                f"({', '.join(self.camera_names)})"
             )
-            lidar2img[i] = lidar2img_matrix(k, t, (w, h), (scaled.shape[1], scaled.shape[0]))
-            mask[i] = True
-        if not mask.any():
+            raise PredictorError(msg)
+        if not views:
             msg = "no camera image given: at least one camera is needed"
             raise PredictorError(msg)
+        checked = {name: _checked_view(name, view) for name, view in views.items()}
+        images, lidar2img, mask = camera_set_inputs(
+            checked,
+            self.camera_names,
+            self.config.input_size,
+            self.config.pixel_mean,
+            self.config.pixel_std,
+        )
         return (
-            torch.from_numpy(batch)[None].to(self.device),
+            torch.from_numpy(images)[None].to(self.device),
             torch.from_numpy(lidar2img)[None].to(self.device),
             torch.from_numpy(mask)[None].to(self.device),
         )
@@ -246,20 +225,17 @@ class Predictor:
 
     def predict(
         self,
-        images: Sequence[np.ndarray | None],
-        intrinsics: Sequence[np.ndarray | None],
-        T_camera_from_bev: Sequence[np.ndarray | None],
-        camera_mask: Sequence[bool] | None = None,
+        views: Mapping[str, CameraView],
         score_threshold: float = 0.0,
         can_bus: np.ndarray | None = None,
     ) -> list[MapElement]:
         """Map elements (metres, BEV frame, descending score) of one camera set.
 
-        Arguments as in ``preprocess``; elements scoring under ``score_threshold`` are
+        ``views`` as in ``preprocess``; elements scoring under ``score_threshold`` are
         dropped. ``can_bus`` is the ``(18,)`` ego pose and motion of the set
         (``maptr_ros.can_bus``), used by networks that take it (``uses_can_bus``).
         """
-        inputs = self.preprocess(images, intrinsics, T_camera_from_bev, camera_mask)
+        inputs = self.preprocess(views)
         cls_logits, pts = self.forward(*inputs, self._can_bus_tensor(can_bus))
         return postprocess(
             cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
@@ -296,10 +272,21 @@ class Predictor:
         )
 
 
-def _matrix(value: np.ndarray | None, shape: tuple[int, int], what: str) -> np.ndarray:
-    if value is None:
-        msg = f"{what} missing for a camera with an image"
+def _checked_view(name: str, view: CameraView) -> CameraView:
+    """The view with float64 matrices; PredictorError for a bad image or matrix."""
+    image = np.asarray(view.image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        msg = f"{name}: expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}"
         raise PredictorError(msg)
+    return CameraView(
+        image,
+        _matrix(view.intrinsics, (3, 3), f"{name} intrinsics"),
+        _matrix(view.T_camera_from_bev, (4, 4), f"{name} T_camera_from_bev"),
+        view.camera_size,
+    )
+
+
+def _matrix(value: np.ndarray, shape: tuple[int, int], what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
         msg = f"{what}: expected shape {shape}, got {arr.shape}"

@@ -252,6 +252,13 @@ def side_by_side(left: np.ndarray, right: np.ndarray, gap: int = 4) -> np.ndarra
     return np.concatenate([left, spacer, right], 1)
 
 
+def pad_to_even(img: np.ndarray) -> np.ndarray:
+    """Pad an RGB image to even sides (what the H.264 encoder's yuv420p wants), white."""
+    h, w = img.shape[:2]
+    ph, pw = h % 2, w % 2
+    return np.pad(img, ((0, ph), (0, pw), (0, 0)), constant_values=255) if ph or pw else img
+
+
 def save_png(path: str | Path, rgb: np.ndarray, colors: int | None = None) -> None:
     """Write an RGB image as PNG; ``colors`` quantises it to a palette (much smaller files)."""
     from PIL import Image

@@ -296,7 +296,7 @@ def test_shipped_sample_bag_is_complete() -> None:
 
 
 def test_render_draws_every_output_frame(bag: Path, golden: Path, tmp_path: Path) -> None:
-    from maptr_ros.bag.render import render_outputs
+    from maptr_ros.bag.output_video import render_outputs
 
     summary = render_outputs(golden, bag, tmp_path / "render", pictures=2, progress=False)
     assert summary.frames == NUM_SAMPLES and not summary.problems

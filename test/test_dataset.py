@@ -236,7 +236,7 @@ def test_cache_checks_the_recorded_image_size(tiny_root, tmp_path):
 
 
 def test_fast_jpeg_decode_is_close_and_cached_apart(tmp_path):
-    from maptr_ros.data.image_cache import jpeg_reduction
+    from maptr_ros.model.preprocess import jpeg_reduction
 
     assert jpeg_reduction((1600, 900), (320, 180)) == 4
     assert jpeg_reduction((1600, 900), (800, 450)) == 2

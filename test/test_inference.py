@@ -151,5 +151,6 @@ def test_bench_inputs_are_deterministic(small_checkpoint):
 
     predictor = Predictor(small_checkpoint, device="cpu", backend="reference")
     a, b = benchmark_inputs(predictor), benchmark_inputs(predictor)
-    assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0], strict=True))
-    assert a[0][0].shape == (900, 1600, 3)
+    assert list(a) == list(predictor.camera_names) == list(b)
+    assert all(np.array_equal(a[name].image, b[name].image) for name in a)
+    assert a["CAM_FRONT"].image.shape == (900, 1600, 3)

@@ -23,7 +23,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
-from maptr_ros.predictor import Predictor
+from maptr_ros.predictor import CameraView, Predictor
 from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
 
@@ -120,12 +120,12 @@ def offline_elements(checkpoint: Path, sample: dict, cameras=None) -> list:
     rig = nuscenes_rig()
     record = sample["record"]
     use = set(cameras or record.camera_names)
-    images = [
-        im if c in use else None
-        for c, im in zip(record.camera_names, sample["images"], strict=True)
-    ]
-    extrinsics = [rig.T_camera_from_bev(c) for c in record.camera_names]
-    return predictor.predict(images, list(record.intrinsics), extrinsics, score_threshold=0.0)
+    views = {
+        c: CameraView(im, k, rig.T_camera_from_bev(c))
+        for c, im, k in zip(record.camera_names, sample["images"], record.intrinsics, strict=True)
+        if c in use
+    }
+    return predictor.predict(views, score_threshold=0.0)
 
 
 @pytest.fixture(scope="module")

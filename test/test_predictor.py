@@ -13,7 +13,7 @@ from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.model import build_model, get_config
-from maptr_ros.predictor import CheckpointError, Predictor, PredictorError
+from maptr_ros.predictor import CameraView, CheckpointError, Predictor, PredictorError
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +23,15 @@ def small_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("ckpt") / "small.pt"
     save_checkpoint(path, model_payload(build_model(config), config))
     return path
+
+
+def camera_views(images, intrinsics, T_camera_from_bev, cameras) -> dict[str, CameraView]:
+    """The views of the cameras that have an image (None: missing)."""
+    return {
+        name: CameraView(image, k, t)
+        for name, image, k, t in zip(cameras, images, intrinsics, T_camera_from_bev, strict=True)
+        if image is not None
+    }
 
 
 @pytest.fixture(scope="module")
@@ -39,12 +48,15 @@ def test_predict_matches_the_dataset_pipeline(small_ckpt, tiny_root):
     )
     record = dataset.records[0]
     images = [read_rgb(p) for p in record.image_paths]
-    inputs = predictor.preprocess(images, record.intrinsics, record.T_camera_from_bev)
+    views = camera_views(
+        images, record.intrinsics, record.T_camera_from_bev, predictor.camera_names
+    )
+    inputs = predictor.preprocess(views)
     sample = dataset[0]
     assert inputs[0].shape == (1, 6, 3, *config.input_size)
     torch.testing.assert_close(inputs[0][0], sample["images"], atol=1e-5, rtol=0)
     torch.testing.assert_close(inputs[1][0], sample["lidar2img"], atol=1e-3, rtol=1e-5)
-    elements = predictor.predict(images, record.intrinsics, record.T_camera_from_bev)
+    elements = predictor.predict(views)
     batched = predictor.predict_batch(collate([sample]))
     assert len(elements) == 50 and len(batched) == 1 and len(batched[0]) == 50
     for a, b in zip(elements, batched[0], strict=True):
@@ -55,8 +67,7 @@ def test_predict_matches_the_dataset_pipeline(small_ckpt, tiny_root):
     assert np.all(np.abs(pts[..., 0]) <= 15.0) and np.all(np.abs(pts[..., 1]) <= 30.0)
     scores = [e.score for e in elements]
     assert scores == sorted(scores, reverse=True)
-    kept = predictor.predict(images, record.intrinsics, record.T_camera_from_bev,
-                             score_threshold=float(np.median(scores)))  # fmt: skip
+    kept = predictor.predict(views, score_threshold=float(np.median(scores)))
     assert 0 < len(kept) < 50
 
 
@@ -69,21 +80,32 @@ def test_missing_cameras_any_resolution_and_bad_inputs(small_ckpt, tiny_root):
     k_small = record.intrinsics / 3.0
     k_small[:, 2, 2] = 1.0
     images[3] = None  # CAM_BACK missing
-    imgs, lidar2img, mask = predictor.preprocess(images, k_small, record.T_camera_from_bev)
+    cameras = predictor.camera_names
+    views = camera_views(images, k_small, record.T_camera_from_bev, cameras)
+    imgs, lidar2img, mask = predictor.preprocess(views)
     assert mask[0].tolist() == [True, True, True, False, True, True]
     assert float(imgs[0, 3].abs().sum()) == 0.0
     # A 1/3-size image with 1/3 intrinsics projects like the full one scaled the same.
-    full = Predictor.preprocess(predictor, [read_rgb(p) for p in record.image_paths],
-                                record.intrinsics, record.T_camera_from_bev)  # fmt: skip
+    full_images = [read_rgb(p) for p in record.image_paths]
+    full = predictor.preprocess(
+        camera_views(full_images, record.intrinsics, record.T_camera_from_bev, cameras)
+    )
     torch.testing.assert_close(lidar2img[0, 0], full[1][0, 0], rtol=5e-3, atol=0.5)
-    assert len(predictor.predict(images, k_small, record.T_camera_from_bev)) == 50
-    with pytest.raises(PredictorError, match="expected 6 images"):
-        predictor.predict(images[:5], k_small, record.T_camera_from_bev)
+    # The same small image with the full-size intrinsics and their size: the same lidar2img
+    # as the full image, exactly.
+    front = CameraView(images[0], record.intrinsics[0], record.T_camera_from_bev[0], (1600, 900))
+    exact = predictor.preprocess({"CAM_FRONT": front})
+    torch.testing.assert_close(exact[1][0, 0], full[1][0, 0], rtol=0, atol=0)
+    assert len(predictor.predict(views)) == 50
+    with pytest.raises(PredictorError, match="CAM_SIDE are not cameras of the model"):
+        predictor.predict({**views, "CAM_SIDE": views["CAM_FRONT"]})
     with pytest.raises(PredictorError, match="uint8"):
-        predictor.predict([im if im is None else im.astype(np.float32) for im in images],
-                          k_small, record.T_camera_from_bev)  # fmt: skip
+        float_front = CameraView(images[0].astype(np.float32), k_small[0], np.eye(4))
+        predictor.predict({"CAM_FRONT": float_front})
+    with pytest.raises(PredictorError, match="CAM_FRONT intrinsics: expected shape"):
+        predictor.predict({"CAM_FRONT": CameraView(images[0], np.eye(4), np.eye(4))})
     with pytest.raises(PredictorError, match="no camera"):
-        predictor.predict([None] * 6, k_small, record.T_camera_from_bev)
+        predictor.predict({})
 
 
 def test_checkpoint_errors(small_ckpt, tmp_path):

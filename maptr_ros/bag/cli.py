@@ -8,7 +8,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from maptr_ros.bag.convert import convert
 from maptr_ros.bag.errors import BagError
+from maptr_ros.bag.output_video import render_outputs
+from maptr_ros.bag.recorded_rig import rig_from_bag
+from maptr_ros.bag.regress import regress
+from maptr_ros.bag.replay import replay
+from maptr_ros.rig_calibration import CalibrationError, save_calibration
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -71,12 +77,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load_predictor(checkpoint: str | None, device: str, precision: str):
-    from maptr_ros.predictor import Predictor, default_checkpoint
-
-    return Predictor(checkpoint or default_checkpoint(), device=device, precision=precision)
-
-
 def _params(pairs: Sequence[str]) -> dict[str, str]:
     out = {}
     for pair in pairs:
@@ -90,16 +90,12 @@ def _params(pairs: Sequence[str]) -> dict[str, str]:
 
 def _run(args: argparse.Namespace) -> int:
     if args.verb == "convert":
-        from maptr_ros.bag.convert import convert
-
         n = convert(
             args.dataroot, args.version, args.out, args.scene, args.split, args.storage, args.raw
         )
         print(f"wrote {n} samples to {args.out}")
         return 0
     if args.verb == "replay":
-        from maptr_ros.bag.replay import replay
-
         summary = replay(
             args.bag, args.rate, args.record, args.start_node, args.checkpoint,
             _params(args.param), args.linger, node_log=args.node_log,
@@ -113,9 +109,10 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 1 if summary.problems else 0
     if args.verb == "offline":
-        from maptr_ros.bag.offline import run_offline
+        # Imported here: only this verb runs the network (torch takes seconds to import).
+        from maptr_ros.bag.offline import load_predictor, run_offline
 
-        predictor = _load_predictor(args.checkpoint, args.device, args.precision)
+        predictor = load_predictor(args.checkpoint, args.device, args.precision)
         result = run_offline(
             args.bag, predictor, args.out, args.score_threshold, debug_offset_m=args.debug_offset
         )
@@ -126,16 +123,12 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 1 if result["problems"] else 0
     if args.verb == "regress":
-        from maptr_ros.bag.regress import regress
-
         report = regress(args.outputs, args.gt, args.golden, args.min_map, args.tolerance)
         print(report.format())
         if args.json:
             Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
         return 0 if report.passed else 1
     if args.verb == "render":
-        from maptr_ros.bag.render import render_outputs
-
         summary = render_outputs(
             args.outputs, args.bag, args.out, pictures=args.pictures,
             score_threshold=args.score_threshold,
@@ -144,9 +137,6 @@ def _run(args: argparse.Namespace) -> int:
         for problem in summary.problems:
             print(f"problem: {problem}", file=sys.stderr)
         return 0
-    from maptr_ros.bag.calibration import rig_from_bag
-    from maptr_ros.rig_calibration import save_calibration
-
     save_calibration(args.out, rig_from_bag(args.bag))
     print(f"wrote {args.out}")
     return 0
@@ -155,12 +145,9 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``maptr-bag``."""
     args = _parser().parse_args(argv)
-    from maptr_ros.predictor import CheckpointError, PredictorError
-    from maptr_ros.rig_calibration import CalibrationError
-
     try:
         return _run(args)
-    except (BagError, CalibrationError, CheckpointError, PredictorError) as exc:
+    except (BagError, CalibrationError) as exc:
         print(f"maptr-bag {args.verb}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

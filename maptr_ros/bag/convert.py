@@ -30,6 +30,7 @@ from tqdm import tqdm
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter
 from maptr_ros.data.ego_track import EgoPose, ego_track
+from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.frames import invert_transform, matrix_to_quaternion
 from maptr_ros.nuscenes_rig import LIDAR_NAME
 from maptr_ros.ros.messages import elements_to_msg, ns_to_stamp
@@ -121,8 +122,6 @@ def convert(
     progress: bool = True,
 ) -> int:
     """Write the key frames of the chosen scenes to a bag; returns the number of samples."""
-    from maptr_ros.data.nuscenes import NuScenesReader
-
     reader = NuScenesReader(dataroot, version, split, verbose=False)
     records = [r for r in reader if not scenes or r.scene_name in set(scenes)]
     if not records:

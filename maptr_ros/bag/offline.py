@@ -1,7 +1,7 @@
 """Running a bag through the predictor without DDS: the node's outputs, deterministically.
 
-Camera messages go through the node's own ``CameraInput``, ``CameraSynchronizer`` and
-``MapInference`` in log-time order, with the log time standing in for the arrival time, so
+Camera messages go through the node's own ``CameraMessages`` (decoding and synchronisation)
+and ``MapInference`` in log-time order, with the log time standing in for the arrival time, so
 the output equals what the live node publishes when it keeps up with the bag. For models
 that take the ``can_bus``, ``/tf`` feeds a ``TransformBuffer`` and the node's
 ``CanBusInput`` gives each set's vector, as in the node; a set runs once the bag has moved
@@ -17,13 +17,16 @@ from typing import Any
 
 from tqdm import tqdm
 
-from maptr_ros.bag.calibration import rig_from_bag
+from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
+from maptr_ros.bag.recorded_rig import rig_from_bag
+from maptr_ros.predictor import CheckpointError, Predictor, PredictorError, default_checkpoint
+from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.ego_pose import CanBusInput
 from maptr_ros.ros.images import InvalidMessageError
+from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
-from maptr_ros.ros.pipeline import CameraInput, MapInference
 from maptr_ros.ros.tf_buffer import TransformBuffer
 from maptr_ros.ros.topics import (
     ELEMENTS_TOPIC,
@@ -34,9 +37,18 @@ from maptr_ros.ros.topics import (
 )
 
 
+def load_predictor(checkpoint: str | Path | None, device: str, precision: str) -> Predictor:
+    """The ``Predictor`` of a checkpoint (None: the shipped model); BagError, with the reason,
+    for a checkpoint or settings it cannot run."""
+    try:
+        return Predictor(checkpoint or default_checkpoint(), device=device, precision=precision)
+    except (CheckpointError, PredictorError) as exc:
+        raise BagError(str(exc)) from None
+
+
 def run_offline(
     bag: str | Path,
-    predictor: Any,
+    predictor: Predictor,
     out: str | Path,
     score_threshold: float = 0.3,
     sync_slop: float = 0.06,
@@ -53,8 +65,8 @@ def run_offline(
     cameras = [c for c in inference.model_cameras if c in rig.cameras]
     inference.check_cameras(cameras)
     config = predictor.config
-    camera_input = CameraInput(rig, config.input_size)
     sync = CameraSynchronizer(cameras, slop_s=sync_slop, timeout_s=1.0, max_skew_s=2.0)
+    camera_messages = CameraMessages(CameraInput(rig, config.input_size), sync)
     report = ReadReport(Path(bag))
     bad: Counter[str] = Counter()
     camera_names = set(cameras)
@@ -73,12 +85,9 @@ def run_offline(
                 continue
             camera, kind = found
             try:
-                decoded = message.decode()
-                if kind == "info":
-                    camera_input.on_camera_info(camera, decoded)
-                    continue
-                frame = camera_input.frame(camera, decoded, message.log_time_ns)
-                camera_set = sync.add(frame)
+                camera_set = camera_messages.on_message(
+                    camera, kind, message.decode(), message.log_time_ns
+                )
             except (InvalidMessageError, FrameRejected) as exc:
                 bad[exc.kind] += 1
                 continue
@@ -100,7 +109,9 @@ class _SetRunner:
     """Runs formed camera sets once the bag has moved past the time they formed at, so that
     the messages logged at that same time (a ``/tf`` written after the images) are in."""
 
-    def __init__(self, inference: MapInference, writer: BagWriter, can_bus: Any) -> None:
+    def __init__(
+        self, inference: MapInference, writer: BagWriter, can_bus: CanBusInput | None
+    ) -> None:
         self.inference, self.writer, self.can_bus = inference, writer, can_bus
         self.pending: list[tuple[CameraSet, int]] = []
         self.processed = 0

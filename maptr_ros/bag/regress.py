@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from maptr_ros.bag.calibration import rig_from_bag
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
+from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import evaluate

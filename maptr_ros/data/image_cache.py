@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.model.preprocess import resize_image
+from maptr_ros.model.preprocess import jpeg_reduction, resize_image
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
@@ -55,14 +55,6 @@ def read_rgb(path: str | Path, reduction: int = 1) -> np.ndarray:
         msg = f"cannot read image {path}"
         raise FileNotFoundError(msg)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def jpeg_reduction(source_size: tuple[int, int], size: tuple[int, int]) -> int:
-    """The largest JPEG decode reduction (8, 4, 2, else 1) still at least ``size`` (w, h)."""
-    for r in (8, 4, 2):
-        if source_size[0] // r >= size[0] and source_size[1] // r >= size[1]:
-            return r
-    return 1
 
 
 def read_scaled(

@@ -207,15 +207,8 @@ def save_scene_video(
             if cameras:
                 mosaic = camera_picture(rec, preds.get(token, []), score_threshold)
                 frame = vis.side_by_side(mosaic, frame)
-            writer.append_data(_even(frame))
+            writer.append_data(vis.pad_to_even(frame))
     return path
-
-
-def _even(img: np.ndarray) -> np.ndarray:
-    """Pad an RGB image to even sides (what the H.264 encoder's yuv420p wants)."""
-    h, w = img.shape[:2]
-    ph, pw = h % 2, w % 2
-    return np.pad(img, ((0, ph), (0, pw), (0, 0)), constant_values=255) if ph or pw else img
 
 
 def _write_jpeg(path: Path, rgb: np.ndarray) -> None:

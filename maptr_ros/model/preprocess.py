@@ -20,7 +20,8 @@ The random augmentations of training are in ``maptr_ros.data.augment``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -28,6 +29,44 @@ import numpy as np
 #: ImageNet statistics on the 0-255 scale, RGB, as the reference normalises its images.
 PIXEL_MEAN: tuple[float, float, float] = (123.675, 116.28, 103.53)
 PIXEL_STD: tuple[float, float, float] = (58.395, 57.12, 57.375)
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One camera's image with its calibration: what the network needs of a camera.
+
+    Attributes:
+        image: ``(h, w, 3)`` uint8 RGB, at ``camera_size`` or any size of the same aspect (a
+            JPEG decoded at a reduced size, say).
+        intrinsics: ``(3, 3)`` camera matrix of images of ``camera_size``.
+        T_camera_from_bev: ``(4, 4)`` BEV frame to the camera's optical frame.
+        camera_size: ``(width, height)`` the camera matrix was calibrated at; None: the size
+            of ``image``.
+    """
+
+    image: np.ndarray
+    intrinsics: np.ndarray
+    T_camera_from_bev: np.ndarray
+    camera_size: tuple[int, int] | None = None
+
+    @property
+    def calibrated_size(self) -> tuple[int, int]:
+        """``(width, height)`` the camera matrix refers to."""
+        if self.camera_size is not None:
+            return int(self.camera_size[0]), int(self.camera_size[1])
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+def fit_scale(camera_size: tuple[int, int], input_size: Sequence[int]) -> float:
+    """The scale that fits a camera's ``(width, height)`` images into a network input
+    ``(H, W)``, aspect kept (the images are then zero-padded to the input)."""
+    return min(input_size[1] / camera_size[0], input_size[0] / camera_size[1])
+
+
+def network_image_size(camera_size: tuple[int, int], input_size: Sequence[int]) -> tuple[int, int]:
+    """``(width, height)`` a camera's images have in a network input ``(H, W)``: its
+    calibrated size scaled by ``fit_scale``, so the same for every decode of its images."""
+    return scaled_size(*camera_size, fit_scale(camera_size, input_size))
 
 
 def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
@@ -48,6 +87,16 @@ def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
     """Resize an image ``(H, W, C)`` by ``scale`` (size rounded as ``scaled_size``)."""
     h, w = image.shape[:2]
     return resize_image(image, scaled_size(w, h, scale))
+
+
+def jpeg_reduction(source_size: tuple[int, int], size: tuple[int, int]) -> int:
+    """The largest JPEG decode reduction (8, 4, 2, else 1) that still leaves at least ``size``
+    ``(width, height)`` of a ``source_size`` image: decoding at that reduction loses nothing
+    an image resized to ``size`` shows (libjpeg's DCT scaling, several times faster)."""
+    for r in (8, 4, 2):
+        if source_size[0] // r >= size[0] and source_size[1] // r >= size[1]:
+            return r
+    return 1
 
 
 def lidar2img_matrix(
@@ -182,3 +231,42 @@ def prepare_inputs(
     batch = normalized_batch(resized, pad_divisor, mean, std)
     mask = np.array([im is not None for im in resized])
     return batch, np.stack(lidar2img).astype(np.float32), mask
+
+
+def camera_set_inputs(
+    views: Mapping[str, CameraView],
+    camera_names: Sequence[str],
+    input_size: Sequence[int],
+    mean: Sequence[float] = PIXEL_MEAN,
+    std: Sequence[float] = PIXEL_STD,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Network inputs of one camera set, each camera fitted into the input.
+
+    Args:
+        views: the cameras that have an image, by name (a subset of ``camera_names``).
+        camera_names: the network's cameras, in input order.
+        input_size: the network's padded input ``(H, W)``.
+        mean, std: the normalisation (the network config's).
+
+    Returns:
+        images ``(N_cam, 3, H, W)`` float32 (normalised, zero where a camera is missing),
+        lidar2img ``(N_cam, 4, 4)`` float32 (identity where missing) and camera_mask
+        ``(N_cam,)`` bool.
+    """
+    in_h, in_w = int(input_size[0]), int(input_size[1])
+    n = len(camera_names)
+    images = np.zeros((n, 3, in_h, in_w), dtype=np.float32)
+    lidar2img = np.tile(np.eye(4, dtype=np.float32), (n, 1, 1))
+    mask = np.zeros(n, dtype=bool)
+    for i, name in enumerate(camera_names):
+        view = views.get(name)
+        if view is None:
+            continue
+        camera_size = view.calibrated_size
+        size = network_image_size(camera_size, (in_h, in_w))
+        scaled = resize_image(view.image, size)
+        sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
+        _normalize_into(scaled[:sh, :sw], images[i, :, :sh, :sw], mean, std)
+        lidar2img[i] = lidar2img_matrix(view.intrinsics, view.T_camera_from_bev, camera_size, size)
+        mask[i] = True
+    return images, lidar2img, mask

@@ -13,28 +13,32 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+
+import numpy as np
 
 
 @dataclass(frozen=True)
 class CameraFrame:
-    """One camera's preprocessed image, ready for the network.
+    """One camera's decoded image with its intrinsics, ready for the network.
 
     Attributes:
         camera: camera name.
         stamp_ns: the image header stamp, nanoseconds.
-        image: ``(H, W, 3)`` uint8 RGB at the network's input scale.
-        intrinsics: ``(3, 3)`` camera matrix of ``image`` (already scaled).
+        image: ``(H, W, 3)`` uint8 RGB, as decoded (a JPEG possibly at a reduced size).
+        intrinsics: ``(3, 3)`` camera matrix of images of ``camera_size``.
         received_ns: monotonic clock when it arrived, nanoseconds.
         frame_id: the image header's ``frame_id`` (the camera's optical frame in TF).
+        camera_size: ``(width, height)`` ``intrinsics`` refer to (its ``CameraInfo``'s);
+            None: the size of ``image``.
     """
 
     camera: str
     stamp_ns: int
-    image: Any
-    intrinsics: Any
+    image: np.ndarray
+    intrinsics: np.ndarray
     received_ns: int
     frame_id: str = ""
+    camera_size: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -30,16 +29,18 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
+from maptr_ros.predictor import Predictor, default_checkpoint
 from maptr_ros.rig_calibration import default_calibration_path, load_calibration
 from maptr_ros.ros.camera_health import CameraHealth
+from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
+from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers, stamp_to_ns
 from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
-from maptr_ros.ros.pipeline import CameraInput, MapInference
 from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.stats import NodeStats
 from maptr_ros.ros.tf_listener import tf_listener
@@ -61,13 +62,6 @@ _SYNC_ATTRIBUTES = {
 __all__ = ["NODE_NAME", "PARAMETERS", "MapperNode", "main"]
 
 
-def default_checkpoint_path() -> Path:
-    """The model shipped in ``models/`` (source tree or installed share folder)."""
-    from maptr_ros.predictor import default_checkpoint
-
-    return default_checkpoint()
-
-
 class MapperNode(Node):
     """Runs MapTR on synchronized camera sets and publishes the vector map."""
 
@@ -80,9 +74,7 @@ class MapperNode(Node):
         calibration_file = p("calibration_file")
         self.rig = load_calibration(calibration_file or default_calibration_path())
 
-        from maptr_ros.predictor import Predictor
-
-        checkpoint = p("checkpoint") or str(default_checkpoint_path())
+        checkpoint = p("checkpoint") or str(default_checkpoint())
         factory = predictor_factory or Predictor
         self.predictor = factory(
             checkpoint, device=p("device"), precision=p("precision"), backend=p("backend")
@@ -92,7 +84,6 @@ class MapperNode(Node):
         )
         self.inference.check_cameras(self.cameras)
         self.model_id = self.inference.model_id
-        self.camera_input = CameraInput(self.rig, self.predictor.config.input_size)
 
         self.stats = NodeStats(self.cameras)
         self.health = CameraHealth(self.cameras)
@@ -105,6 +96,9 @@ class MapperNode(Node):
             min_cameras=p("min_cameras"),
         )
         self._sync_lock = threading.Lock()
+        self.camera_messages = CameraMessages(
+            CameraInput(self.rig, self.predictor.config.input_size), self.sync, self._sync_lock
+        )
         self._mailbox = LatestSetMailbox()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -226,7 +220,7 @@ class MapperNode(Node):
 
     def _on_camera_info(self, camera: str, msg: CameraInfo) -> None:
         try:
-            self.camera_input.on_camera_info(camera, msg)
+            self.camera_messages.on_camera_info(camera, msg)
         except InvalidMessageError as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
 
@@ -235,9 +229,7 @@ class MapperNode(Node):
         self.stats.count_image(camera)
         self.health.on_image(camera, stamp_to_ns(msg.header.stamp), received_ns)
         try:
-            frame = self.camera_input.frame(camera, msg, received_ns)
-            with self._sync_lock:
-                camera_set = self.sync.add(frame)
+            camera_set = self.camera_messages.on_image(camera, msg, received_ns)
         except (InvalidMessageError, FrameRejected) as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
             return

@@ -15,16 +15,16 @@ import numpy as np
 from tqdm import tqdm
 
 from maptr_ros import visualization as vis
-from maptr_ros.bag.calibration import rig_from_bag
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
+from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
-from maptr_ros.ros.pipeline import CameraInput
 from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, parse_camera_topic
 
 #: Width of one camera tile of the mosaic, pixels.
@@ -62,8 +62,6 @@ def render_outputs(
     """Write ``out_dir/<video_name>`` (MP4, every output frame) and ``pictures`` PNGs spread
     over the drive (``frame_<i>.png``). Returns what was written."""
     import imageio.v2 as imageio
-
-    from maptr_ros.evaluation.plots import _even
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -121,7 +119,10 @@ def render_outputs(
             summary.problems.append(f"{message.topic}: {exc}")
             continue
         best[(i, camera)] = gap
-        lidar2img = lidar2img_matrix(frame.intrinsics, rig.T_camera_from_bev(camera))
+        image_size = (frame.image.shape[1], frame.image.shape[0])
+        lidar2img = lidar2img_matrix(
+            frame.intrinsics, rig.T_camera_from_bev(camera), frame.camera_size, image_size
+        )
         frames[i][camera] = (frame.image, lidar2img)
     spread = np.linspace(0, len(outputs) - 1, pictures) if pictures else np.zeros(0)
     chosen = set(spread.round().astype(int).tolist())
@@ -131,7 +132,7 @@ def render_outputs(
             picture = _frame_picture(
                 preds, gts.get(i, (0, []))[1], frames[i], rig, score_threshold
             )
-            writer.append_data(_even(picture))
+            writer.append_data(vis.pad_to_even(picture))
             if i in chosen:
                 path = out_dir / f"frame_{i:03d}.png"
                 vis.save_png(path, picture)
