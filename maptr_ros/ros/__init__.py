@@ -4,6 +4,5 @@ Only the node's own modules import rclpy: ``node`` (the node), ``node_params`` (
 parameter table), ``qos_match`` (its input subscriptions) and ``tf_listener`` (its TF
 listener). The others use message types alone (``tf_buffer``, ``extrinsics``, ``ego_pose``,
 ``camera_health``, ``mailbox``, ``camera_input``, ``map_inference``, ...), so they also serve
-the bag tools and run
-in tests without a ROS graph.
+the bag tools and run in tests without a ROS graph.
 """
