@@ -16,11 +16,17 @@ The checker reads the sources with ``ast`` (nothing is imported), so it sees eve
 also those inside functions and under ``TYPE_CHECKING``. Each module gets its layer from
 ``LAYER_OF``, an explicit table of module-name prefixes (the longest matching one wins); a
 module that no entry covers is an error, so a new package has to be placed deliberately.
+
+Two more rules keep the structure visible: the package's own modules are imported at the top
+of files, except the few imports in ``LATE_IMPORTS`` that keep torch out of commands that do
+not need it; and the modules in ``LIGHT_MODULES`` import neither torch nor rclpy.
 """
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,13 +78,41 @@ LAYER_OF: dict[str, str] = {
 }
 
 
+#: The only imports of package modules inside functions, each to keep torch out of a
+#: command that does not need it (importing torch takes seconds on a small machine).
+LATE_IMPORTS: dict[tuple[str, str], str] = {
+    ("maptr_ros.bag.cli", "maptr_ros.bag.offline"): "only maptr-bag offline runs the network",
+    ("maptr_ros.evaluation.cli", "maptr_ros.evaluation.split_inference"): (
+        "only maptr-eval --checkpoint runs the network"
+    ),
+    ("maptr_ros.model", "maptr_ros.model.maptr"): "model.preprocess and model.config need none",
+    ("maptr_ros.model", "maptr_ros.model.config"): "loaded with the package's other names",
+}
+
+#: Modules that import neither torch nor rclpy, for the commands and tools that need neither.
+LIGHT_MODULES: tuple[str, ...] = (
+    "maptr_ros.model.preprocess",
+    "maptr_ros.model.config",
+    "maptr_ros.formats.reference_json",
+    "maptr_ros.visualization",
+    "maptr_ros.data.cli",
+    "maptr_ros.evaluation.cli",
+    "maptr_ros.evaluation.compare",
+    "maptr_ros.evaluation.plots",
+    "maptr_ros.bag.cli",
+    "maptr_ros.ros.camera_input",
+)
+
+
 @dataclass(frozen=True)
 class ImportEdge:
-    """One import of a package module by another, with the line it is on."""
+    """One import of a package module by another, with the line it is on; ``late`` for an
+    import inside a function (not at module level, nor under a module-level ``if``)."""
 
     importer: str
     imported: str
     line: int
+    late: bool = False
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -112,7 +146,9 @@ def package_imports(sources: Mapping[str, str], packages: Iterable[str] = ()) ->
     is_package = set(packages)
     edges = []
     for importer, source in sources.items():
-        for node in ast.walk(ast.parse(source)):
+        tree = ast.parse(source)
+        early = {id(n) for n in _module_level(tree.body)}
+        for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -125,8 +161,20 @@ def package_imports(sources: Mapping[str, str], packages: Iterable[str] = ()) ->
                 continue
             for target in dict.fromkeys(targets):
                 if target == PACKAGE or target.startswith(f"{PACKAGE}."):
-                    edges.append(ImportEdge(importer, target, node.lineno))
+                    edges.append(ImportEdge(importer, target, node.lineno, id(node) not in early))
     return edges
+
+
+def _module_level(body: list[ast.stmt]) -> Iterable[ast.stmt]:
+    """The statements run on import: the module's own, and those of its ``if``/``try``
+    blocks (``if TYPE_CHECKING:``, optional imports)."""
+    for stmt in body:
+        yield stmt
+        if isinstance(stmt, ast.If | ast.Try):
+            yield from _module_level(stmt.body)
+            yield from _module_level(stmt.orelse)
+            for handler in getattr(stmt, "handlers", []):
+                yield from _module_level(handler.body)
 
 
 def layer_of(module: str) -> str:
@@ -206,6 +254,27 @@ def test_there_is_no_import_cycle() -> None:
     assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
 
 
+def test_package_modules_are_imported_at_the_top_but_for_the_listed_ones() -> None:
+    late = sorted({(e.importer, e.imported): e.line for e in _edges() if e.late}.items(), key=str)
+    unlisted = [f"{a} imports {b} in a function, line {n}" for (a, b), n in late
+                if (a, b) not in LATE_IMPORTS]  # fmt: skip
+    assert not unlisted, "\n".join(unlisted)
+    assert {pair for pair, _ in late} == set(LATE_IMPORTS)  # the table lists no stale entry
+
+
+def test_the_light_modules_import_neither_torch_nor_rclpy() -> None:
+    script = (
+        "import importlib, sys\n"
+        f"for name in {list(LIGHT_MODULES)!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    heavy = [m for m in ('torch', 'rclpy') if m in sys.modules]\n"
+        "    if heavy:\n"
+        "        sys.exit(f'{name} imports {heavy[0]}')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
 def test_the_checker_sees_a_lower_layer_importing_a_higher_one() -> None:
     sources = {
         f"{PACKAGE}.frames": "def f():\n    from maptr_ros.predictor import Predictor\n",
@@ -213,7 +282,9 @@ def test_the_checker_sees_a_lower_layer_importing_a_higher_one() -> None:
         f"{PACKAGE}.model.maptr": "from ..training import trainer\n",
         f"{PACKAGE}.training.trainer": "import maptr_ros.model.maptr\n",
     }
-    problems = upward_imports(package_imports(sources, [f"{PACKAGE}.model"]))
+    edges = package_imports(sources, [f"{PACKAGE}.model"])
+    assert [e.late for e in edges] == [True, False, False, False]
+    problems = upward_imports(edges)
     assert problems == [
         f"{PACKAGE}.frames (core) imports {PACKAGE}.predictor (predictor), line 2",
         f"{PACKAGE}.model.maptr (model) imports {PACKAGE}.training.trainer (training), line 1",
