@@ -22,6 +22,7 @@ from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.rig_calibration import RigCalibration
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
@@ -147,7 +148,7 @@ def _frame_picture(
     preds: list[MapElement],
     gts: list[MapElement],
     cameras: dict[str, tuple[np.ndarray, np.ndarray]],
-    rig,
+    rig: RigCalibration,
     score_threshold: float,
 ) -> np.ndarray:
     """Camera mosaic with the predictions projected, beside the BEV (predictions over GT)."""
