@@ -17,11 +17,16 @@ import torch
 
 from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.classes import CLASS_NAMES
+from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.data.transforms import normalize_image, scale_image, scaled_projection
 from maptr_ros.elements import MapElement
+from maptr_ros.int8_calibration import render_calibration_images
 from maptr_ros.model import MapTRConfig, build_model
-from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel, cpu_supports_bf16
+from maptr_ros.model.execution_path import ExecutionPath, auto_precision, choose_path
+from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
+from maptr_ros.model.quantize import int8_available
+from maptr_ros.model.stage_timer import StageTimer, stage
 from maptr_ros.training.checkpoint import CheckpointError, load_checkpoint
 
 __all__ = ["CheckpointError", "Predictor", "PredictorError"]
@@ -46,20 +51,31 @@ def default_checkpoint() -> Path:
     return source
 
 
-def resolve_precision(precision: str, device: torch.device) -> str:
-    """``auto``: bf16 on CUDA devices and CPUs that compute it natively (AVX-512-BF16 or
-    AMX), else fp32 (fp16 on CUDA devices without bf16); other values unchanged."""
-    if precision != "auto":
-        return precision
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-    return "bf16" if cpu_supports_bf16() else "fp32"
+def resolve_path(
+    backend: str,
+    precision: str,
+    device: torch.device,
+    features: CpuFeatures | None = None,
+) -> ExecutionPath:
+    """The backend and precision a ``Predictor`` runs.
 
-
-def resolve_backend(backend: str) -> str:
-    """``auto``: the optimised eager path (folded BatchNorm, channels-last, autocast) on every
-    device; other values unchanged. See ``maptr_ros.model.inference`` and ``maptr-bench``."""
-    return "eager" if backend == "auto" else backend
+    ``backend="auto"``: ``maptr_ros.model.execution_path.choose_path`` from the device and
+    the CPU's features (``features``, default this machine's): int8 backbone and neck where
+    the CPU has int8 dot products and the precision is left to ``auto``, else eager.
+    ``precision="auto"`` with an explicit backend: bf16 on CUDA devices with bf16 and on
+    CPUs that compute it natively (AVX-512-BF16 or AMX), fp16 on other CUDA devices, else
+    fp32. Explicit values pass through unchanged.
+    """
+    features = features or detect_cpu_features()
+    cuda_bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+    if backend == "auto":
+        path = choose_path(device.type, precision, features, cuda_bf16)
+        if path.backend == "int8" and not int8_available():
+            path = ExecutionPath("eager", path.precision)
+        return path
+    if precision == "auto":
+        precision = auto_precision(device.type, features, cuda_bf16)
+    return ExecutionPath(backend, precision)
 
 
 class PredictorError(ValueError):
@@ -78,10 +94,12 @@ class Predictor:
     Args:
         checkpoint: path of a checkpoint written by ``maptr-train``.
         device: ``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``.
-        precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network, or
-            ``auto`` (see ``resolve_precision``).
-        backend: ``eager``, ``compile`` (torch.compile), ``onnxruntime`` (CPU, fp32) or
-            ``auto`` (see ``resolve_backend``); ``reference`` runs the unmodified eager
+        precision: ``fp32``, ``bf16`` or ``fp16`` (CUDA only) autocast for the network's
+            float stages, or ``auto`` (see ``resolve_path``).
+        backend: ``eager``, ``int8`` (int8 backbone and neck, CPU; calibrated at start-up on
+            rendered synthetic frames, a few seconds), ``compile`` (torch.compile),
+            ``onnxruntime`` (CPU, fp32) or ``auto`` (the fastest accurate path for this
+            device and CPU, see ``resolve_path``); ``reference`` runs the unmodified eager
             network (no BatchNorm folding, no channels-last), the baseline of the benchmark.
         config: if given, the config name the checkpoint must have been trained with.
         top_k: elements kept per sample before the score threshold (reference 50).
@@ -103,14 +121,13 @@ class Predictor:
         backend: str = "auto",
     ) -> None:
         self.device = _device(device)
-        precision = resolve_precision(precision, self.device)
-        backend = resolve_backend(backend)
+        backend, precision = resolve_path(backend, precision, self.device)
         if backend not in (*BACKENDS, "reference"):
             choices = ", ".join(["auto", *BACKENDS, "reference"])
             msg = f"backend must be one of {choices}, got {backend!r}"
             raise PredictorError(msg)
-        if backend == "onnxruntime" and self.device.type != "cpu":
-            msg = "the onnxruntime backend runs on the CPU only"
+        if backend in ("onnxruntime", "int8") and self.device.type != "cpu":
+            msg = f"the {backend} backend runs on the CPU only"
             raise PredictorError(msg)
         if backend == "onnxruntime":
             precision = "fp32"
@@ -149,12 +166,14 @@ class Predictor:
             raise CheckpointError(msg) from None
         self.model.to(self.device).eval()
         self.backend = backend
+        calibration = self.calibration_frames() if backend == "int8" else None
         self.runner = InferenceModel(
             self.model,
             "eager" if backend == "reference" else backend,
             precision,
             self.device,
             optimize=backend != "reference",
+            calibration=calibration,
         )
         self.step = int(ckpt.get("state", {}).get("step", 0))
         origin = ckpt.get("origin")
@@ -236,12 +255,8 @@ class Predictor:
             k = _matrix(intrinsics[i], (3, 3), f"{name} intrinsics")
             t = _matrix(T_camera_from_bev[i], (4, 4), f"{name} T_camera_from_bev")
             h, w = image.shape[:2]
-            scaled = scale_image(image, min(in_w / w, in_h / h))
-            sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
-            batch[i, :, :sh, :sw] = normalize_image(
-                scaled[:sh, :sw], self.config.pixel_mean, self.config.pixel_std
-            )
-            lidar2img[i] = scaled_projection(k, t, (w, h), (scaled.shape[1], scaled.shape[0]))
+            scaled_size = self._network_image(image, batch[i])
+            lidar2img[i] = scaled_projection(k, t, (w, h), scaled_size)
             mask[i] = True
         if not mask.any():
             msg = "no camera image given: at least one camera is needed"
@@ -252,6 +267,32 @@ class Predictor:
             torch.from_numpy(mask)[None].to(self.device),
         )
 
+    def _network_image(self, image: np.ndarray, out: np.ndarray) -> tuple[int, int]:
+        """Scale ``image (H, W, 3)`` uint8 to fit the network input, normalise it into the
+        top-left corner of ``out (3, in_h, in_w)`` (the rest stays as it is: zero padding);
+        return the scaled ``(width, height)``."""
+        in_h, in_w = self.config.input_size
+        h, w = image.shape[:2]
+        scaled = scale_image(image, min(in_w / w, in_h / h))
+        sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
+        out[:, :sh, :sw] = normalize_image(
+            scaled[:sh, :sw], self.config.pixel_mean, self.config.pixel_std
+        )
+        return scaled.shape[1], scaled.shape[0]
+
+    def calibration_frames(self, count: int = 4) -> list[torch.Tensor]:
+        """Network input images ``(N_cam, 3, H, W)`` of ``count`` rendered synthetic frames
+        (``maptr_ros.int8_calibration``), prepared as ``preprocess`` prepares camera images:
+        what the ``int8`` path calibrates on."""
+        in_h, in_w = self.config.input_size
+        frames = []
+        for images in render_calibration_images(self.camera_names, in_w, count):
+            batch = np.zeros((len(images), 3, in_h, in_w), dtype=np.float32)
+            for image, out in zip(images, batch, strict=True):
+                self._network_image(image, out)
+            frames.append(torch.from_numpy(batch))
+        return frames
+
     @torch.inference_mode()
     def forward(
         self,
@@ -259,12 +300,13 @@ class Predictor:
         lidar2img: torch.Tensor,
         camera_mask: torch.Tensor | None,
         can_bus: torch.Tensor | None = None,
+        timer: StageTimer | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw network outputs ``(L, B, N, C)`` logits and ``(L, B, N, P, 2)`` points;
-        ``can_bus (B, 18)`` or None (see ``uses_can_bus``)."""
+        ``can_bus (B, 18)`` or None (see ``uses_can_bus``); ``timer`` times the stages."""
         if camera_mask is None:
             camera_mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        return self.runner(images, lidar2img, camera_mask, can_bus)
+        return self.runner(images, lidar2img, camera_mask, can_bus, timer)
 
     def predict(
         self,
@@ -274,18 +316,23 @@ class Predictor:
         camera_mask: Sequence[bool] | None = None,
         score_threshold: float = 0.0,
         can_bus: np.ndarray | None = None,
+        timer: StageTimer | None = None,
     ) -> list[MapElement]:
         """Map elements (metres, BEV frame, descending score) of one camera set.
 
         Arguments as in ``preprocess``; elements scoring under ``score_threshold`` are
         dropped. ``can_bus`` is the ``(18,)`` ego pose and motion of the set
-        (``maptr_ros.can_bus``), used by networks that take it (``uses_can_bus``).
+        (``maptr_ros.can_bus``), used by networks that take it (``uses_can_bus``). ``timer``
+        times the stages of this call (``preprocess``, the network's three, ``postprocess``).
         """
-        inputs = self.preprocess(images, intrinsics, T_camera_from_bev, camera_mask)
-        cls_logits, pts = self.forward(*inputs, self._can_bus_tensor(can_bus))
-        return postprocess(
-            cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
-        )[0]
+        with stage(timer, "preprocess"):
+            inputs = self.preprocess(images, intrinsics, T_camera_from_bev, camera_mask)
+            can_bus_input = self._can_bus_tensor(can_bus)
+        cls_logits, pts = self.forward(*inputs, can_bus_input, timer)
+        with stage(timer, "postprocess"):
+            return postprocess(
+                cls_logits, pts, self.config.pc_range, self.top_k, score_threshold=score_threshold
+            )[0]
 
     def _can_bus_tensor(self, can_bus: np.ndarray | None) -> torch.Tensor | None:
         if can_bus is None or not self.uses_can_bus:

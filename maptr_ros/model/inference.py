@@ -1,26 +1,39 @@
 """Execution paths of a trained MapTR for inference: eager fp32 (the reference) and the
 optimised paths the ``Predictor`` and ``maptr-bench`` use.
 
-The network runs as three stages, so that every path can be timed per stage:
-``features`` (backbone + neck), ``bev`` (GKT encoder) and ``decode`` (map decoder).
+The network runs as three stages, so that every path can be timed per stage inside one call
+(``maptr_ros.model.stage_timer``): ``features`` (backbone + neck), ``bev`` (GKT encoder) and
+``decode`` (map decoder).
 
-Paths (``backend``):
+Paths (``backend``) and their accuracy against eager fp32 (final points, normalised BEV
+units where 1.0 spans the map; ``test/test_inference.py`` and ``test/test_official.py``
+check them):
 
 - ``eager``: PyTorch eager. With ``optimize=True``: BatchNorm folded into the convolutions,
-  channels-last convolutions, and the chosen autocast precision.
-- ``compile``: the optimised eager stages through ``torch.compile`` (Inductor). The first
-  call compiles (tens of seconds on a small CPU).
+  channels-last convolutions, the chosen autocast precision, and under bf16 / fp16 the
+  convolution and linear weights cast once ahead of time (autocast would cast them on every
+  call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
+- ``int8``: the backbone and neck quantised to int8 (``maptr_ros.model.quantize``, x86
+  engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
+  ``eager`` in the chosen precision. CPU only. int8 + fp32: within 2e-3; int8 + bf16: 2e-2.
+- ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
+  callable per stage with static shapes; the inputs of every call are made alike (the
+  ``can_bus`` input always a dense tensor) so that timing stages and whole calls in any
+  order never recompiles. The first call compiles (tens of seconds on a small CPU).
 - ``onnxruntime``: each stage exported to ONNX and run by ONNX Runtime (CPU, fp32).
+
+The decoder's self-attention is ``scaled_dot_product_attention``: in bf16 on the CPU it runs
+the fused flash-attention kernel; the deformable attention samples every head in one
+``grid_sample`` call.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import functools
 import tempfile
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
@@ -28,25 +41,29 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from maptr_ros.can_bus import fallback_can_bus
+from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
 from maptr_ros.model.maptr import MapTR
+from maptr_ros.model.quantize import quantize_backbone_neck
+from maptr_ros.model.stage_timer import StageTimer, stage
 
-BACKENDS: tuple[str, ...] = ("eager", "compile", "onnxruntime")
+BACKENDS: tuple[str, ...] = ("eager", "int8", "compile", "onnxruntime")
 PRECISION_DTYPES: dict[str, torch.dtype | None] = {
     "fp32": None,
     "bf16": torch.bfloat16,
     "fp16": torch.float16,
 }
+#: Stage names, as ``maptr-bench`` and the ``StageTimer`` report them.
+STAGE_NAMES: dict[str, str] = {
+    "features": "backbone+neck",
+    "bev": "encoder",
+    "decode": "decoder",
+}
 
 
-@functools.cache
 def cpu_supports_bf16() -> bool:
     """True if this CPU computes bf16 natively (AVX-512-BF16 or AMX), so bf16 autocast pays."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
+    return detect_cpu_features().native_bf16
 
 
 def fold_batchnorm(model: MapTR) -> MapTR:
@@ -75,6 +92,20 @@ def _fold_resnet(resnet: ResNet) -> None:
                 block.downsample = nn.Sequential(fuse_conv_bn_eval(down[0], down[1]))
 
 
+def cast_matmul_weights(module: nn.Module, dtype: torch.dtype) -> None:
+    """Cast the weights and biases of every ``Linear`` and ``Conv2d`` in ``module`` to
+    ``dtype`` in place (memory format kept).
+
+    Under autocast to ``dtype`` these layers cast their weights on every call; cast once,
+    they compute the same products without the copies. Everything else (norms, embeddings,
+    buffers) stays float32. Only for modules that run under that autocast.
+    """
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear | nn.Conv2d):
+            for param in layer.parameters(recurse=False):
+                param.data = param.data.to(dtype)
+
+
 class _Features(nn.Module):
     """Stage 1: images ``(B, N_cam, 3, H, W)`` -> features ``(B, N_cam, C, H/32, W/32)``."""
 
@@ -86,6 +117,22 @@ class _Features(nn.Module):
         keep = camera_mask.bool()[:, :, None, None, None]
         images = torch.where(keep, images, torch.zeros_like(images))
         return self.model.extract_features(images)
+
+
+class _Int8Features(nn.Module):
+    """Stage 1 of the ``int8`` path: the quantised backbone + neck (float32 in and out)."""
+
+    def __init__(self, quantized: nn.Module) -> None:
+        super().__init__()
+        self.quantized = quantized
+
+    def forward(self, images: torch.Tensor, camera_mask: torch.Tensor) -> torch.Tensor:
+        b, n_cam = images.shape[:2]
+        keep = camera_mask.bool()[:, :, None, None, None]
+        images = torch.where(keep, images, torch.zeros_like(images)).float()
+        x = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+        feats = self.quantized(x)  # (B * N_cam, C, Hf, Wf) float32
+        return feats.reshape(b, n_cam, *feats.shape[1:])
 
 
 class _Encoder(nn.Module):
@@ -113,14 +160,19 @@ class InferenceModel:
 
     Args:
         model: the trained network (not modified).
-        backend: ``eager``, ``compile`` or ``onnxruntime``.
-        precision: ``fp32``, ``bf16`` or ``fp16`` autocast (``onnxruntime`` runs fp32).
-        device: where the network runs (``onnxruntime``: CPU only).
-        optimize: fold BatchNorm and use channels-last convolutions (``eager``); the
-            ``compile`` and ``onnxruntime`` paths always start from the folded network.
+        backend: ``eager``, ``int8``, ``compile`` or ``onnxruntime``.
+        precision: ``fp32``, ``bf16`` or ``fp16`` autocast of the float stages
+            (``onnxruntime`` runs fp32).
+        device: where the network runs (``int8`` and ``onnxruntime``: CPU only).
+        optimize: fold BatchNorm, channels-last, weights cast once (``eager``); the other
+            backends always start from the optimised network.
+        calibration: ``int8`` only: calibration images, each ``(N_cam, 3, H, W)`` as the
+            ``Predictor`` prepares them.
+        features: ``int8`` only: the CPU features the quantisation is set up for (default:
+            this machine's).
 
-    Call it like ``MapTR.forward`` (``camera_mask`` required); ``stages`` gives the three
-    stage callables for timing.
+    Call it like ``MapTR.forward`` (``camera_mask`` required; ``timer`` times the stages of
+    the call); ``stages`` gives the three stage callables.
     """
 
     def __init__(
@@ -130,6 +182,8 @@ class InferenceModel:
         precision: str = "fp32",
         device: str | torch.device = "cpu",
         optimize: bool = True,
+        calibration: Sequence[torch.Tensor] | None = None,
+        features: CpuFeatures | None = None,
     ) -> None:
         if backend not in BACKENDS:
             msg = f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}"
@@ -138,10 +192,13 @@ class InferenceModel:
             msg = f"precision must be one of {', '.join(PRECISION_DTYPES)}, got {precision!r}"
             raise ValueError(msg)
         self.device = torch.device(device)
+        if backend in ("onnxruntime", "int8") and self.device.type != "cpu":
+            msg = f"the {backend} backend runs on the CPU only"
+            raise ValueError(msg)
+        if backend == "int8" and not calibration:
+            msg = "the int8 backend needs calibration frames"
+            raise ValueError(msg)
         if backend == "onnxruntime":
-            if self.device.type != "cpu":
-                msg = "the onnxruntime backend runs on the CPU only"
-                raise ValueError(msg)
             precision = "fp32"
         self.backend, self.precision, self.config = backend, precision, model.config
         optimize = optimize or backend != "eager"
@@ -150,17 +207,30 @@ class InferenceModel:
         net = net.to(self.device)
         if optimize and backend != "onnxruntime":
             net = net.to(memory_format=torch.channels_last)
+            dtype = PRECISION_DTYPES[precision]
+            if dtype is not None:
+                cast_matmul_weights(net, dtype)
         self.network = net
         image_size = tuple(model.config.input_size)
+        features_stage: nn.Module = _Features(net)
+        if backend == "int8":
+            quantized = quantize_backbone_neck(
+                model, list(calibration or ()), features or detect_cpu_features()
+            )
+            features_stage = _Int8Features(quantized)
+            del net.backbone, net.neck  # the float copies are not used
         modules = {
-            "features": _Features(net).eval(),
+            "features": features_stage.eval(),
             "bev": _Encoder(net, image_size).eval(),
             "decode": net.decoder.eval(),
         }
         if backend == "onnxruntime":
             self._stages = _onnxruntime_stages(modules, self.config)
         else:
-            self._stages = {name: self._wrap(m) for name, m in modules.items()}
+            self._stages = {
+                name: self._wrap(m, autocast=not (backend == "int8" and name == "features"))
+                for name, m in modules.items()
+            }
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         dtype = PRECISION_DTYPES[self.precision]
@@ -168,11 +238,12 @@ class InferenceModel:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=dtype)
 
-    def _wrap(self, module: nn.Module) -> Callable[..., torch.Tensor]:
+    def _wrap(self, module: nn.Module, autocast: bool = True) -> Callable[..., torch.Tensor]:
         fn = torch.compile(module, dynamic=False) if self.backend == "compile" else module
 
         def run(*args: torch.Tensor) -> torch.Tensor:
-            with torch.inference_mode(), self._autocast():
+            precision = self._autocast() if autocast else contextlib.nullcontext()
+            with torch.inference_mode(), precision:
                 return fn(*args)
 
         return run
@@ -189,17 +260,24 @@ class InferenceModel:
         lidar2img: torch.Tensor,
         camera_mask: torch.Tensor,
         can_bus: torch.Tensor | None = None,
+        timer: StageTimer | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(cls_logits (L, B, N, K), pts (L, B, N, Nv, 2))`` in float32, as ``MapTR``."""
+        """``(cls_logits (L, B, N, K), pts (L, B, N, Nv, 2))`` in float32, as ``MapTR``;
+        with ``timer``, each stage timed as ``STAGE_NAMES`` names it."""
         stages = self._stages
-        features = stages["features"](images, camera_mask)
+        with stage(timer, STAGE_NAMES["features"]):
+            features = stages["features"](images, camera_mask)
         can_bus = self.network.can_bus_input(can_bus, images.shape[0])
-        if can_bus is None:
-            bev = stages["bev"](features, lidar2img, camera_mask)
-        else:
-            bev = stages["bev"](features, lidar2img, camera_mask, can_bus)
-        cls_logits, pts = stages["decode"](bev)
-        return cls_logits.float(), pts.float()
+        with stage(timer, STAGE_NAMES["bev"]):
+            if can_bus is None:
+                bev = stages["bev"](features, lidar2img, camera_mask)
+            else:
+                # Always a dense tensor (the fallback is an expanded view): one compiled graph.
+                bev = stages["bev"](features, lidar2img, camera_mask, can_bus.contiguous())
+        with stage(timer, STAGE_NAMES["decode"]):
+            cls_logits, pts = stages["decode"](bev)
+            cls_logits, pts = cls_logits.float(), pts.float()
+        return cls_logits, pts
 
 
 def _onnxruntime_stages(

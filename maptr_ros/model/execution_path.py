@@ -1,0 +1,59 @@
+"""Which execution path ``backend="auto"`` runs: the fastest path that is accurate, from the
+device and, on the CPU, from its matrix extensions (``maptr_ros.cpu_features``).
+
+On the CPU, with the precision left to ``auto``:
+
+- int8 dot products (AMX-INT8, AVX-512-VNNI or AVX-VNNI) and native bf16 (AMX-BF16 or
+  AVX-512-BF16): the ``int8`` path (int8 backbone + neck) with bf16 encoder and decoder;
+  int8 convolutions run several times faster than bf16 ones, the rest at bf16 rate;
+- int8 dot products only: ``int8`` with the encoder and decoder in fp32;
+- native bf16 only: ``eager`` bf16;
+- neither: ``eager`` fp32 (folded BatchNorm, channels-last). Without VNNI the int8 kernels
+  multiply in 16-bit saturating steps (AVX2), and bf16 is emulated.
+
+An explicit precision (``fp32``, ``bf16``) asks for that arithmetic: the eager path in it
+(int8 is not fp32). On CUDA: eager in bf16 where the device has it, else fp16. The
+accuracy of each path against fp32 is stated in ``maptr_ros.model.inference``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from maptr_ros.cpu_features import CpuFeatures
+
+
+class ExecutionPath(NamedTuple):
+    """A backend (``eager``, ``int8``, ``compile``, ``onnxruntime``) and the precision of
+    its float stages (``fp32``, ``bf16``, ``fp16``)."""
+
+    backend: str
+    precision: str
+
+
+def auto_precision(device_type: str, features: CpuFeatures, cuda_bf16: bool = False) -> str:
+    """The float precision ``precision="auto"`` means for an explicit backend: bf16 where the
+    hardware computes it (CUDA with bf16, or a CPU with native bf16), fp16 on other CUDA
+    devices, fp32 on other CPUs."""
+    if device_type == "cuda":
+        return "bf16" if cuda_bf16 else "fp16"
+    return "bf16" if features.native_bf16 else "fp32"
+
+
+def choose_path(
+    device_type: str, precision: str, features: CpuFeatures, cuda_bf16: bool = False
+) -> ExecutionPath:
+    """The path of ``backend="auto"`` (table in the module docstring).
+
+    Args:
+        device_type: ``cpu`` or ``cuda``.
+        precision: the requested precision, ``auto`` or an explicit one.
+        features: the CPU's features (pass them explicitly to test a choice).
+        cuda_bf16: whether the CUDA device computes bf16.
+    """
+    if precision != "auto":
+        return ExecutionPath("eager", precision)
+    float_precision = auto_precision(device_type, features, cuda_bf16)
+    if device_type == "cpu" and features.int8_dot:
+        return ExecutionPath("int8", float_precision)
+    return ExecutionPath("eager", float_precision)

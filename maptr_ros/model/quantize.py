@@ -1,0 +1,98 @@
+"""The int8 backbone and neck: static post-training quantisation with PyTorch's FX graph
+mode on the x86 engine (oneDNN / FBGEMM: AMX-INT8 or VNNI kernels where the CPU has them).
+
+``quantize_backbone_neck`` traces ResNet + FPN, fuses every Conv + BatchNorm (+ ReLU) and
+residual Add + ReLU, calibrates the activation ranges on real-looking frames (``frames``,
+e.g. ``maptr_ros.int8_calibration.synthetic_frames``) and converts to int8: per-channel
+symmetric int8 weights, per-tensor uint8 activations (full 8-bit range on CPUs with int8
+dot-product instructions; 7 bits without them, where the AVX2 kernels would saturate).
+The output is dequantised to float32 image features, so the encoder and decoder run as in
+every other path.
+
+Accuracy (measured, see README Speed): feature SQNR about 33 dB on the converted official
+nano fixture; final points within 1.5e-4 normalised of fp32 there.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.ao.quantization import QConfig, QConfigMapping
+from torch.ao.quantization.observer import HistogramObserver, PerChannelMinMaxObserver
+from torch.ao.quantization.quantize_fx import convert_fx, prepare_fx
+
+from maptr_ros.cpu_features import CpuFeatures
+from maptr_ros.model.maptr import MapTR
+
+#: The quantised engine the int8 path needs (x86: oneDNN for AMX, FBGEMM for VNNI).
+ENGINE = "x86"
+
+
+class BackboneNeck(nn.Module):
+    """ResNet then FPN: images ``(B * N_cam, 3, H, W)`` -> features ``(B * N_cam, C, Hf, Wf)``."""
+
+    def __init__(self, network: MapTR) -> None:
+        super().__init__()
+        self.backbone, self.neck = network.backbone, network.neck
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """See the class docstring."""
+        return self.neck(self.backbone(images))
+
+
+def int8_available() -> bool:
+    """True if this torch build has the x86 quantised engine."""
+    return ENGINE in torch.backends.quantized.supported_engines
+
+
+def qconfig_for(features: CpuFeatures) -> QConfig:
+    """Observers for ``features``: 8-bit activations with int8 dot products, else 7-bit."""
+    activation = HistogramObserver.with_args(
+        dtype=torch.quint8, reduce_range=not features.int8_dot
+    )
+    weight = PerChannelMinMaxObserver.with_args(
+        dtype=torch.qint8, qscheme=torch.per_channel_symmetric
+    )
+    return QConfig(activation=activation, weight=weight)
+
+
+def quantize_backbone_neck(
+    network: MapTR, frames: Sequence[torch.Tensor], features: CpuFeatures
+) -> nn.Module:
+    """An int8 copy of ``network``'s backbone and neck, calibrated on ``frames``.
+
+    Args:
+        network: the eval-mode network, BatchNorm not folded (the FX fusion folds it).
+        frames: calibration images, each ``(N_cam, 3, H, W)`` normalised and padded as the
+            ``Predictor`` prepares them.
+        features: the CPU's features (``qconfig_for``).
+
+    Returns:
+        A module ``(B * N_cam, 3, H, W)`` float -> ``(B * N_cam, C, Hf, Wf)`` float32.
+
+    Raises:
+        RuntimeError: no x86 quantised engine in this torch build.
+        ValueError: no calibration frames.
+    """
+    if not int8_available():
+        msg = f"this torch build has no {ENGINE} quantised engine"
+        raise RuntimeError(msg)
+    if not frames:
+        msg = "int8 quantisation needs at least one calibration frame"
+        raise ValueError(msg)
+    torch.backends.quantized.engine = ENGINE
+    float_model = BackboneNeck(copy.deepcopy(network).cpu().float().eval()).eval()
+    mapping = QConfigMapping().set_global(qconfig_for(features))
+    example = frames[0].to("cpu", torch.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao's deprecation notices, once per call
+        prepared = prepare_fx(float_model, mapping, (example,))
+        with torch.no_grad():
+            for frame in frames:
+                prepared(frame.to("cpu", torch.float32))
+        quantized = convert_fx(prepared)
+    return quantized.eval()
