@@ -1,14 +1,22 @@
 """``maptr-bench``: MapTR inference time per six-camera frame, end to end and per stage
 (preprocessing, backbone + neck, 2D-to-BEV encoder, decoder, post-processing), for the eager
-fp32 reference and every optimised path in the same run, plus the mapper node's own overhead.
+fp32 reference and every optimised path in the same run, against the machine's own peaks,
+plus the mapper node's own overhead.
 
     maptr-bench                           # nano, random weights, every path this machine has
-    maptr-bench --checkpoint models/maptr_default.pt --paths eager-fp32 eager-bf16
+    maptr-bench --checkpoint models/maptr_default.pt --paths eager-fp32 int8-bf16
     maptr-bench --json bench.json         # the figures for machines as well
 
-Figures are medians over ``--repeats`` runs after ``--warmup`` runs; speed-ups are ratios to
-the reference measured in the same run (the only figures worth comparing on a shared
-machine).
+Method. The CPU model and its matrix extensions come from ``/proc/cpuinfo``. The machine's
+peaks (fp32, bf16 and int8 GEMM and convolution, ``maptr_ros.machine_peaks``) are measured
+first, in this process, on the threads the network uses. Each path then runs ``--warmup``
+untimed calls and ``--repeats`` timed calls of ``Predictor.predict`` with a ``StageTimer``:
+sequential timers around the stages of the same call (synchronised on CUDA), so the stages
+of a call add up to that call (the small rest is Python glue between stages). The table
+gives per-stage medians and the median total; speed-ups are ratios to the reference measured
+in the same run (the only figures worth comparing on a shared machine). The roofline table
+divides each network stage's FLOPs (``maptr_ros.model.summary.count_flops``) by its median
+time and by the matching peak (``maptr_ros.roofline``).
 """
 
 from __future__ import annotations
@@ -16,13 +24,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import random
 import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,11 +37,21 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.machine_peaks import Peak, format_peaks, measure_peaks
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
-from maptr_ros.model.inference import cpu_supports_bf16
-from maptr_ros.model.postprocess import postprocess
-from maptr_ros.predictor import Predictor, PredictorError
+from maptr_ros.model.quantize import int8_available
+from maptr_ros.model.stage_timer import StageTimer
+from maptr_ros.model.summary import count_flops
+from maptr_ros.predictor import Predictor, PredictorError, resolve_path
+from maptr_ros.roofline import (
+    StageRate,
+    format_rates,
+    rates_header,
+    stage_precisions,
+    stage_rates,
+)
 from maptr_ros.training.checkpoint import CheckpointError, model_payload, save_checkpoint
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
@@ -54,20 +71,26 @@ class PathSpec:
 
 @dataclass
 class PathResult:
-    """Median milliseconds per frame, per stage and end to end, of one path."""
+    """Median milliseconds per frame, per stage and end to end, of one path; the achieved
+    GFLOP/s and fraction of the matching peak of each network stage."""
 
     name: str
+    backend: str = ""
+    precision: str = ""
     stages_ms: dict[str, float] = field(default_factory=dict)
+    stages_sum_ms: float = 0.0
     total_ms: float = 0.0
     fps: float = 0.0
     speedup: float = 1.0
     setup_s: float = 0.0
     max_abs_pts_diff: float = 0.0
+    rates: dict[str, dict] = field(default_factory=dict)
     error: str | None = None
 
 
-def available_paths(device: str) -> list[PathSpec]:
-    """The paths worth timing on ``device``; the first is the reference."""
+def available_paths(device: str, features: CpuFeatures | None = None) -> list[PathSpec]:
+    """The paths worth timing on ``device`` (CPU: given its ``features``, default this
+    machine's); the first is the reference."""
     if device.startswith("cuda"):
         paths = [PathSpec("cuda-fp32", "reference", "fp32", device)]
         paths.append(PathSpec("cuda-fp32-opt", "eager", "fp32", device))
@@ -76,14 +99,19 @@ def available_paths(device: str) -> list[PathSpec]:
         paths.append(PathSpec("cuda-fp16", "eager", "fp16", device))
         paths.append(PathSpec("cuda-compile-fp16", "compile", "fp16", device))
         return paths
+    features = features or detect_cpu_features()
     paths = [
         PathSpec("eager-fp32", "reference", "fp32", "cpu"),
         PathSpec("eager-fp32-opt", "eager", "fp32", "cpu"),
     ]
-    if cpu_supports_bf16():
+    if features.native_bf16:
         paths.append(PathSpec("eager-bf16", "eager", "bf16", "cpu"))
+    if int8_available():
+        paths.append(PathSpec("int8-fp32", "int8", "fp32", "cpu"))
+        if features.native_bf16:
+            paths.append(PathSpec("int8-bf16", "int8", "bf16", "cpu"))
     paths.append(PathSpec("compile-fp32", "compile", "fp32", "cpu"))
-    if cpu_supports_bf16():
+    if features.native_bf16:
         paths.append(PathSpec("compile-bf16", "compile", "bf16", "cpu"))
     paths.append(PathSpec("onnxruntime-fp32", "onnxruntime", "fp32", "cpu"))
     return paths
@@ -106,55 +134,51 @@ def benchmark_inputs(
     return images, intrinsics, extrinsics
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def _median_ms(fn: Callable[[], object], device: torch.device, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        _sync(device)
-        start = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
-
-
 def time_path(
-    checkpoint: Path, spec: PathSpec, repeats: int, warmup: int, reference_pts: np.ndarray | None
+    checkpoint: Path,
+    spec: PathSpec,
+    repeats: int,
+    warmup: int,
+    reference_pts: np.ndarray | None,
+    flops: dict[str, int] | None = None,
+    peaks: dict[str, Peak] | None = None,
 ) -> tuple[PathResult, np.ndarray]:
-    """Time one path per stage and end to end; also its final-layer points (for checking)."""
+    """Time one path per stage inside each call and end to end (module docstring); also
+    its final-layer points (for checking) and, given ``flops`` and ``peaks``, the rates."""
     start = time.perf_counter()
     predictor = Predictor(
         checkpoint, device=spec.device, precision=spec.precision, backend=spec.backend
     )
     raw = benchmark_inputs(predictor)
-    inputs = predictor.preprocess(*raw)
-    stages = predictor.runner.stages
-    images, lidar2img, mask = inputs
-    for _ in range(max(warmup, 1)):  # the compile path compiles here
-        predictor.predict(*raw)
-    setup_s = time.perf_counter() - start
-    features = stages["features"](images, mask)
-    bev = stages["bev"](features, lidar2img, mask)
-    cls_logits, pts = stages["decode"](bev)
-    pc_range, top_k = predictor.config.pc_range, predictor.top_k
-    device = predictor.device
-    result = PathResult(spec.name, setup_s=round(setup_s, 2))
-    timed: dict[str, Callable[[], object]] = {
-        "preprocess": lambda: predictor.preprocess(*raw),
-        "backbone+neck": lambda: stages["features"](images, mask),
-        "encoder": lambda: stages["bev"](features, lidar2img, mask),
-        "decoder": lambda: stages["decode"](bev),
-        "postprocess": lambda: postprocess(cls_logits.float(), pts.float(), pc_range, top_k),
-    }
-    for name in STAGES:
-        result.stages_ms[name] = round(_median_ms(timed[name], device, repeats), 2)
-    result.total_ms = round(_median_ms(lambda: predictor.predict(*raw), device, repeats), 2)
+    for _ in range(max(warmup, 1)):  # the compile path compiles here, with the timed calls
+        predictor.predict(*raw, timer=StageTimer(predictor.device))
+    result = PathResult(spec.name, predictor.backend, predictor.precision)
+    result.setup_s = round(time.perf_counter() - start, 2)
+    per_stage: dict[str, list[float]] = {name: [] for name in STAGES}
+    totals = []
+    for _ in range(repeats):
+        timer = StageTimer(predictor.device)
+        predictor.predict(*raw, timer=timer)
+        totals.append(timer.elapsed_ms())
+        for name in STAGES:
+            per_stage[name].append(timer.ms[name])
+    result.stages_ms = {n: round(statistics.median(v), 2) for n, v in per_stage.items()}
+    result.stages_sum_ms = round(sum(result.stages_ms.values()), 2)
+    result.total_ms = round(statistics.median(totals), 2)
     result.fps = round(1e3 / result.total_ms, 1)
-    final_pts = predictor.forward(*inputs)[1][-1].cpu().numpy()
+    if flops is not None and peaks is not None:
+        precisions = stage_precisions(predictor.backend, predictor.precision)
+        rates = stage_rates(result.stages_ms, flops, precisions, peaks)
+        result.rates = {
+            name: {
+                "gflops": r.gflops,
+                "peak": r.peak_key,
+                "peak_gflops": r.peak_gflops,
+                "fraction": r.fraction,
+            }
+            for name, r in rates.items()
+        }
+    final_pts = predictor.forward(*predictor.preprocess(*raw))[1][-1].cpu().numpy()
     if reference_pts is not None:
         result.max_abs_pts_diff = float(np.abs(final_pts - reference_pts).max())
     return result, final_pts
@@ -191,30 +215,44 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
     return out
 
 
-def cpu_name() -> str:
-    """The CPU model as the kernel reports it."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def format_table(results: Sequence[PathResult]) -> str:
-    """The per-path table: stage medians, total, FPS and speed-up over the reference."""
-    head = f"{'path':<18}" + "".join(f"{s:>15}" for s in STAGES)
-    head += f"{'total ms':>10}{'FPS':>7}{'speed-up':>10}{'max |dpts|':>12}"
+    """The per-path table: stage medians, their sum, total, FPS and speed-up over the
+    reference."""
+    head = f"{'path':<18}" + "".join(f"{s:>14}" for s in STAGES)
+    head += f"{'sum':>9}{'total ms':>10}{'FPS':>7}{'speed-up':>10}{'max |dpts|':>12}"
     lines = [head, "-" * len(head)]
     for r in results:
         if r.error:
             lines.append(f"{r.name:<18}  failed: {r.error}")
             continue
-        row = f"{r.name:<18}" + "".join(f"{r.stages_ms[s]:>15.1f}" for s in STAGES)
-        row += f"{r.total_ms:>10.1f}{r.fps:>7.1f}{r.speedup:>9.2f}x{r.max_abs_pts_diff:>12.1e}"
+        row = f"{r.name:<18}" + "".join(f"{r.stages_ms[s]:>14.1f}" for s in STAGES)
+        row += f"{r.stages_sum_ms:>9.1f}{r.total_ms:>10.1f}{r.fps:>7.1f}{r.speedup:>9.2f}x"
+        row += f"{r.max_abs_pts_diff:>12.1e}"
         lines.append(row)
     return "\n".join(lines)
+
+
+def format_roofline(results: Sequence[PathResult]) -> str:
+    """Per path and network stage: achieved GFLOP/s and its share of the matching peak."""
+    lines = [rates_header()]
+    for r in results:
+        if r.error or not r.rates:
+            continue
+        rates = {
+            name: StageRate(float(v["gflops"]), str(v["peak"]), v["peak_gflops"])
+            for name, v in r.rates.items()
+        }
+        lines.append(format_rates(r.name, rates))
+    return "\n".join(lines)
+
+
+def machine_line(features: CpuFeatures) -> str:
+    """CPU model, matrix extensions, torch's kernel level and the load average."""
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    return (
+        f"CPU: {features.describe()}; torch kernels {torch.backends.cpu.get_cpu_capability()}; "
+        f"load average {load}"
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -229,6 +267,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--warmup", type=int, default=3, help="untimed runs first (3)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: all cores)")
     parser.add_argument(
+        "--peak-budget",
+        type=float,
+        default=0.3,
+        help="seconds per kernel for the machine's peaks (0.3); 0 skips them",
+    )
+    parser.add_argument(
         "--node",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -238,6 +282,52 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _random_checkpoint(config: str, folder: Path) -> Path:
+    torch.manual_seed(0)
+    checkpoint = folder / f"{config}-random.pt"
+    save_checkpoint(checkpoint, model_payload(build_model(config), get_config(config)))
+    return checkpoint
+
+
+def _select(specs: list[PathSpec], names: Sequence[str] | None) -> list[PathSpec]:
+    """The reference plus the named paths; ValueError for a name not available here."""
+    if not names:
+        return specs
+    unknown = set(names) - {s.name for s in specs}
+    if unknown:
+        here = ", ".join(s.name for s in specs)
+        msg = f"unknown path(s) {sorted(unknown)}; here: {here}"
+        raise ValueError(msg)
+    return [specs[0]] + [s for s in specs[1:] if s.name in names]
+
+
+def run_paths(
+    checkpoint: Path,
+    specs: Sequence[PathSpec],
+    args: argparse.Namespace,
+    flops: dict[str, int],
+    peaks: dict[str, Peak],
+) -> list[PathResult]:
+    """Every path in turn, the first the reference; speed-ups against it."""
+    results, reference_pts = [], None
+    for spec in tqdm(specs, desc="paths", unit="path"):
+        try:
+            result, pts = time_path(
+                checkpoint, spec, args.repeats, args.warmup, reference_pts, flops, peaks
+            )
+        except Exception as exc:  # a path this machine cannot run is reported, not fatal
+            results.append(PathResult(spec.name, error=f"{type(exc).__name__}: {exc}"))
+            continue
+        if reference_pts is None:
+            reference_pts = pts
+        results.append(result)
+    ref = results[0]
+    for r in results:
+        if not r.error and not ref.error:
+            r.speedup = round(ref.total_ms / r.total_ms, 2)
+    return results
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``maptr-bench``."""
     args = _parser().parse_args(argv)
@@ -245,79 +335,73 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     device = "cuda" if args.device == "auto" and torch.cuda.is_available() else args.device
     device = "cpu" if device == "auto" else device
+    features = detect_cpu_features()
     with tempfile.TemporaryDirectory(prefix="maptr-bench-") as tmp:
-        checkpoint = args.checkpoint
-        if checkpoint is None:
-            torch.manual_seed(0)
-            checkpoint = Path(tmp) / f"{args.config}-random.pt"
-            save_checkpoint(
-                checkpoint, model_payload(build_model(args.config), get_config(args.config))
-            )
+        checkpoint = args.checkpoint or _random_checkpoint(args.config, Path(tmp))
         try:
-            config_name = Predictor(checkpoint, device="cpu", backend="reference").config.name
-        except (CheckpointError, PredictorError) as exc:
+            config = Predictor(checkpoint, device="cpu", backend="reference").config
+            specs = _select(available_paths(device, features), args.paths)
+        except (CheckpointError, PredictorError, ValueError) as exc:
             print(f"maptr-bench: {exc}", file=sys.stderr)
             return 2
-        specs = available_paths(device)
-        if args.paths:
-            unknown = set(args.paths) - {s.name for s in specs}
-            if unknown:
-                names = ", ".join(s.name for s in specs)
-                msg = f"maptr-bench: unknown path(s) {sorted(unknown)}; here: {names}"
-                print(msg, file=sys.stderr)
-                return 2
-            specs = [specs[0]] + [s for s in specs[1:] if s.name in args.paths]
-        hardware = torch.cuda.get_device_name(device) if device.startswith("cuda") else cpu_name()
         threads = torch.get_num_threads()
+        hardware = torch.cuda.get_device_name(device) if device.startswith("cuda") else ""
+        print(f"maptr-bench: {config.name}, {threads} threads, torch {torch.__version__}")
+        print(machine_line(features) + (f"; GPU: {hardware}" if hardware else ""))
+        peaks = measure_peaks(args.peak_budget) if args.peak_budget > 0 else {}
+        if peaks:
+            print(format_peaks(peaks, threads))
+        flops = count_flops(config)
         print(
-            f"maptr-bench: {config_name}, {hardware}, {threads} threads, torch {torch.__version__}"
+            "GFLOPs per frame: "
+            + ", ".join(f"{k} {v / 1e9:.1f}" for k, v in flops.items() if k != "total")
+            + f"; total {flops['total'] / 1e9:.1f}"
         )
-        results, reference_pts = [], None
-        for spec in tqdm(specs, desc="paths", unit="path"):
-            try:
-                result, pts = time_path(checkpoint, spec, args.repeats, args.warmup, reference_pts)
-            except Exception as exc:  # a path this machine cannot run is reported, not fatal
-                results.append(PathResult(spec.name, error=f"{type(exc).__name__}: {exc}"))
-                continue
-            if reference_pts is None:
-                reference_pts = pts
-            results.append(result)
-        ref = results[0]
-        for r in results:
-            if not r.error and not ref.error:
-                r.speedup = round(ref.total_ms / r.total_ms, 2)
+        results = run_paths(checkpoint, specs, args, flops, peaks)
         print(format_table(results))
-        default = Predictor(checkpoint, device=device)
-        print(f"Predictor default here: backend {default.backend}, precision {default.precision}")
+        if peaks:
+            print(format_roofline(results))
+        chosen = resolve_path("auto", "auto", torch.device(device), features)
+        print(f"Predictor default here: backend {chosen.backend}, precision {chosen.precision}")
+        print(machine_line(features).split("; ")[-1] + " (after the paths)")
         overhead = None
         if args.node and SAMPLE_BAG.exists():
-            spec = next((s for s in specs if s.backend == default.backend
-                         and s.precision == default.precision), specs[0])  # fmt: skip
+            spec = next((s for s in specs if s.backend == chosen.backend
+                         and s.precision == chosen.precision), specs[0])  # fmt: skip
             overhead = node_overhead(checkpoint, spec, SAMPLE_BAG)
-            if overhead is None:
-                print("node overhead: the node reported no latencies (see the replay's output)")
-            else:
-                print(
-                    f"node overhead ({spec.name}, {overhead['sets_processed']:.0f} sets of the "
-                    f"sample bag): p50 {overhead['overhead_ms_p50']:.2f} ms, "
-                    f"p99 {overhead['overhead_ms_p99']:.2f} ms (inference p50 "
-                    f"{overhead['inference_ms_p50']:.0f} ms, queued p50 "
-                    f"{overhead['queued_ms_p50']:.0f} ms, not counted)"
-                )
+            _print_overhead(spec, overhead)
         elif args.node:
             print("node overhead: skipped (the sample bag is only in the source tree)")
     if args.json:
         report = {
-            "config": config_name,
-            "hardware": hardware,
+            "config": config.name,
+            "cpu": {"model": features.model, "extensions": features.matrix_extensions()},
+            "gpu": hardware or None,
             "threads": threads,
             "torch": torch.__version__,
+            "load_average": list(os.getloadavg()),
+            "peaks_gflops": {k: p.gflops for k, p in peaks.items()},
+            "flops": flops,
             "paths": [asdict(r) for r in results],
+            "auto": {"backend": chosen.backend, "precision": chosen.precision},
             "node_overhead": overhead,
         }
         args.json.write_text(json.dumps(report, indent=2))
         print(f"wrote {args.json}")
     return 0
+
+
+def _print_overhead(spec: PathSpec, overhead: dict[str, float] | None) -> None:
+    if overhead is None:
+        print("node overhead: the node reported no latencies (see the replay's output)")
+        return
+    print(
+        f"node overhead ({spec.name}, {overhead['sets_processed']:.0f} sets of the "
+        f"sample bag): p50 {overhead['overhead_ms_p50']:.2f} ms, "
+        f"p99 {overhead['overhead_ms_p99']:.2f} ms (inference p50 "
+        f"{overhead['inference_ms_p50']:.0f} ms, queued p50 "
+        f"{overhead['queued_ms_p50']:.0f} ms, not counted)"
+    )
 
 
 if __name__ == "__main__":

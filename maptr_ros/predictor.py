@@ -103,6 +103,8 @@ class Predictor:
             network (no BatchNorm folding, no channels-last), the baseline of the benchmark.
         config: if given, the config name the checkpoint must have been trained with.
         top_k: elements kept per sample before the score threshold (reference 50).
+        cpu_features: the CPU features the ``auto`` choices follow (default: this
+            machine's, ``maptr_ros.cpu_features.detect_cpu_features``).
 
     Raises:
         CheckpointError: the file is missing or unreadable, is not a maptr_ros checkpoint,
@@ -119,9 +121,11 @@ class Predictor:
         config: str | None = None,
         top_k: int = DEFAULT_TOP_K,
         backend: str = "auto",
+        cpu_features: CpuFeatures | None = None,
     ) -> None:
         self.device = _device(device)
-        backend, precision = resolve_path(backend, precision, self.device)
+        cpu_features = cpu_features or detect_cpu_features()
+        backend, precision = resolve_path(backend, precision, self.device, cpu_features)
         if backend not in (*BACKENDS, "reference"):
             choices = ", ".join(["auto", *BACKENDS, "reference"])
             msg = f"backend must be one of {choices}, got {backend!r}"
@@ -174,6 +178,7 @@ class Predictor:
             self.device,
             optimize=backend != "reference",
             calibration=calibration,
+            features=cpu_features,
         )
         self.step = int(ckpt.get("state", {}).get("step", 0))
         origin = ckpt.get("origin")

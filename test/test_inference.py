@@ -4,27 +4,51 @@ Tolerances (normalised BEV units, where 1.0 spans the 30 m x 60 m map):
 - BatchNorm folding and ONNX Runtime compute the same fp32 function: points within 1e-4;
 - bf16 autocast rounds every matmul input to 8 bits of mantissa: points within 2e-2 (0.6 m
   at most along y) on random weights, whose logits are far less stable than a trained
-  model's; the bench's table prints the same figure for any checkpoint.
+  model's; the bench's table prints the same figure for any checkpoint;
+- the int8 backbone and neck (calibrated on rendered synthetic frames, checked on frames of
+  another synthetic scene) with the rest in fp32: points within 5e-3 (measured 1.8e-3 on
+  random weights; logits within 5e-2, measured 1.5e-2); with the rest in bf16, the bf16
+  tolerance.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
+from collections import Counter
 
 import numpy as np
 import pytest
 import torch
+from test_cpu_features import AVX2, XEON_AMX
+from torch.profiler import ProfilerActivity, profile
+from torch.utils._python_dispatch import TorchDispatchMode
 
+from maptr_ros.bench import available_paths
 from maptr_ros.bench import main as bench_main
 from maptr_ros.export import main as export_main
+from maptr_ros.int8_calibration import render_calibration_images
 from maptr_ros.model import build_model, get_config
+from maptr_ros.model.attention import DeformableAttention
 from maptr_ros.model.inference import InferenceModel, fold_batchnorm
+from maptr_ros.model.quantize import int8_available
+from maptr_ros.model.stage_timer import StageTimer
 from maptr_ros.model.summary import example_inputs
 from maptr_ros.predictor import Predictor, PredictorError
 from maptr_ros.ros.stats import NodeStats
+from maptr_ros.training.checkpoint import model_payload, save_checkpoint
 
 EXACT_PTS = 1e-4
 BF16_PTS = 2e-2
+INT8_PTS = 5e-3
+INT8_LOGITS = 5e-2
+
+needs_int8 = pytest.mark.skipif(not int8_available(), reason="no x86 quantised engine")
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+needs_compiler = pytest.mark.skipif(
+    shutil.which("c++") is None and shutil.which("g++") is None,
+    reason="torch.compile (Inductor) needs a C++ compiler",
+)
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +74,30 @@ def _inputs(config):
     return images, lidar2img, mask
 
 
+@pytest.fixture(scope="module")
+def predictor_fp32(small_checkpoint) -> Predictor:
+    return Predictor(small_checkpoint, device="cpu", precision="fp32", backend="reference")
+
+
+@pytest.fixture(scope="module")
+def calibration(predictor_fp32) -> list[torch.Tensor]:
+    """Two rendered synthetic frames as network inputs (the int8 path's calibration)."""
+    return predictor_fp32.calibration_frames(2)
+
+
+@pytest.fixture(scope="module")
+def synthetic_inputs(predictor_fp32):
+    """Network inputs of a rendered frame of another synthetic scene than the calibration's,
+    one camera masked: camera-like images, on which int8 accuracy is stated."""
+    config = predictor_fp32.config
+    frame = render_calibration_images(config.camera_names, config.input_size[1], 1, seed=5)[0]
+    images = np.zeros((len(frame), 3, *config.input_size), dtype=np.float32)
+    for image, out in zip(frame, images, strict=True):
+        predictor_fp32._network_image(image, out)
+    _, lidar2img, mask = _inputs(config)
+    return torch.from_numpy(images)[None], lidar2img, mask
+
+
 def test_folded_batchnorm_computes_the_same_network(small_model):
     folded = fold_batchnorm(small_model)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
@@ -68,13 +116,17 @@ def test_folded_batchnorm_computes_the_same_network(small_model):
         ("eager", "fp32", EXACT_PTS),
         ("eager", "bf16", BF16_PTS),
         ("onnxruntime", "fp32", EXACT_PTS),
+        pytest.param("int8", "fp32", INT8_PTS, marks=needs_int8),
+        pytest.param("int8", "bf16", BF16_PTS, marks=needs_int8),
     ],
 )
-def test_optimised_paths_match_eager_fp32(small_model, backend, precision, tolerance):
-    images, lidar2img, mask = _inputs(small_model.config)
+def test_optimised_paths_match_eager_fp32(
+    small_model, calibration, synthetic_inputs, backend, precision, tolerance
+):
+    images, lidar2img, mask = synthetic_inputs
     with torch.no_grad():
         want_cls, want_pts = small_model(images, lidar2img, mask)
-    runner = InferenceModel(small_model, backend, precision)
+    runner = InferenceModel(small_model, backend, precision, calibration=calibration)
     got_cls, got_pts = runner(images, lidar2img, mask)
     assert got_pts.dtype == torch.float32 and got_pts.shape == want_pts.shape
     assert (got_pts - want_pts).abs().max().item() <= tolerance
@@ -84,8 +136,10 @@ def test_optimised_paths_match_eager_fp32(small_model, backend, precision, toler
     assert features.shape[:2] == (1, 6)
     _, pts = stages["decode"](stages["bev"](features, lidar2img, mask))
     torch.testing.assert_close(pts.float(), got_pts, atol=1e-6, rtol=0)
-    if precision == "fp32":
+    if tolerance == EXACT_PTS:
         torch.testing.assert_close(got_cls, want_cls, atol=1e-3, rtol=0)
+    elif backend == "int8" and precision == "fp32":
+        assert (got_cls - want_cls).abs().max().item() <= INT8_LOGITS
 
 
 def test_predictor_backends_and_their_errors(small_checkpoint):
@@ -153,3 +207,166 @@ def test_bench_inputs_are_deterministic(small_checkpoint):
     a, b = benchmark_inputs(predictor), benchmark_inputs(predictor)
     assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0], strict=True))
     assert a[0][0].shape == (900, 1600, 3)
+
+
+def test_stages_timed_inside_one_call_add_up_to_the_call(small_checkpoint):
+    predictor = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="eager")
+    raw = _bench_inputs(predictor)
+    untimed = predictor.predict(*raw)
+    timer = StageTimer("cpu")
+    timed = predictor.predict(*raw, timer=timer)
+    total = timer.elapsed_ms()
+    assert list(timer.ms) == ["preprocess", "backbone+neck", "encoder", "decoder", "postprocess"]
+    assert all(ms > 0 for ms in timer.ms.values())
+    # Sequential timers inside the call: the stages cover it but for the glue between them.
+    assert sum(timer.ms.values()) <= total
+    assert sum(timer.ms.values()) >= 0.9 * total
+    assert [e.class_id for e in timed] == [e.class_id for e in untimed]
+    np.testing.assert_array_equal(timed[0].pts_bev, untimed[0].pts_bev)
+
+
+def _bench_inputs(predictor):
+    from maptr_ros.bench import benchmark_inputs
+
+    return benchmark_inputs(predictor)
+
+
+@needs_int8
+def test_predictor_auto_path_follows_the_given_cpu_features(small_checkpoint, synthetic_inputs):
+    plain = Predictor(small_checkpoint, device="cpu", cpu_features=AVX2)
+    assert (plain.backend, plain.precision) == ("eager", "fp32")
+    assert plain.runner.backend == "eager"
+    amx = Predictor(small_checkpoint, device="cpu", cpu_features=XEON_AMX)
+    assert (amx.backend, amx.precision) == ("int8", "bf16")
+    assert amx.runner.backend == "int8" and amx.runner.precision == "bf16"
+    want = plain.forward(*synthetic_inputs)[1]
+    got = amx.forward(*synthetic_inputs)[1]
+    assert (got - want).abs().max().item() <= BF16_PTS
+    # An explicit precision is kept: fp32 means the eager fp32 path, whatever the CPU.
+    exact = Predictor(small_checkpoint, device="cpu", precision="fp32", cpu_features=XEON_AMX)
+    assert exact.backend == "eager"
+    assert (exact.forward(*synthetic_inputs)[1] - want).abs().max().item() <= EXACT_PTS
+    with pytest.raises(PredictorError, match="CPU only"):
+        Predictor(small_checkpoint, device="cuda", backend="int8")
+
+
+def test_bench_offers_the_paths_the_cpu_features_allow():
+    plain = [p.name for p in available_paths("cpu", AVX2)]
+    assert plain[0] == "eager-fp32" and "eager-fp32-opt" in plain
+    assert not any("bf16" in name for name in plain)
+    amx = [p.name for p in available_paths("cpu", XEON_AMX)]
+    assert {"eager-bf16", "compile-bf16"} <= set(amx)
+    if int8_available():
+        assert "int8-bf16" in amx and "int8-fp32" in plain and "int8-bf16" not in plain
+
+
+class _OpCounter(TorchDispatchMode):
+    """Counts the aten operators a block runs."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: Counter[str] = Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops[func.overloadpacket.__name__] += 1
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("heads", [2, 8])
+def test_deformable_attention_samples_every_head_in_one_call(heads):
+    torch.manual_seed(0)
+    attention = DeformableAttention(64, heads, 4).eval()
+    query, value = torch.randn(2, 30, 64), torch.randn(2, 64, 10, 12)
+    with torch.no_grad(), _OpCounter() as counter:
+        out = attention(query, None, value, torch.rand(2, 30, 2))
+    assert out.shape == (2, 30, 64)
+    sampled = counter.ops["grid_sampler"] + counter.ops["grid_sampler_2d"]
+    assert sampled == 1
+    # The operator count does not grow with the heads: no per-head Python work.
+    assert sum(counter.ops.values()) < 60
+
+
+def test_decoder_self_attention_runs_the_fused_kernel_in_bf16(small_model):
+    runner = InferenceModel(small_model, "eager", "bf16")
+    bev = torch.randn(1, small_model.config.embed_dims, small_model.config.bev_h, 20)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        runner.stages["decode"](bev)
+    names = {event.key for event in prof.key_averages()}
+    assert "aten::_scaled_dot_product_flash_attention_for_cpu" in names
+    assert "aten::_scaled_dot_product_attention_math" not in names
+
+
+@needs_compiler
+@pytest.mark.timeout(900)
+def test_compiled_stages_never_recompile(tmp_path):
+    """Stage-timed and plain calls, with and without can_bus, one camera masked: after the
+    first call every one runs the compiled graphs (a recompile raises)."""
+    torch.manual_seed(0)
+    config = get_config("small").replace(use_can_bus=True, num_decoder_layers=1)
+    model = build_model(config).eval()
+    runner = InferenceModel(model, "compile", "fp32")
+    images, lidar2img, mask = _inputs(config)
+    want = runner(images, lidar2img, torch.ones_like(mask))
+    can_bus = torch.zeros(1, 18)
+    torch.compiler.set_stance("fail_on_recompile")
+    try:
+        timer = StageTimer("cpu")
+        timed = runner(images, lidar2img, torch.ones_like(mask), None, timer)
+        runner(images, lidar2img, mask, can_bus)
+        runner(images, lidar2img, mask, None, StageTimer("cpu"))
+    finally:
+        torch.compiler.set_stance("default")
+    assert set(timer.ms) == {"backbone+neck", "encoder", "decoder"}
+    torch.testing.assert_close(timed[1], want[1], atol=0, rtol=0)
+    with torch.no_grad():
+        eager = model(images, lidar2img, torch.ones_like(mask))
+    assert (want[1] - eager[1]).abs().max().item() <= EXACT_PTS
+
+
+@needs_cuda
+@pytest.mark.parametrize("precision", ["fp32", "bf16", "fp16"])
+def test_cuda_paths_match_eager_fp32(small_model, precision):
+    if precision == "bf16" and not torch.cuda.is_bf16_supported():
+        pytest.skip("this CUDA device has no bf16")
+    images, lidar2img, mask = _inputs(small_model.config)
+    with torch.no_grad():
+        want = small_model(images, lidar2img, mask)[1]
+    runner = InferenceModel(small_model, "eager", precision, device="cuda")
+    timer = StageTimer("cuda")
+    got = runner(images.cuda(), lidar2img.cuda(), mask.cuda(), None, timer)[1].cpu()
+    tolerance = EXACT_PTS if precision == "fp32" else BF16_PTS
+    assert (got - want).abs().max().item() <= tolerance
+    assert set(timer.ms) == {"backbone+neck", "encoder", "decoder"}
+    names = [p.name for p in available_paths("cuda")]
+    assert names[0] == "cuda-fp32" and "cuda-fp16" in names
+
+
+@pytest.mark.timeout(600)
+def test_bench_prints_the_machine_and_the_roofline_columns(tmp_path, capsys):
+    torch.manual_seed(0)
+    config = get_config("small")
+    checkpoint = tmp_path / "small.pt"
+    save_checkpoint(checkpoint, model_payload(build_model(config), config))
+    paths = ["eager-fp32-opt"] + (["int8-fp32"] if int8_available() else [])
+    report_path = tmp_path / "bench.json"
+    argv = ["--checkpoint", str(checkpoint), "--paths", *paths, "--repeats", "1"]
+    argv += ["--warmup", "0", "--peak-budget", "0.01", "--no-node", "--json", str(report_path)]
+    assert bench_main(argv) == 0
+    out = capsys.readouterr().out
+    assert "CPU: " in out and "load average" in out
+    assert "machine peaks (GFLOP/s" in out and "conv fp32" in out
+    assert "GFLOPs per frame: backbone+neck" in out
+    assert "backbone+neck GFLOP/s (% peak)" in out and "% conv-fp32" in out
+    report = json.loads(report_path.read_text())
+    assert report["cpu"]["model"] and isinstance(report["cpu"]["extensions"], list)
+    assert report["peaks_gflops"]["gemm-fp32"] > 0
+    assert report["flops"]["backbone+neck"] > report["flops"]["decoder"] > 0
+    for path in report["paths"]:
+        assert path["error"] is None, path["error"]
+        assert path["stages_sum_ms"] <= path["total_ms"]
+        assert set(path["rates"]) == {"backbone+neck", "encoder", "decoder"}
+        assert path["rates"]["backbone+neck"]["fraction"] > 0
+    if int8_available():
+        int8 = report["paths"][-1]
+        assert int8["backend"] == "int8" and int8["rates"]["backbone+neck"]["peak"] == "conv-int8"
+        assert int8["max_abs_pts_diff"] <= BF16_PTS

@@ -1,0 +1,63 @@
+"""Machine peaks (measured on a tiny budget) and the roofline arithmetic."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from maptr_ros.machine_peaks import (
+    KINDS,
+    PRECISIONS,
+    Peak,
+    best_seconds,
+    conv_flops,
+    format_peaks,
+    measure_peaks,
+)
+from maptr_ros.roofline import format_rates, rates_header, stage_precisions, stage_rates
+
+
+def test_every_peak_is_measured_here():
+    peaks = measure_peaks(budget_s=0.01)
+    assert set(peaks) == {f"{k}-{p}" for k in KINDS for p in PRECISIONS}
+    for key in ("gemm-fp32", "gemm-bf16", "conv-fp32", "conv-bf16"):
+        assert peaks[key].gflops is not None and peaks[key].gflops > 0.1, peaks[key]
+    line = format_peaks(peaks, threads=2)
+    assert line.startswith("machine peaks (GFLOP/s, 2 threads): gemm fp32 ")
+    assert "conv" in line and "int8" in line
+    assert conv_flops() == 2 * 6 * 48 * 80 * 128 * 128 * 9
+
+
+def test_best_seconds_is_the_fastest_call():
+    delays = iter([0.0, 0.002, 0.0, 0.004, 0.0] + [0.003] * 100)
+
+    def work() -> None:
+        time.sleep(next(delays))
+
+    best = best_seconds(work, budget_s=0.0, min_calls=4)
+    assert best < 0.002
+
+
+def test_stage_rates_divide_flops_by_time_and_by_the_matching_peak():
+    peaks = {
+        "conv-int8": Peak("conv", "int8", 1000.0),
+        "gemm-bf16": Peak("gemm", "bf16", 800.0),
+        "gemm-fp32": Peak("gemm", "fp32", None, "no"),
+    }
+    flops = {"backbone+neck": 20_000_000_000, "encoder": 4_000_000_000, "decoder": 8_000_000_000}
+    ms = {"preprocess": 5.0, "backbone+neck": 40.0, "encoder": 10.0, "decoder": 20.0}
+    precisions = stage_precisions("int8", "bf16")
+    assert precisions == {"backbone+neck": "int8", "encoder": "bf16", "decoder": "bf16"}
+    rates = stage_rates(ms, flops, precisions, peaks)
+    assert set(rates) == {"backbone+neck", "encoder", "decoder"}
+    assert rates["backbone+neck"].gflops == pytest.approx(500.0)
+    assert rates["backbone+neck"].fraction == pytest.approx(0.5)
+    assert rates["encoder"].peak_key == "gemm-bf16"
+    assert rates["decoder"].fraction == pytest.approx(0.5)
+    fp32 = stage_rates(ms, flops, stage_precisions("eager", "fp32"), peaks)
+    assert fp32["decoder"].fraction is None and fp32["decoder"].peak_key == "gemm-fp32"
+    row = format_rates("int8-bf16", rates)
+    assert "50% conv-int8" in row and "n/a" not in row
+    assert "n/a" in format_rates("eager-fp32", fp32)
+    assert "backbone+neck GFLOP/s (% peak)" in rates_header()
