@@ -314,6 +314,11 @@ def test_compiled_stages_never_recompile(tmp_path):
         timed = runner(images, lidar2img, torch.ones_like(mask), None, timer)
         runner(images, lidar2img, mask, can_bus)
         runner(images, lidar2img, mask, None, StageTimer("cpu"))
+        # The stages called alone, as a benchmark timing them one by one would.
+        features = runner.stages["features"](images, mask)
+        bev = runner.stages["bev"](features, lidar2img, mask)
+        runner.stages["bev"](features, lidar2img, mask, can_bus)
+        runner.stages["decode"](bev)
     finally:
         torch.compiler.set_stance("default")
     assert set(timer.ms) == {"backbone+neck", "encoder", "decoder"}

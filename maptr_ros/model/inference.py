@@ -17,9 +17,10 @@ check them):
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
   ``eager`` in the chosen precision. CPU only. int8 + fp32: within 2e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
-  callable per stage with static shapes; the inputs of every call are made alike (the
-  ``can_bus`` input always a dense tensor) so that timing stages and whole calls in any
-  order never recompiles. The first call compiles (tens of seconds on a small CPU).
+  callable per stage with static shapes; the encoder's inputs are made alike for every call
+  (``can_bus`` always given, as a dense tensor, outside the compiled graph), so that calling
+  stages alone or timing them inside whole calls, in any order, never recompiles. The first
+  call compiles (tens of seconds on a small CPU).
 - ``onnxruntime``: each stage exported to ONNX and run by ONNX Runtime (CPU, fp32).
 
 The decoder's self-attention is ``scaled_dot_product_attention``: in bf16 on the CPU it runs
@@ -225,12 +226,13 @@ class InferenceModel:
             "decode": net.decoder.eval(),
         }
         if backend == "onnxruntime":
-            self._stages = _onnxruntime_stages(modules, self.config)
+            stages = _onnxruntime_stages(modules, self.config)
         else:
-            self._stages = {
+            stages = {
                 name: self._wrap(m, autocast=not (backend == "int8" and name == "features"))
                 for name, m in modules.items()
             }
+        self._stages = {**stages, "bev": self._with_can_bus(stages["bev"])}
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         dtype = PRECISION_DTYPES[self.precision]
@@ -245,6 +247,24 @@ class InferenceModel:
             precision = self._autocast() if autocast else contextlib.nullcontext()
             with torch.inference_mode(), precision:
                 return fn(*args)
+
+        return run
+
+    def _with_can_bus(self, bev: Callable[..., torch.Tensor]) -> Callable[..., torch.Tensor]:
+        """The encoder stage with its ``can_bus`` input made alike for every call: the
+        network's own input (None, or the fallback where none is given) as a dense tensor,
+        so that calls with and without one run the same compiled graph."""
+
+        def run(
+            features: torch.Tensor,
+            lidar2img: torch.Tensor,
+            camera_mask: torch.Tensor,
+            can_bus: torch.Tensor | None = None,
+        ) -> torch.Tensor:
+            can_bus = self.network.can_bus_input(can_bus, features.shape[0])
+            if can_bus is None:
+                return bev(features, lidar2img, camera_mask)
+            return bev(features, lidar2img, camera_mask, can_bus.contiguous())
 
         return run
 
@@ -267,13 +287,8 @@ class InferenceModel:
         stages = self._stages
         with stage(timer, STAGE_NAMES["features"]):
             features = stages["features"](images, camera_mask)
-        can_bus = self.network.can_bus_input(can_bus, images.shape[0])
         with stage(timer, STAGE_NAMES["bev"]):
-            if can_bus is None:
-                bev = stages["bev"](features, lidar2img, camera_mask)
-            else:
-                # Always a dense tensor (the fallback is an expanded view): one compiled graph.
-                bev = stages["bev"](features, lidar2img, camera_mask, can_bus.contiguous())
+            bev = stages["bev"](features, lidar2img, camera_mask, can_bus)
         with stage(timer, STAGE_NAMES["decode"]):
             cls_logits, pts = stages["decode"](bev)
             cls_logits, pts = cls_logits.float(), pts.float()
