@@ -128,6 +128,33 @@ def test_converted_checkpoint_runs_through_the_predictor_in_bf16(converted: Path
     assert float((pts_turned - pts).abs().max()) > 1e-3
 
 
+#: The int8 backbone + neck (calibrated on synthetic frames) with fp32 encoder and decoder,
+#: against the reference: points (measured 1.3e-4 on a Xeon with AMX) and logits (9.7e-4).
+INT8_POINTS = 2e-3
+INT8_LOGITS = 2e-2
+
+
+@needs_fixture
+@pytest.mark.skipif(
+    "x86" not in torch.backends.quantized.supported_engines, reason="no x86 quantised engine"
+)
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_converted_checkpoint_agrees_through_the_int8_path(converted: Path, precision: str):
+    predictor = Predictor(converted, device="cpu", precision=precision, backend="int8")
+    assert predictor.runner.backend == "int8"
+    inputs, ref = np.load(INPUTS), np.load(OUTPUTS)
+    images = torch.from_numpy(inputs["images"])
+    lidar2img = torch.from_numpy(inputs["lidar2img"]).float()
+    can_bus = torch.from_numpy(inputs["can_bus"]).float()[None]
+    cls_logits, pts = predictor.forward(images, lidar2img, None, can_bus)
+    point_error = float((pts - torch.from_numpy(ref["all_pts_preds"])).abs().max())
+    logit_error = float((cls_logits - torch.from_numpy(ref["all_cls_scores"])).abs().max())
+    print(f"int8 + {precision} vs reference: points {point_error:.2e}, logits {logit_error:.2e}")
+    fp32 = precision == "fp32"
+    assert point_error < (INT8_POINTS if fp32 else BF16_POINTS)
+    assert logit_error < (INT8_LOGITS if fp32 else BF16_LOGITS)
+
+
 @needs_fixture
 def test_checkpoint_with_a_renamed_or_reshaped_tensor_is_named(official_state: dict) -> None:
     renamed = dict(official_state)
