@@ -116,13 +116,16 @@ def _sample(
         ``(B, Q, C)``, channels head-major.
     """
     b, q, _, points, _ = grid.shape
-    grid = grid.permute(0, 2, 1, 3, 4).reshape(b * heads, q, points, 2)
+    # Points before queries: the sum over points then adds whole (C/heads, Q) planes, which
+    # vectorises (a sum over an innermost dimension of 4 does not): about 2x faster on CPU,
+    # the same numbers.
+    grid = grid.permute(0, 2, 3, 1, 4).reshape(b * heads, points, q, 2)
     # grid_sample is faster in float32 than in bfloat16 on CPU: sample in float32.
     sampled = functional.grid_sample(
         value.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
-    )  # (B*heads, C/heads, Q, points)
-    weights = weights.permute(0, 2, 1, 3).reshape(b * heads, 1, q, points)
-    out = (sampled * weights).sum(-1)  # (B*heads, C/heads, Q)
+    )  # (B*heads, C/heads, points, Q)
+    weights = weights.permute(0, 2, 3, 1).reshape(b * heads, 1, points, q)
+    out = (sampled * weights).sum(2)  # (B*heads, C/heads, Q)
     return out.view(b, -1, q).transpose(1, 2)
 
 
