@@ -375,3 +375,26 @@ def test_bench_prints_the_machine_and_the_roofline_columns(tmp_path, capsys):
         int8 = report["paths"][-1]
         assert int8["backend"] == "int8" and int8["rates"]["backbone+neck"]["peak"] == "conv-int8"
         assert int8["max_abs_pts_diff"] <= BF16_PTS
+
+
+def test_gkt_taps_are_remembered_for_the_same_rig_only(small_model):
+    gkt = small_model.encoder.layers[0].cross_attn
+    config = small_model.config
+    _, lidar2img, mask = _inputs(config)
+    sizes = (config.input_size, config.feature_size)
+    with torch.inference_mode():
+        first = gkt.remembered_taps(lidar2img, *sizes, mask)
+        again = gkt.remembered_taps(lidar2img.clone(), *sizes, mask.clone())
+        assert again[0] is first[0] and again[1] is first[1]
+        moved = lidar2img.clone()
+        moved[0, 0, 0, 3] += 40.0  # another rig: the front camera shifted
+        other = gkt.remembered_taps(moved, *sizes, mask)
+        fresh = gkt.kernel_taps(moved, *sizes, mask)
+        assert torch.equal(other[0], fresh[0]) and torch.equal(other[1], fresh[1])
+        assert not torch.equal(other[0], first[0])
+        all_cameras = gkt.remembered_taps(moved, *sizes, torch.ones_like(mask))
+        assert not torch.equal(all_cameras[1], other[1])
+    # With gradients (training) nothing is remembered.
+    trained = gkt.remembered_taps(lidar2img, *sizes, mask)
+    assert trained[0] is not first[0]
+    assert torch.equal(trained[0], first[0])

@@ -117,6 +117,8 @@ class GKTCrossAttention(nn.Module):
         else:
             offsets = torch.stack(torch.meshgrid(dx, dy, indexing="xy"), -1)
         self.register_buffer("tap_offsets", offsets.reshape(-1, 2), persistent=False)
+        #: The last ``kernel_taps`` inputs and result (see ``remembered_taps``).
+        self._taps_memo: tuple[tuple, tuple[torch.Tensor, torch.Tensor]] | None = None
         nn.init.normal_(self.cams_embeds)
         nn.init.normal_(self.level_embeds)
         nn.init.zeros_(self.attention_weights.weight)
@@ -196,6 +198,32 @@ class GKTCrossAttention(nn.Module):
         index = fy * feat_w + fx + cam_offset[:, None]
         return index, valid
 
+    def remembered_taps(
+        self,
+        lidar2img: torch.Tensor,
+        image_size: tuple[int, int],
+        feature_size: tuple[int, int],
+        camera_mask: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``kernel_taps``, remembered for the last inputs while no gradients are taken.
+
+        The taps depend on the camera geometry and mask only, not on the images: a fixed rig
+        (the node, a replayed bag, the benchmark) gives the same ``lidar2img`` every frame,
+        so inference computes them once. Equal inputs give the same tensors; any other
+        ``lidar2img``, mask or size computes them anew. Training, tracing and compiling always
+        compute them.
+        """
+        if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+            return self.kernel_taps(lidar2img, image_size, feature_size, camera_mask)
+        key = (lidar2img, tuple(image_size), tuple(feature_size), camera_mask)
+        memo = self._taps_memo
+        if memo is not None and _same_inputs(memo[0], key):
+            return memo[1]
+        taps = self.kernel_taps(lidar2img, image_size, feature_size, camera_mask)
+        mask = None if camera_mask is None else camera_mask.clone()
+        self._taps_memo = ((lidar2img.clone(), key[1], key[2], mask), taps)
+        return taps
+
     def _masked_taps(
         self,
         lidar2img: torch.Tensor,
@@ -272,7 +300,7 @@ class GKTCrossAttention(nn.Module):
         b, cells, c = query.shape
         n_cam, feat_h, feat_w = features.shape[1], features.shape[3], features.shape[4]
         heads, taps = self.num_heads, self.num_taps
-        index, valid = self.kernel_taps(lidar2img, image_size, (feat_h, feat_w), camera_mask)
+        index, valid = self.remembered_taps(lidar2img, image_size, (feat_h, feat_w), camera_mask)
         weights = self.tap_weights(query, query_pos, valid)
 
         # Dense attention matrix (B, heads, cells, N_cam * Hf * Wf) filled by a scatter.
@@ -289,3 +317,14 @@ class GKTCrossAttention(nn.Module):
         out = torch.matmul(attn.to(value.dtype), value)  # (B, heads, cells, C/heads)
         out = out.permute(0, 2, 1, 3).reshape(b, cells, c).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
+
+
+def _same_tensor(a: torch.Tensor | None, b: torch.Tensor | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a.shape == b.shape and a.dtype == b.dtype and a.device == b.device and torch.equal(a, b)
+
+
+def _same_inputs(a: tuple, b: tuple) -> bool:
+    """Equal ``(lidar2img, image_size, feature_size, camera_mask)`` keys."""
+    return a[1:3] == b[1:3] and _same_tensor(a[0], b[0]) and _same_tensor(a[3], b[3])
