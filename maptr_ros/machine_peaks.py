@@ -4,7 +4,7 @@ that runs the network (same threads, same cores, same load).
 ``measure_peaks`` times, for fp32, bf16 and int8:
 
 - ``gemm``: a square matrix product (``torch.matmul``; int8: the quantised ``Linear`` of
-  ``torch.ao.nn.quantized`` on the x86 engine, the kernels of the int8 path);
+  ``torch.ao.nn.quantized`` on the oneDNN engine, the int8 path's);
 - ``conv``: a 3x3 convolution of 128 to 128 channels on six 48 x 80 maps, channels-last
   (a ResNet stage-2 layer at about nano's size; bf16 with bf16 weights; int8: the
   quantised ``Conv2d``).
@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import torch
 from torch.ao.nn import quantized as nnq
+
+from maptr_ros.model.quantize import ENGINE
 
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "int8")
 KINDS: tuple[str, ...] = ("gemm", "conv")
@@ -97,8 +99,8 @@ def measure_peaks(budget_s: float = 0.3) -> dict[str, Peak]:
     engine = torch.backends.quantized.engine
     with torch.inference_mode(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # torch.ao's deprecation notices
-        if "x86" in torch.backends.quantized.supported_engines:
-            torch.backends.quantized.engine = "x86"
+        if ENGINE in torch.backends.quantized.supported_engines:
+            torch.backends.quantized.engine = ENGINE
         try:
             for precision in PRECISIONS:
                 for kind in KINDS:

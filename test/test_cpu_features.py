@@ -7,6 +7,7 @@ import torch
 
 from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features, parse_cpuinfo
 from maptr_ros.model.execution_path import ExecutionPath, choose_path
+from maptr_ros.model.quantize import int8_available
 from maptr_ros.predictor import resolve_path
 
 BASE = "fpu sse sse2 avx avx2 fma avx512f avx512bw avx512vl"
@@ -70,7 +71,7 @@ def test_this_machine_is_read():
 def test_auto_path_follows_the_cpu_features(features, want):
     assert choose_path("cpu", "auto", features) == want
     cpu = torch.device("cpu")
-    if torch.backends.quantized.supported_engines.count("x86"):
+    if int8_available():
         assert resolve_path("auto", "auto", cpu, features) == want
     # An explicit precision is that arithmetic, in eager: never int8.
     assert choose_path("cpu", "fp32", features) == ExecutionPath("eager", "fp32")

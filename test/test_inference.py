@@ -43,7 +43,7 @@ BF16_PTS = 2e-2
 INT8_PTS = 5e-3
 INT8_LOGITS = 5e-2
 
-needs_int8 = pytest.mark.skipif(not int8_available(), reason="no x86 quantised engine")
+needs_int8 = pytest.mark.skipif(not int8_available(), reason="no oneDNN quantised engine")
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 needs_compiler = pytest.mark.skipif(
     shutil.which("c++") is None and shutil.which("g++") is None,

@@ -23,6 +23,7 @@ from maptr_ros.model.official import (
     official_to_maptr,
     read_official,
 )
+from maptr_ros.model.quantize import int8_available
 from maptr_ros.predictor import Predictor
 
 REPO = Path(__file__).resolve().parents[1]
@@ -135,9 +136,7 @@ INT8_LOGITS = 2e-2
 
 
 @needs_fixture
-@pytest.mark.skipif(
-    "x86" not in torch.backends.quantized.supported_engines, reason="no x86 quantised engine"
-)
+@pytest.mark.skipif(not int8_available(), reason="no oneDNN quantised engine")
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_converted_checkpoint_agrees_through_the_int8_path(converted: Path, precision: str):
     predictor = Predictor(converted, device="cpu", precision=precision, backend="int8")

@@ -13,7 +13,7 @@ check them):
   channels-last convolutions, the chosen autocast precision, and under bf16 / fp16 the
   convolution and linear weights cast once ahead of time (autocast would cast them on every
   call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
-- ``int8``: the backbone and neck quantised to int8 (``maptr_ros.model.quantize``, x86
+- ``int8``: the backbone and neck quantised to int8 (``maptr_ros.model.quantize``, oneDNN
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
   ``eager`` in the chosen precision. CPU only. int8 + fp32: within 2e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
@@ -45,7 +45,7 @@ from maptr_ros.can_bus import fallback_can_bus
 from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
 from maptr_ros.model.maptr import MapTR
-from maptr_ros.model.quantize import quantize_backbone_neck
+from maptr_ros.model.quantize import quantize_backbone_neck, use_int8_engine
 from maptr_ros.model.stage_timer import StageTimer, stage
 
 BACKENDS: tuple[str, ...] = ("eager", "int8", "compile", "onnxruntime")
@@ -132,6 +132,7 @@ class _Int8Features(nn.Module):
         keep = camera_mask.bool()[:, :, None, None, None]
         images = torch.where(keep, images, torch.zeros_like(images)).float()
         x = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+        use_int8_engine()
         feats = self.quantized(x)  # (B * N_cam, C, Hf, Wf) float32
         return feats.reshape(b, n_cam, *feats.shape[1:])
 
