@@ -12,7 +12,9 @@ peaks (fp32, bf16 and int8 GEMM and convolution, ``maptr_ros.machine_peaks``) ar
 first, in this process, on the threads the network uses. Each path then runs ``--warmup``
 untimed calls and ``--repeats`` timed calls of ``Predictor.predict`` with a ``StageTimer``:
 sequential timers around the stages of the same call (synchronised on CUDA), so the stages
-of a call add up to that call (the small rest is Python glue between stages). The table
+of a call add up to that call (the small rest is Python glue between stages). The paths
+are timed in interleaved rounds (one call of each per round), so that load from other
+work falls on all of them alike. The table
 gives per-stage medians and the median total; speed-ups are ratios to the reference measured
 in the same run (the only figures worth comparing on a shared machine). The roofline table
 divides each network stage's FLOPs (``maptr_ros.model.summary.count_flops``) by its median
@@ -134,37 +136,58 @@ def benchmark_inputs(
     return images, intrinsics, extrinsics
 
 
-def time_path(
-    checkpoint: Path,
-    spec: PathSpec,
-    repeats: int,
-    warmup: int,
-    reference_pts: np.ndarray | None,
-    flops: dict[str, int] | None = None,
-    peaks: dict[str, Peak] | None = None,
-) -> tuple[PathResult, np.ndarray]:
-    """Time one path per stage inside each call and end to end (module docstring); also
-    its final-layer points (for checking) and, given ``flops`` and ``peaks``, the rates."""
+@dataclass
+class PreparedPath:
+    """A path ready to time: its predictor, the benchmark inputs, the samples so far."""
+
+    spec: PathSpec
+    predictor: Predictor
+    raw: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]
+    setup_s: float
+    stage_samples: dict[str, list[float]] = field(default_factory=dict)
+    totals: list[float] = field(default_factory=list)
+
+
+def prepare_path(checkpoint: Path, spec: PathSpec, warmup: int) -> PreparedPath:
+    """Build the path's predictor and run ``warmup`` untimed calls (at least one: the
+    ``compile`` path compiles, the ``int8`` path is calibrated when it is built)."""
     start = time.perf_counter()
     predictor = Predictor(
         checkpoint, device=spec.device, precision=spec.precision, backend=spec.backend
     )
     raw = benchmark_inputs(predictor)
-    for _ in range(max(warmup, 1)):  # the compile path compiles here, with the timed calls
+    for _ in range(max(warmup, 1)):  # the same call as the timed ones, timer included
         predictor.predict(*raw, timer=StageTimer(predictor.device))
-    result = PathResult(spec.name, predictor.backend, predictor.precision)
-    result.setup_s = round(time.perf_counter() - start, 2)
-    per_stage: dict[str, list[float]] = {name: [] for name in STAGES}
-    totals = []
-    for _ in range(repeats):
-        timer = StageTimer(predictor.device)
-        predictor.predict(*raw, timer=timer)
-        totals.append(timer.elapsed_ms())
-        for name in STAGES:
-            per_stage[name].append(timer.ms[name])
-    result.stages_ms = {n: round(statistics.median(v), 2) for n, v in per_stage.items()}
+    prepared = PreparedPath(spec, predictor, raw, round(time.perf_counter() - start, 2))
+    prepared.stage_samples = {name: [] for name in STAGES}
+    return prepared
+
+
+def time_once(prepared: PreparedPath) -> None:
+    """One timed ``Predictor.predict``, its stages timed inside the call."""
+    timer = StageTimer(prepared.predictor.device)
+    prepared.predictor.predict(*prepared.raw, timer=timer)
+    prepared.totals.append(timer.elapsed_ms())
+    for name in STAGES:
+        prepared.stage_samples[name].append(timer.ms[name])
+
+
+def summarise(
+    prepared: PreparedPath,
+    reference_pts: np.ndarray | None,
+    flops: dict[str, int] | None = None,
+    peaks: dict[str, Peak] | None = None,
+) -> tuple[PathResult, np.ndarray]:
+    """Medians of a path's samples, its final-layer points (for checking against the
+    reference's) and, given ``flops`` and ``peaks``, the stage rates."""
+    predictor = prepared.predictor
+    result = PathResult(prepared.spec.name, predictor.backend, predictor.precision)
+    result.setup_s = prepared.setup_s
+    result.stages_ms = {
+        n: round(statistics.median(v), 2) for n, v in prepared.stage_samples.items()
+    }
     result.stages_sum_ms = round(sum(result.stages_ms.values()), 2)
-    result.total_ms = round(statistics.median(totals), 2)
+    result.total_ms = round(statistics.median(prepared.totals), 2)
     result.fps = round(1e3 / result.total_ms, 1)
     if flops is not None and peaks is not None:
         precisions = stage_precisions(predictor.backend, predictor.precision)
@@ -178,7 +201,7 @@ def time_path(
             }
             for name, r in rates.items()
         }
-    final_pts = predictor.forward(*predictor.preprocess(*raw))[1][-1].cpu().numpy()
+    final_pts = predictor.forward(*predictor.preprocess(*prepared.raw))[1][-1].cpu().numpy()
     if reference_pts is not None:
         result.max_abs_pts_diff = float(np.abs(final_pts - reference_pts).max())
     return result, final_pts
@@ -308,18 +331,27 @@ def run_paths(
     flops: dict[str, int],
     peaks: dict[str, Peak],
 ) -> list[PathResult]:
-    """Every path in turn, the first the reference; speed-ups against it."""
-    results, reference_pts = [], None
-    for spec in tqdm(specs, desc="paths", unit="path"):
+    """Every path prepared, then timed in interleaved rounds (one call of each path per
+    round, the order rotating), so that a change of the machine's load falls on all paths
+    alike; the first path is the reference of the speed-ups."""
+    prepared: list[PreparedPath | PathResult] = []
+    for spec in tqdm(specs, desc="preparing", unit="path"):
         try:
-            result, pts = time_path(
-                checkpoint, spec, args.repeats, args.warmup, reference_pts, flops, peaks
-            )
+            prepared.append(prepare_path(checkpoint, spec, args.warmup))
         except Exception as exc:  # a path this machine cannot run is reported, not fatal
-            results.append(PathResult(spec.name, error=f"{type(exc).__name__}: {exc}"))
+            prepared.append(PathResult(spec.name, error=f"{type(exc).__name__}: {exc}"))
+    ready = [p for p in prepared if isinstance(p, PreparedPath)]
+    for round_index in tqdm(range(args.repeats), desc="timing", unit="round"):
+        shift = round_index % max(len(ready), 1)
+        for path in ready[shift:] + ready[:shift]:
+            time_once(path)
+    results, reference_pts = [], None
+    for item in prepared:
+        if isinstance(item, PathResult):
+            results.append(item)
             continue
-        if reference_pts is None:
-            reference_pts = pts
+        result, pts = summarise(item, reference_pts, flops, peaks)
+        reference_pts = pts if reference_pts is None else reference_pts
         results.append(result)
     ref = results[0]
     for r in results:
