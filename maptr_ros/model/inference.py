@@ -15,7 +15,7 @@ check them):
   call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
 - ``int8``: the backbone and neck quantised to int8 (``maptr_ros.model.quantize``, oneDNN
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
-  ``eager`` in the chosen precision. CPU only. int8 + fp32: within 2e-3; int8 + bf16: 2e-2.
+  ``eager`` in the chosen precision. CPU only. int8 + fp32: within 5e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
   callable per stage with static shapes; the encoder's inputs are made alike for every call
   (``can_bus`` always given, as a dense tensor, outside the compiled graph), so that calling

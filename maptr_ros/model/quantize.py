@@ -12,7 +12,7 @@ The output is dequantised to float32 image features, so the encoder and decoder 
 every other path.
 
 Accuracy (measured, see README Speed): feature SQNR about 33 dB on the converted official
-nano fixture; final points within 1.5e-4 normalised of fp32 there.
+nano fixture; final points within 1.7e-4 normalised of the reference there.
 """
 
 from __future__ import annotations
