@@ -260,7 +260,7 @@ class Predictor:
             k = _matrix(intrinsics[i], (3, 3), f"{name} intrinsics")
             t = _matrix(T_camera_from_bev[i], (4, 4), f"{name} T_camera_from_bev")
             h, w = image.shape[:2]
-            scaled_size = self._network_image(image, batch[i])
+            scaled_size = self.prepare_image(image, batch[i])
             lidar2img[i] = scaled_projection(k, t, (w, h), scaled_size)
             mask[i] = True
         if not mask.any():
@@ -272,7 +272,7 @@ class Predictor:
             torch.from_numpy(mask)[None].to(self.device),
         )
 
-    def _network_image(self, image: np.ndarray, out: np.ndarray) -> tuple[int, int]:
+    def prepare_image(self, image: np.ndarray, out: np.ndarray) -> tuple[int, int]:
         """Scale ``image (H, W, 3)`` uint8 to fit the network input, normalise it into the
         top-left corner of ``out (3, in_h, in_w)`` (the rest stays as it is: zero padding);
         return the scaled ``(width, height)``."""
@@ -294,7 +294,7 @@ class Predictor:
         for images in render_calibration_images(self.camera_names, in_w, count):
             batch = np.zeros((len(images), 3, in_h, in_w), dtype=np.float32)
             for image, out in zip(images, batch, strict=True):
-                self._network_image(image, out)
+                self.prepare_image(image, out)
             frames.append(torch.from_numpy(batch))
         return frames
 

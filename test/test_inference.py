@@ -93,7 +93,7 @@ def synthetic_inputs(predictor_fp32):
     frame = render_calibration_images(config.camera_names, config.input_size[1], 1, seed=5)[0]
     images = np.zeros((len(frame), 3, *config.input_size), dtype=np.float32)
     for image, out in zip(frame, images, strict=True):
-        predictor_fp32._network_image(image, out)
+        predictor_fp32.prepare_image(image, out)
     _, lidar2img, mask = _inputs(config)
     return torch.from_numpy(images)[None], lidar2img, mask
 
