@@ -61,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument(
         "--backend",
         default="reference",
-        choices=("reference", "eager", "compile", "onnxruntime", "auto"),
+        choices=("reference", "eager", "int8", "compile", "onnxruntime", "auto"),
         help="execution path (default: the unmodified eager network; auto: the node's)",
     )
     model.add_argument("--batch-size", type=int, default=1, help="samples per forward pass")

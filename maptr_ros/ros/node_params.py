@@ -44,7 +44,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ParameterSpec("checkpoint", "", "model checkpoint; empty: the model shipped in models/"),
     ParameterSpec("device", "auto", "'auto' (CUDA when present), 'cpu', 'cuda' or 'cuda:N'"),
     ParameterSpec("precision", "auto", "'auto', 'fp32', 'bf16' or 'fp16'"),
-    ParameterSpec("backend", "auto", "'auto', 'eager', 'compile', 'onnxruntime' or 'reference'"),
+    ParameterSpec(
+        "backend", "auto", "'auto', 'eager', 'int8', 'compile', 'onnxruntime' or 'reference'"
+    ),
     ParameterSpec(
         "score_threshold", 0.3, "elements scoring below this are not published", (0.0, 1.0), True
     ),
