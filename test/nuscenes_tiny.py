@@ -150,12 +150,10 @@ def write_dataset(
     """Write the tables, the map and the images; returns ``dataroot``.
 
     ``lidar_points`` ``(P, 5)`` (x, y, z, intensity, ring in the LiDAR frame) is written as
-    every key frame's ``LIDAR_TOP`` sweep; None writes empty sweeps.
-
-    ``sweeps`` adds that many non-key-frame camera ``sample_data`` between two key frames
-    (tables only, no image files), each camera 1 ms after the previous one, with its own ego
-    pose on the straight line, its quaternion stored with w < 0 (nuScenes stores either
-    sign).
+    every key frame's ``LIDAR_TOP`` sweep; None writes empty sweeps. ``sweeps`` adds that
+    many non-key-frame camera ``sample_data`` between two key frames (tables only, no image
+    files), each camera 1 ms after the previous one, with its own ego pose on the straight
+    line, its quaternion stored with w < 0 (nuScenes stores either sign).
     """
     dataroot = Path(dataroot)
     table_dir = dataroot / VERSION

@@ -4,13 +4,16 @@ layers below it, and no module takes part in an import cycle.
 Layers, bottom to top (README, Layout):
 
 0. ``core``: classes, elements, frames, geometry, the nuScenes rig, rig calibration files,
-   can_bus, checkpoint files, the reference's JSON formats.
+   can_bus, checkpoint files, the reference's JSON formats, the CPU's features.
 1. ``model``: the network and its one camera preprocessing.
-2. ``predictor``: the ``Predictor`` and the pictures of map elements.
-3. ``data``: dataset reading, ground truth, synthetic data, the PyTorch dataset.
-4. ``evaluation``: Chamfer AP and its reports.
-5. ``training``: the training loop.
-6. ``applications``: the ROS node, the bag tools and the command lines.
+2. ``drawing``: the pictures of map elements (``visualization``).
+3. ``data``: dataset reading, ground truth, synthetic data, the PyTorch dataset, the
+   rendered frames that calibrate the int8 path.
+4. ``predictor``: the ``Predictor`` (above data: its int8 path calibrates on rendered
+   synthetic frames).
+5. ``evaluation``: Chamfer AP and its reports.
+6. ``training``: the training loop.
+7. ``applications``: the ROS node, the bag tools and the command lines.
 
 The checker reads the sources with ``ast`` (nothing is imported), so it sees every import,
 also those inside functions and under ``TYPE_CHECKING``. Each module gets its layer from
@@ -39,8 +42,9 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
 LAYERS: tuple[str, ...] = (
     "core",
     "model",
-    "predictor",
+    "drawing",
     "data",
+    "predictor",
     "evaluation",
     "training",
     "applications",
@@ -58,10 +62,12 @@ LAYER_OF: dict[str, str] = {
     "can_bus": "core",
     "checkpoint": "core",
     "formats": "core",
+    "cpu_features": "core",
     "model": "model",
     "predictor": "predictor",
-    "visualization": "predictor",
+    "visualization": "drawing",
     "data": "data",
+    "int8_calibration": "data",
     "data.cli": "applications",
     "evaluation": "evaluation",
     "evaluation.cli": "applications",
@@ -72,6 +78,8 @@ LAYER_OF: dict[str, str] = {
     "ros": "applications",
     "bag": "applications",
     "inference_bench": "applications",
+    "machine_peaks": "applications",
+    "roofline": "applications",
     "export": "applications",
     "convert_official": "applications",
     "demo": "applications",
