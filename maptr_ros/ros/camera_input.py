@@ -62,7 +62,7 @@ class CameraInput:
             image = compressed_image_to_rgb(msg, self._jpeg_reduction(camera))
         else:
             image = raw_image_to_rgb(msg)
-        intrinsics, width, height = self._full_size(camera)
+        intrinsics, width, height = self._calibration(camera)
         self._check_aspect(camera, image, width, height)
         stamp_ns = stamp_to_ns(msg.header.stamp)
         frame_id = str(msg.header.frame_id)
@@ -70,7 +70,9 @@ class CameraInput:
             camera, stamp_ns, image, intrinsics, received_ns, frame_id, (width, height)
         )
 
-    def _full_size(self, camera: str) -> tuple[np.ndarray, int, int]:
+    def _calibration(self, camera: str) -> tuple[np.ndarray, int, int]:
+        """A camera's matrix and the ``(width, height)`` it refers to: its latest CameraInfo,
+        else the calibration file's; InvalidMessageError when neither has one."""
         if camera in self._camera_info:
             return self._camera_info[camera]
         calib = self.rig.cameras[camera]
@@ -82,7 +84,7 @@ class CameraInput:
     def _jpeg_reduction(self, camera: str) -> int:
         """The JPEG decode reduction that leaves at least the camera's size in the network."""
         try:
-            _, width, height = self._full_size(camera)
+            _, width, height = self._calibration(camera)
         except InvalidMessageError:
             return 1
         return jpeg_reduction(
