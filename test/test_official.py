@@ -111,21 +111,12 @@ def test_converted_checkpoint_runs_through_the_predictor_in_bf16(converted: Path
     assert predictor.uses_can_bus and predictor.config.name == "nano"
     assert predictor.model_id.startswith("nano-official-")
     assert predictor.origin is not None and predictor.origin["official"] == NANO
-    inputs, ref = np.load(INPUTS), np.load(OUTPUTS)
-    images = torch.from_numpy(inputs["images"])
-    lidar2img = torch.from_numpy(inputs["lidar2img"]).float()
-    can_bus = torch.from_numpy(inputs["can_bus"]).float()[None]
-    cls_logits, pts = predictor.forward(images, lidar2img, None, can_bus)
-    point_error = float((pts - torch.from_numpy(ref["all_pts_preds"])).abs().max())
-    logit_error = float((cls_logits - torch.from_numpy(ref["all_cls_scores"])).abs().max())
+    pts, point_error, logit_error = _run_fixture(predictor)
     print(f"bf16 Predictor vs reference: points {point_error:.2e}, logits {logit_error:.2e}")
     assert point_error < BF16_POINTS
     assert logit_error < BF16_LOGITS
     # The ego motion reaches the network: another heading gives other outputs.
-    turned = can_bus_vector(np.diag([-1.0, -1.0, 1.0, 1.0]))
-    _, pts_turned = predictor.forward(
-        images, lidar2img, None, torch.from_numpy(turned).float()[None]
-    )
+    pts_turned, _, _ = _run_fixture(predictor, can_bus_vector(np.diag([-1.0, -1.0, 1.0, 1.0])))
     assert float((pts_turned - pts).abs().max()) > 1e-3
 
 
@@ -141,17 +132,24 @@ INT8_LOGITS = 2e-2
 def test_converted_checkpoint_agrees_through_the_int8_path(converted: Path, precision: str):
     predictor = Predictor(converted, device="cpu", precision=precision, backend="int8")
     assert predictor.runner.backend == "int8"
-    inputs, ref = np.load(INPUTS), np.load(OUTPUTS)
-    images = torch.from_numpy(inputs["images"])
-    lidar2img = torch.from_numpy(inputs["lidar2img"]).float()
-    can_bus = torch.from_numpy(inputs["can_bus"]).float()[None]
-    cls_logits, pts = predictor.forward(images, lidar2img, None, can_bus)
-    point_error = float((pts - torch.from_numpy(ref["all_pts_preds"])).abs().max())
-    logit_error = float((cls_logits - torch.from_numpy(ref["all_cls_scores"])).abs().max())
+    _, point_error, logit_error = _run_fixture(predictor)
     print(f"int8 + {precision} vs reference: points {point_error:.2e}, logits {logit_error:.2e}")
     fp32 = precision == "fp32"
     assert point_error < (INT8_POINTS if fp32 else BF16_POINTS)
     assert logit_error < (INT8_LOGITS if fp32 else BF16_LOGITS)
+
+
+def _run_fixture(predictor: Predictor, can_bus: np.ndarray | None = None):
+    """Points of the fixture's inputs through ``predictor`` (the fixture's can_bus unless
+    given), and their and the logits' max |difference| from the reference outputs."""
+    inputs, ref = np.load(INPUTS), np.load(OUTPUTS)
+    images = torch.from_numpy(inputs["images"])
+    lidar2img = torch.from_numpy(inputs["lidar2img"]).float()
+    motion = torch.from_numpy(inputs["can_bus"] if can_bus is None else can_bus).float()[None]
+    cls_logits, pts = predictor.forward(images, lidar2img, None, motion)
+    point_error = float((pts - torch.from_numpy(ref["all_pts_preds"])).abs().max())
+    logit_error = float((cls_logits - torch.from_numpy(ref["all_cls_scores"])).abs().max())
+    return pts, point_error, logit_error
 
 
 @needs_fixture

@@ -22,6 +22,24 @@ def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     return torch.log(x.clamp(min=eps) / (1.0 - x).clamp(min=eps))
 
 
+def _init_sampling(module: nn.Module, heads: int, slots: int, points: int) -> None:
+    """Deformable-attention start: offsets on a ring, one direction per head, point i at
+    radius i + 1 cells (the same in every slot); uniform weights; xavier projections."""
+    nn.init.zeros_(module.sampling_offsets.weight)
+    theta = torch.arange(heads, dtype=torch.float32) * (2.0 * math.pi / heads)
+    ring = torch.stack([theta.cos(), theta.sin()], -1)
+    ring = ring / ring.abs().max(-1, keepdim=True).values
+    radius = torch.arange(1, points + 1, dtype=torch.float32)
+    offsets = ring[:, None, None, :] * radius[None, None, :, None]  # (heads, 1, points, 2)
+    with torch.no_grad():
+        module.sampling_offsets.bias.copy_(offsets.expand(-1, slots, -1, -1).flatten())
+    nn.init.zeros_(module.attention_weights.weight)
+    nn.init.zeros_(module.attention_weights.bias)
+    for lin in (module.value_proj, module.output_proj):
+        nn.init.xavier_uniform_(lin.weight)
+        nn.init.zeros_(lin.bias)
+
+
 class DeformableAttention(nn.Module):
     """Deformable attention on one feature map, with residual and dropout.
 
@@ -47,25 +65,7 @@ class DeformableAttention(nn.Module):
         self.value_proj = nn.Linear(embed_dims, embed_dims)
         self.output_proj = nn.Linear(embed_dims, embed_dims)
         self.dropout = nn.Dropout(dropout)
-        self._init_weights()
-
-    def _init_weights(self) -> None:
-        # Offsets start on a circle, one direction per head, point i at radius i + 1 (in cells).
-        nn.init.zeros_(self.sampling_offsets.weight)
-        theta = torch.arange(self.num_heads, dtype=torch.float32) * (
-            2.0 * math.pi / self.num_heads
-        )
-        grid = torch.stack([theta.cos(), theta.sin()], -1)
-        grid = grid / grid.abs().max(-1, keepdim=True).values
-        grid = grid[:, None, :].repeat(1, self.num_points, 1)
-        grid = grid * torch.arange(1, self.num_points + 1, dtype=torch.float32)[None, :, None]
-        with torch.no_grad():
-            self.sampling_offsets.bias.copy_(grid.flatten())
-        nn.init.zeros_(self.attention_weights.weight)
-        nn.init.zeros_(self.attention_weights.bias)
-        for lin in (self.value_proj, self.output_proj):
-            nn.init.xavier_uniform_(lin.weight)
-            nn.init.zeros_(lin.bias)
+        _init_sampling(self, num_heads, 1, num_points)
 
     def forward(
         self,
@@ -164,19 +164,7 @@ class TemporalSelfAttention(nn.Module):
         self.value_proj = nn.Linear(embed_dims, embed_dims)
         self.output_proj = nn.Linear(embed_dims, embed_dims)
         self.dropout = nn.Dropout(dropout)
-        nn.init.zeros_(self.sampling_offsets.weight)
-        theta = torch.arange(num_heads, dtype=torch.float32) * (2.0 * math.pi / num_heads)
-        ring = torch.stack([theta.cos(), theta.sin()], -1)
-        ring = ring / ring.abs().max(-1, keepdim=True).values
-        radius = torch.arange(1, num_points + 1, dtype=torch.float32)
-        offsets = ring[:, None, None, :] * radius[None, None, :, None]  # (heads, 1, points, 2)
-        with torch.no_grad():
-            self.sampling_offsets.bias.copy_(offsets.expand(-1, num_slots, -1, -1).flatten())
-        nn.init.zeros_(self.attention_weights.weight)
-        nn.init.zeros_(self.attention_weights.bias)
-        for lin in (self.value_proj, self.output_proj):
-            nn.init.xavier_uniform_(lin.weight)
-            nn.init.zeros_(lin.bias)
+        _init_sampling(self, num_heads, num_slots, num_points)
 
     def forward(
         self,
