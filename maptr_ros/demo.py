@@ -10,7 +10,7 @@ Writes into ``--out`` (default ``out/demo``):
   predictions over the ground truth; ``frame_*.png``: a few of its frames;
 - ``map.json``: the mAP table, also printed at the end.
 
-The ROS graph is isolated (a random ``ROS_DOMAIN_ID``, localhost discovery) unless those
+The ROS graph is isolated (a claimed ``ROS_DOMAIN_ID``, localhost discovery) unless those
 variables are set already.
 """
 
@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import random
 import shutil
 import sys
 import time
@@ -31,6 +29,7 @@ from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
 from maptr_ros.predictor import default_checkpoint
+from maptr_ros.ros.graph_isolation import isolate_graph
 
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / "test" / "data" / "sample_scene"
 
@@ -90,8 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.bag.exists():
         print(f"demo: no input bag at {args.bag}", file=sys.stderr)
         return 2
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    isolate_graph()
     start = time.monotonic()
     try:
         run_demo(args.out, checkpoint, args.bag, args.rate)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import statistics
 import sys
 import tempfile
@@ -57,6 +56,7 @@ from maptr_ros.roofline import (
     stage_precisions,
     stage_rates,
 )
+from maptr_ros.ros.graph_isolation import isolate_graph
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
 #: The sample bag the node overhead is measured with (source tree only).
@@ -210,8 +210,7 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
     """The mapper node's overhead (newest image in to result out, minus the predictor's time
     and any wait for the busy worker) over a replay of ``bag`` at its recorded rate, on an
     isolated localhost ROS graph."""
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    isolate_graph()
     params = {
         "device": spec.device,
         "precision": spec.precision,

@@ -1,24 +1,24 @@
 """Shared pytest set-up: an isolated ROS 2 graph for this test session.
 
-Every test session gets its own random ``ROS_DOMAIN_ID`` and discovery limited to this
-machine, set before anything initialises rclpy so that subprocesses (nodes launched
-through their console scripts) join the same isolated graph.
+Every test session gets its own ``ROS_DOMAIN_ID`` (claimed: no two suites running at once on
+one machine share it) and discovery limited to this machine, set before anything initialises
+rclpy so that subprocesses (nodes launched through their console scripts) join the same
+isolated graph.
 """
 
 from __future__ import annotations
 
 import os
-import random
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-# Domain ids 1..101 map to free UDP port ranges on Linux; 0 is the default everyone uses.
-os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.pop("ROS_LOCALHOST_ONLY", None)
+from maptr_ros.ros.graph_isolation import isolate_graph
+
+# A domain id no other suite on this machine holds (a lock file per id, held until exit).
+isolate_graph(force=True)
 # Camera images are large messages: Fast DDS's large-data transports (shared memory, TCP)
 # deliver them without the losses and multi-second retransmissions of fragmented UDP on a
 # loaded machine. Both ends of every test use it.
@@ -28,7 +28,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from ros_harness import RosTestGraph
+from ros_harness import RosTestGraph  # noqa: E402
 
 
 @pytest.fixture(scope="session")

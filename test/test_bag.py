@@ -194,16 +194,19 @@ def test_replay_through_the_live_node_matches_golden(
     bag: Path, checkpoint: Path, golden: Path, tmp_path: Path
 ) -> None:
     recorded = tmp_path / "live"
+    # rate 5 is faster than the node runs on a small machine: lockstep waits for its answers
     summary = replay(
-        bag, rate=1.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
+        bag, rate=5.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
         node_params={"score_threshold": 0.0, "input_qos": "reliable", "device": "cpu",
                      "precision": "fp32", "diagnostics_period": 0.2},
-        linger_s=3.0, progress=False, node_log=tmp_path / "mapper.log",
+        linger_s=1.0, progress=False, node_log=tmp_path / "mapper.log", lockstep=True,
     )  # fmt: skip
+    assert not summary.problems, summary.problems
     assert summary.published["/hd_map/gt"] == NUM_SAMPLES
     assert summary.recorded["/hd_map/elements"] == NUM_SAMPLES, (
         tmp_path / "mapper.log"
     ).read_text()
+    assert summary.diagnostics["sets_dropped"] == "0"
     report = regress(recorded, bag, golden, tolerance_m=1e-3)
     assert report.passed, report.format()
 
@@ -320,8 +323,9 @@ GOLDEN_BAG = Path(__file__).parent / "data" / "sample_scene_golden"
 
 @pytest.mark.timeout(900)
 def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: Path) -> None:
-    """CI's release check: the shipped model in the live node, at rate 1, against the golden
-    outputs committed with it (``scripts/make_sample_bag.sh``); then a perturbed node fails."""
+    """CI's release check: the shipped model in the live node, at rate 1 in lockstep (every
+    set answered however loaded the machine), against the golden outputs committed with it
+    (``scripts/make_sample_bag.sh``); then a perturbed node fails."""
     from maptr_ros.predictor import default_checkpoint
 
     model = default_checkpoint()
@@ -332,10 +336,12 @@ def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: P
         recorded = tmp_path / name
         summary = replay(
             SAMPLE_BAG, rate=1.0, record=recorded, start_node=True, checkpoint=str(model),
-            node_params={**params, "debug_offset_m": offset}, linger_s=3.0, progress=False,
-            node_log=tmp_path / f"{name}.log",
+            node_params={**params, "debug_offset_m": offset}, linger_s=1.0, progress=False,
+            node_log=tmp_path / f"{name}.log", lockstep=True,
         )  # fmt: skip
+        assert not summary.problems, summary.problems
         assert summary.published["/hd_map/gt"] == 40
+        assert summary.recorded["/hd_map/elements"] == 40
         runs[name] = regress(recorded, SAMPLE_BAG, GOLDEN_BAG, tolerance_m=0.01)
     live, shifted = runs["live"], runs["shifted"]
     assert live.passed, live.format() + (tmp_path / "live.log").read_text()

@@ -44,6 +44,10 @@ def _parser() -> argparse.ArgumentParser:
         "--param", action="append", default=[], metavar="NAME:=VALUE",
         help="extra mapper parameter for --start-node (repeat)",
     )  # fmt: skip
+    replay.add_argument(
+        "--lockstep", action="store_true",
+        help="publish each camera set only once the node answered the one before (no drops)",
+    )  # fmt: skip
     replay.add_argument("--linger", type=float, default=3.0, help="seconds to wait at the end")
     replay.add_argument("--node-log", help="file for the launched node's output")
 
@@ -98,7 +102,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.verb == "replay":
         summary = replay(
             args.bag, args.rate, args.record, args.start_node, args.checkpoint,
-            _params(args.param), args.linger, node_log=args.node_log,
+            _params(args.param), args.linger, node_log=args.node_log, lockstep=args.lockstep,
         )  # fmt: skip
         print(f"published {sum(summary.published.values())} messages; recorded "
               f"{dict(summary.recorded)}")  # fmt: skip

@@ -5,6 +5,11 @@ the rate, with ``/clock`` following the bag's time. The node's outputs (``/hd_ma
 ``/hd_map/markers``, ``/diagnostics``) are recorded into an output bag, their log times on
 the bag's timeline. ``start_node`` launches the ``mapper`` console script for the replay,
 with the bag's own calibration.
+
+``lockstep`` paces the replay by the node's answers as well as by the clock: the images of a
+camera set go out only once the node has answered the set before it (or a timeout passed,
+which is reported), and the bag's time stands still meanwhile. Nothing is dropped however
+slow the machine, so a regression check through the live node compares every frame.
 """
 
 from __future__ import annotations
@@ -83,8 +88,14 @@ def replay(
     wait_for_node_s: float = 120.0,
     progress: bool = True,
     node_log: str | Path | None = None,
+    lockstep: bool = False,
+    lockstep_timeout_s: float = 60.0,
 ) -> ReplaySummary:
-    """Publish ``bag`` with its timing (scaled by ``rate``) and record the node's outputs."""
+    """Publish ``bag`` with its timing (scaled by ``rate``) and record the node's outputs.
+
+    With ``lockstep``, a camera set is published only once the node has answered the one
+    before (``/hd_map/elements``), waiting at most ``lockstep_timeout_s`` per set.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -162,12 +173,25 @@ def replay(
         messages = read_bag(bag, report=report)
         first = True
         last_clock = -1
+        sets = _SetCounter(_camera_period_s(topics))
+        given_up = 0
         total = sum(topics.counts.values())
         bar = tqdm(total=total, desc=f"replay x{rate:g}", unit="msg", disable=not progress)
         for message in messages:
             if first:
                 timeline["wall0"], timeline["bag0"] = time.monotonic_ns(), message.log_time_ns
                 first = False
+            if lockstep and sets.starts_set(message):
+                waited_ns, answered = _wait_for_answers(
+                    summary, lock, sets.count - 1 - given_up, lockstep_timeout_s
+                )
+                timeline["wall0"] += waited_ns  # the bag's time stands still meanwhile
+                if not answered:
+                    given_up += 1
+                    summary.problems.append(
+                        f"lockstep: no answer to camera set {sets.count - 2} within "
+                        f"{lockstep_timeout_s:g} s; went on"
+                    )
             due_ns = (message.log_time_ns - timeline["bag0"]) / rate
             delay = due_ns - (time.monotonic_ns() - timeline["wall0"])
             if delay > 0:
@@ -181,6 +205,11 @@ def replay(
                 last_clock = message.log_time_ns
             bar.update()
         bar.close()
+        if (
+            lockstep
+            and not _wait_for_answers(summary, lock, sets.count - given_up, lockstep_timeout_s)[1]
+        ):
+            summary.problems.append(f"lockstep: no answer to the last camera set {sets.count - 1}")
         time.sleep(linger_s)  # the node answers the last sets and reports its diagnostics
     finally:
         if process is not None:
@@ -201,8 +230,43 @@ def replay(
             if writer is not None:
                 writer.__exit__(None, None, None)
         tmpdir.cleanup()
-    summary.problems = report.problems
+    summary.problems = [*report.problems, *summary.problems]
     return summary
+
+
+class _SetCounter:
+    """Which camera messages start a new camera set: the first image after a gap of more
+    than half the camera period since the current set's first image."""
+
+    def __init__(self, camera_period_s: float) -> None:
+        self.gap_ns = int(camera_period_s * 0.5e9)
+        self.count = 0
+        self._set_start_ns: int | None = None
+
+    def starts_set(self, message: Any) -> bool:
+        """Whether ``message`` is the first image of a new set (counted)."""
+        if not message.topic.endswith(("/image_raw", "/compressed")):
+            return False
+        start = self._set_start_ns
+        if start is not None and message.log_time_ns - start <= self.gap_ns:
+            return False
+        self._set_start_ns = message.log_time_ns
+        self.count += 1
+        return True
+
+
+def _wait_for_answers(
+    summary: ReplaySummary, lock: threading.Lock, wanted: int, timeout_s: float
+) -> tuple[int, bool]:
+    """Wait until the node has published ``wanted`` answers; (waited ns, whether it did)."""
+    start = time.monotonic_ns()
+    deadline = start + int(timeout_s * 1e9)
+    while True:
+        with lock:
+            done = summary.recorded[ELEMENTS_TOPIC] >= wanted
+        if done or time.monotonic_ns() > deadline:
+            return time.monotonic_ns() - start, done
+        time.sleep(0.002)
 
 
 def _decode(msgtype: str, data: bytes) -> Any:
