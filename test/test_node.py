@@ -39,9 +39,13 @@ def checkpoint(small_checkpoint: Path) -> Path:
 @pytest.fixture(scope="module")
 def camera_sample(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """One key frame of a synthetic scene (maptr-synth), images at 320x180."""
+    return synth_camera_sample(tmp_path_factory.mktemp("synth") / "data")
+
+
+def synth_camera_sample(root: Path) -> dict:
+    """Write a one-second synthetic scene to ``root``; its first key frame and images."""
     from maptr_ros.data.synth import SynthConfig, generate_dataset
 
-    root = tmp_path_factory.mktemp("synth") / "data"
     config = SynthConfig(scenes=1, val_scenes=0, seed=3, image_scale=0.2, scene_seconds=1.0)
     generate_dataset(root, config, progress=False)
     record = NuScenesReader(root, config.version)[0]

@@ -1,0 +1,155 @@
+"""A converted official checkpoint in the mapper node: its ``can_bus`` input from TF.
+
+The node runs the nano checkpoint converted from the shared reference fixture (random weights
+in the official layout). The test publishes the ego pose (``odom -> base_link``) on ``/tf``
+for two camera sets and checks that the node's answers are the Predictor's with the
+``can_bus`` that ``EgoMotion`` computes from the same two poses, not with the fallback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from maptr_msgs.msg import MapElementArray
+from ros_harness import console_script, launched, wait_until
+from test_extrinsics import tf
+from test_node import RELIABLE, CameraPublisher, stamp_of, synth_camera_sample
+from test_official import OFFICIAL, needs_fixture
+from tf2_msgs.msg import TFMessage
+
+from maptr_ros.can_bus import EgoMotion
+from maptr_ros.convert_official import convert
+from maptr_ros.frames import matrix_to_quaternion
+from maptr_ros.predictor import CameraView, Predictor
+from maptr_ros.rig_calibration import nuscenes_rig
+from maptr_ros.ros.ego_pose import fallback_can_bus
+from maptr_ros.ros.messages import msg_to_elements
+
+pytestmark = needs_fixture
+
+
+def ego_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
+    """``T_odom_from_base``: a pose on the ground plane."""
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = x, y
+    return T
+
+
+#: Two poses half a second apart: 2 m along a 30 degree heading, turning 3 degrees.
+POSES = (ego_pose(100.0, 50.0, 30.0), ego_pose(101.732, 51.0, 33.0))
+GAP_NS = 500_000_000
+
+
+@pytest.fixture(scope="module")
+def camera_sample(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    return synth_camera_sample(tmp_path_factory.mktemp("synth") / "data")
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("converted") / "nano_official.pt"
+    convert(OFFICIAL, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def nano_node(ros_graph, converted: Path, tmp_path_factory) -> Iterator[dict]:
+    log = tmp_path_factory.mktemp("nano_node") / "mapper.log"
+    outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
+    diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
+    command = [
+        console_script("mapper"), "--ros-args", "-p", f"checkpoint:={converted}",
+        "-p", "score_threshold:=0.0", "-p", "device:=cpu", "-p", "precision:=fp32",
+        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
+        "-p", "input_qos:=reliable",
+    ]  # fmt: skip
+    with launched(command, log) as process:
+        ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
+        ros_graph.wait_for_subscriber("/tf", timeout=30.0)
+        yield {"process": process, "outputs": outputs, "diagnostics": diagnostics, "log": log}
+
+
+def predicted(converted: Path, sample: dict, can_bus: np.ndarray) -> list:
+    """The Predictor's elements for the sample (the node's rig fallback) with ``can_bus``."""
+    predictor = Predictor(converted, device="cpu", precision="fp32")
+    rig = nuscenes_rig()
+    record = sample["record"]
+    views = {
+        c: CameraView(im, k, rig.T_camera_from_bev(c))
+        for c, im, k in zip(record.camera_names, sample["images"], record.intrinsics, strict=True)
+    }
+    return predictor.predict(views, 0.0, can_bus)
+
+
+def max_shift(a: list, b: list) -> float:
+    """The largest distance (metres, max over points) from an element of ``a`` to the
+    nearest element of ``b`` of its class: order-free, since random weights give many
+    elements nearly equal scores whose order the last bits decide."""
+    assert len(a) == len(b)
+    worst = 0.0
+    for x in a:
+        nearest = min(
+            float(np.abs(x.pts_bev - y.pts_bev).max()) for y in b if y.class_id == x.class_id
+        )
+        worst = max(worst, nearest)
+    return worst
+
+
+def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
+    ros_graph, nano_node, converted, camera_sample
+):
+    publisher = CameraPublisher(ros_graph, camera_sample, compressed=False).wait_matched()
+    tf_pub = ros_graph.node.create_publisher(TFMessage, "/tf", RELIABLE)
+    wait_until(lambda: tf_pub.get_subscription_count() > 0, 30.0, "the node's /tf listener")
+    first = publisher.next_stamp()
+    stamps = (first, first + GAP_NS)
+    for stamp_ns, T in zip(stamps, POSES, strict=True):
+        tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", T, stamp_ns)]))
+    time.sleep(0.5)  # the poses are in the node's buffer before the images arrive
+
+    motion, expected = EgoMotion(), []
+    for stamp_ns, T in zip(stamps, POSES, strict=True):
+        motion.update(stamp_ns * 1e-9, T, matrix_to_quaternion(T[:3, :3]))
+        expected.append(motion.can_bus(first_frame=True))
+    answers = []
+    for stamp_ns in stamps:
+        publisher.publish_set(stamp_ns)
+
+        def answered(stamp_ns=stamp_ns):
+            return [m for m in nano_node["outputs"].messages if stamp_of(m) == stamp_ns]
+
+        wait_until(answered, 120.0, f"the answer to the set stamped {stamp_ns}")
+        answers.append(answered()[0])
+
+    wait_until(
+        lambda: any(
+            kv.key == "sets_processed" and int(kv.value) >= 2
+            for m in nano_node["diagnostics"].messages
+            for kv in m.status[0].values
+        ),
+        10.0,
+        "diagnostics after both sets",
+    )
+    values = {kv.key: kv.value for kv in nano_node["diagnostics"].messages[-1].status[0].values}
+    assert values["can_bus"] == "tf odom -> base_link"
+    assert values["can_bus_fallback"] == "0"
+
+    T_base_from_bev = nuscenes_rig().T_base_from_bev
+    moving = predicted(converted, camera_sample, expected[1])
+    at_rest = predicted(converted, camera_sample, fallback_can_bus())
+    assert expected[1][13] != 0.0  # moving: a forward velocity
+    print(f"moving vs at rest: {max_shift(moving, at_rest):.3g} m")
+    assert max_shift(moving, at_rest) > 0.1  # the can_bus changes this network's answer
+    for answer, can_bus in zip(answers, expected, strict=True):
+        got = msg_to_elements(answer, T_base_from_bev)
+        shift = max_shift(got, predicted(converted, camera_sample, can_bus))
+        print(f"node vs Predictor: {shift:.3g} m")
+        assert shift < 5e-3
