@@ -21,7 +21,7 @@ from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.checkpoint import CheckpointError
 from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.elements import MapElement
-from maptr_ros.int8_calibration import render_calibration_images
+from maptr_ros.int8_calibration import calibration_frames, file_sha256, int8_observers
 from maptr_ros.model.execution_path import ExecutionPath, auto_precision, choose_path
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel
@@ -150,7 +150,12 @@ class Predictor:
         self.config = self.model.config
         self.model.to(self.device).eval()
         self.backend = backend
-        calibration = self.calibration_frames() if backend == "int8" else None
+        calibration = None
+        #: Where the int8 path's calibration came from (None for the other paths).
+        self.int8_calibration: str | None = None
+        if backend == "int8":
+            found = int8_observers(self.model, file_sha256(self.checkpoint_path), cpu_features)
+            calibration, self.int8_calibration = found.observers, found.source
         self.runner = InferenceModel(
             self.model,
             "eager" if backend == "reference" else backend,
@@ -237,22 +242,7 @@ class Predictor:
         """Network input images ``(N_cam, 3, H, W)`` of ``count`` rendered synthetic frames
         (``maptr_ros.int8_calibration``), prepared as ``preprocess`` prepares camera images:
         what the ``int8`` path calibrates on."""
-        width = self.config.input_size[1]
-        frames = []
-        for images in render_calibration_images(self.camera_names, width, count):
-            views = {
-                name: CameraView(image, np.eye(3), np.eye(4))
-                for name, image in zip(self.camera_names, images, strict=True)
-            }
-            batch, _, _ = camera_set_inputs(
-                views,
-                self.camera_names,
-                self.config.input_size,
-                self.config.pixel_mean,
-                self.config.pixel_std,
-            )
-            frames.append(torch.from_numpy(batch))
-        return frames
+        return calibration_frames(self.config, count)
 
     @torch.inference_mode()
     def forward(

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -25,6 +26,8 @@ isolate_graph(force=True)
 os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "LARGE_DATA")
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The int8 path's calibration cache: the session's own, not the user's ~/.cache.
+os.environ["MAPTR_ROS_CACHE"] = tempfile.mkdtemp(prefix="maptr-test-cache-")
 
 sys.path.insert(0, str(Path(__file__).parent))
 

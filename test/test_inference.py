@@ -396,3 +396,38 @@ def test_gkt_taps_are_remembered_for_the_same_rig_only(small_model):
     trained = gkt.remembered_taps(lidar2img, *sizes, mask)
     assert trained[0] is not first[0]
     assert torch.equal(trained[0], first[0])
+
+
+@needs_int8
+def test_int8_calibration_is_cached_per_model_and_read_back_as_data(
+    small_checkpoint, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("MAPTR_ROS_CACHE", str(tmp_path / "cache"))
+    first = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    assert first.int8_calibration.startswith("calibrated on 4 rendered frames")
+    [cached] = list((tmp_path / "cache" / "int8").glob("*.pt"))
+    assert str(cached) in first.int8_calibration
+    stored = torch.load(cached, weights_only=True)  # tensors and a key: data only
+    assert set(stored) == {"key", "observers"}
+
+    second = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    assert second.int8_calibration == f"cached in {cached}"
+    images, lidar2img, mask = _inputs(first.config)
+    want, got = first.forward(images, lidar2img, mask), second.forward(images, lidar2img, mask)
+    for a, b in zip(want, got, strict=True):
+        assert torch.equal(a, b)  # the same int8 network, without calibrating again
+
+    # another checkpoint (one changed weight) gets its own entry
+    other = tmp_path / "other.pt"
+    payload = torch.load(small_checkpoint, weights_only=True)
+    key = next(k for k in payload["model"] if k.endswith("conv1.weight"))
+    payload["model"][key] = payload["model"][key] * 1.01
+    torch.save(payload, other)
+    Predictor(other, device="cpu", precision="fp32", backend="int8")
+    assert len(list((tmp_path / "cache" / "int8").glob("*.pt"))) == 2
+
+    cached.write_bytes(b"damaged")
+    damaged = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    assert damaged.int8_calibration.startswith("calibrated on 4 rendered frames")
+    assert f"unreadable cache {cached}" in damaged.int8_calibration
+    assert torch.load(cached, weights_only=True)["key"] == stored["key"]  # rewritten

@@ -34,7 +34,7 @@ import contextlib
 import copy
 import tempfile
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -170,7 +170,8 @@ class InferenceModel:
         optimize: fold BatchNorm, channels-last, weights cast once (``eager``); the other
             backends always start from the optimised network.
         calibration: ``int8`` only: calibration images, each ``(N_cam, 3, H, W)`` as the
-            ``Predictor`` prepares them.
+            ``Predictor`` prepares them, or their observer state
+            (``maptr_ros.model.quantize.observe_activations``).
         features: ``int8`` only: the CPU features the quantisation is set up for (default:
             this machine's).
 
@@ -185,7 +186,7 @@ class InferenceModel:
         precision: str = "fp32",
         device: str | torch.device = "cpu",
         optimize: bool = True,
-        calibration: Sequence[torch.Tensor] | None = None,
+        calibration: Sequence[torch.Tensor] | Mapping[str, torch.Tensor] | None = None,
         features: CpuFeatures | None = None,
     ) -> None:
         if backend not in BACKENDS:
@@ -217,8 +218,10 @@ class InferenceModel:
         image_size = tuple(model.config.input_size)
         features_stage: nn.Module = _Features(net)
         if backend == "int8":
+            if not isinstance(calibration, Mapping):
+                calibration = list(calibration or ())
             quantized = quantize_backbone_neck(
-                model, list(calibration or ()), features or detect_cpu_features()
+                model, calibration, features or detect_cpu_features()
             )
             features_stage = _Int8Features(quantized)
             del net.backbone, net.neck  # the float copies are not used

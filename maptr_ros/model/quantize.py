@@ -4,8 +4,9 @@ mode on the oneDNN engine (AMX-INT8 or VNNI kernels where the CPU has them).
 ``quantize_backbone_neck`` traces ResNet + FPN, fuses every Conv + BatchNorm (+ ReLU) and,
 with oneDNN's backend config, the residual Add + ReLU into the convolution before it (an
 int8 add alone requantises both inputs: fused, the backbone runs about 1.5x faster),
-calibrates the activation ranges on real-looking frames (``frames``,
-e.g. ``maptr_ros.int8_calibration.synthetic_frames``) and converts to int8: per-channel
+calibrates the activation ranges on real-looking frames (``observe_activations``: rendered
+synthetic frames, ``maptr_ros.int8_calibration``, whose result the Predictor caches) and
+converts to int8: per-channel
 symmetric int8 weights, per-tensor uint8 activations (full 8-bit range on CPUs with int8
 dot-product instructions; 7 bits without them, where the AVX2 kernels would saturate).
 The output is dequantised to float32 image features, so the encoder and decoder run as in
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import nn
@@ -69,19 +70,28 @@ def qconfig_for(features: CpuFeatures) -> QConfig:
     return QConfig(activation=activation, weight=weight)
 
 
-def quantize_backbone_neck(
+def _prepared(network: MapTR, example: torch.Tensor, features: CpuFeatures) -> nn.Module:
+    """The traced, fused float backbone + neck with activation observers (FX prepare)."""
+    float_model = BackboneNeck(copy.deepcopy(network).cpu().float().eval()).eval()
+    mapping = QConfigMapping().set_global(qconfig_for(features))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao's deprecation notices, once per call
+        return prepare_fx(
+            float_model, mapping, (example,), backend_config=get_onednn_backend_config()
+        )
+
+
+def _example_input(network: MapTR) -> torch.Tensor:
+    """A zero image batch ``(N_cam, 3, H, W)`` of the network's padded input size."""
+    config = network.config
+    return torch.zeros(config.num_cameras, 3, *config.input_size)
+
+
+def observe_activations(
     network: MapTR, frames: Sequence[torch.Tensor], features: CpuFeatures
-) -> nn.Module:
-    """An int8 copy of ``network``'s backbone and neck, calibrated on ``frames``.
-
-    Args:
-        network: the eval-mode network, BatchNorm not folded (the FX fusion folds it).
-        frames: calibration images, each ``(N_cam, 3, H, W)`` normalised and padded as the
-            ``Predictor`` prepares them.
-        features: the CPU's features (``qconfig_for``).
-
-    Returns:
-        A module ``(B * N_cam, 3, H, W)`` float -> ``(B * N_cam, C, Hf, Wf)`` float32.
+) -> dict[str, torch.Tensor]:
+    """The activation observers' state after ``frames``: what the int8 conversion needs of
+    the calibration (plain tensors, so it can be cached and read back as data).
 
     Raises:
         RuntimeError: no oneDNN quantised engine in this torch build.
@@ -94,15 +104,57 @@ def quantize_backbone_neck(
         msg = "int8 quantisation needs at least one calibration frame"
         raise ValueError(msg)
     use_int8_engine()
-    backend_config = get_onednn_backend_config()
-    float_model = BackboneNeck(copy.deepcopy(network).cpu().float().eval()).eval()
-    mapping = QConfigMapping().set_global(qconfig_for(features))
-    example = frames[0].to("cpu", torch.float32)
+    prepared = _prepared(network, frames[0].to("cpu", torch.float32), features)
+    with torch.no_grad():
+        for frame in frames:
+            prepared(frame.to("cpu", torch.float32))
+    return {k: v.clone() for k, v in prepared.state_dict().items() if OBSERVER in k}
+
+
+#: The name part of every activation observer in a prepared FX graph.
+OBSERVER = "activation_post_process"
+
+
+def quantize_backbone_neck(
+    network: MapTR,
+    calibration: Sequence[torch.Tensor] | Mapping[str, torch.Tensor],
+    features: CpuFeatures,
+) -> nn.Module:
+    """An int8 copy of ``network``'s backbone and neck.
+
+    Args:
+        network: the eval-mode network, BatchNorm not folded (the FX fusion folds it).
+        calibration: calibration images, each ``(N_cam, 3, H, W)`` normalised and padded as
+            the ``Predictor`` prepares them, or the observer state ``observe_activations``
+            returned for such images (the same int8 network, without running them again).
+        features: the CPU's features (``qconfig_for``); those of the calibration.
+
+    Returns:
+        A module ``(B * N_cam, 3, H, W)`` float -> ``(B * N_cam, C, Hf, Wf)`` float32.
+
+    Raises:
+        RuntimeError: no oneDNN quantised engine in this torch build.
+        ValueError: no calibration frames, or an observer state of another network.
+    """
+    if isinstance(calibration, Mapping):
+        observers = dict(calibration)
+    else:
+        observers = observe_activations(network, list(calibration), features)
+    use_int8_engine()
+    prepared = _prepared(network, _example_input(network), features)
+    wanted = {k for k in prepared.state_dict() if OBSERVER in k}
+    if set(observers) != wanted:
+        msg = (
+            f"the int8 observer state does not fit this network ({len(observers)} entries, "
+            f"{len(wanted)} expected)"
+        )
+        raise ValueError(msg)
+    try:
+        prepared.load_state_dict(observers, strict=False)
+    except RuntimeError as exc:
+        msg = f"the int8 observer state does not fit this network: {exc}"
+        raise ValueError(msg) from None
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # torch.ao's deprecation notices, once per call
-        prepared = prepare_fx(float_model, mapping, (example,), backend_config=backend_config)
-        with torch.no_grad():
-            for frame in frames:
-                prepared(frame.to("cpu", torch.float32))
-        quantized = convert_fx(prepared, backend_config=backend_config)
+        warnings.simplefilter("ignore")
+        quantized = convert_fx(prepared, backend_config=get_onednn_backend_config())
     return quantized.eval()

@@ -120,6 +120,9 @@ class MapperNode(Node):
             f"{p('input_qos')}), extrinsics from {self.extrinsics_source} ({self.tf.backend}), "
             f"output {ELEMENTS_TOPIC} in {self.output_frame}"
         )
+        int8_calibration = getattr(self.predictor, "int8_calibration", None)
+        if int8_calibration:
+            self.get_logger().info(f"int8 backbone and neck: {int8_calibration}")
 
     def _param(self, name: str):
         return self.get_parameter(name).value
