@@ -207,9 +207,11 @@ def summarise(
 
 
 def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, float] | None:
-    """The mapper node's overhead (newest image in to result out, minus the predictor's time
-    and any wait for the busy worker) over a replay of ``bag`` at its recorded rate, on an
-    isolated localhost ROS graph."""
+    """The mapper node's overhead over a replay of ``bag`` at its recorded rate, on an
+    isolated localhost ROS graph: wall clock (newest image in to result out, minus the
+    predictor's time and any wait for the busy worker), which includes waiting for the
+    cores the replayer and the network share, and the node's own CPU time per set (thread
+    CPU time of its callbacks and of its worker around the network), which does not."""
     isolate_graph()
     params = {
         "device": spec.device,
@@ -223,6 +225,8 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
     keys = (
         "overhead_ms_p50",
         "overhead_ms_p99",
+        "node_cpu_ms_p50",
+        "node_cpu_ms_p99",
         "queued_ms_p50",
         "inference_ms_p50",
         "end_to_end_ms_p50",
@@ -426,7 +430,9 @@ def _print_overhead(spec: PathSpec, overhead: dict[str, float] | None) -> None:
     print(
         f"node overhead ({spec.name}, {overhead['sets_processed']:.0f} sets of the "
         f"sample bag): p50 {overhead['overhead_ms_p50']:.2f} ms, "
-        f"p99 {overhead['overhead_ms_p99']:.2f} ms (inference p50 "
+        f"p99 {overhead['overhead_ms_p99']:.2f} ms wall clock; the node's own CPU time per "
+        f"set p50 {overhead['node_cpu_ms_p50']:.2f} ms, p99 {overhead['node_cpu_ms_p99']:.2f} "
+        f"ms (inference p50 "
         f"{overhead['inference_ms_p50']:.0f} ms, queued p50 "
         f"{overhead['queued_ms_p50']:.0f} ms, not counted)"
     )

@@ -37,7 +37,7 @@ from maptr_ros.model.quantize import int8_available
 from maptr_ros.model.stage_timer import StageTimer
 from maptr_ros.model.summary import example_inputs
 from maptr_ros.predictor import Predictor, PredictorError
-from maptr_ros.ros.stats import NodeStats
+from maptr_ros.ros.stats import NodeStats, SetCpuTime
 
 EXACT_PTS = 1e-4
 BF16_PTS = 2e-2
@@ -180,6 +180,28 @@ def test_node_stats_report_the_overhead():
     assert values["overhead_ms_p50"] == pytest.approx(3.0)
     assert 4.0 < values["overhead_ms_p99"] <= 5.0
     assert values["queued_ms_p99"] > 40.0
+
+
+def test_set_cpu_time_gathers_the_image_callbacks_of_each_set():
+    from types import SimpleNamespace
+
+    cpu = SetCpuTime(max_pending=4)
+    for camera in ("CAM_FRONT", "CAM_BACK"):
+        cpu.add_image(camera, 10, 1_000)
+        cpu.add_image(camera, 20, 5_000)
+    cpu.add_image("CAM_FRONT", 10, 500)  # a second callback for the same image adds up
+    frame = SimpleNamespace
+    first = SimpleNamespace(
+        stamp_ns=10,
+        frames=(frame(camera="CAM_FRONT", stamp_ns=10), frame(camera="CAM_BACK", stamp_ns=10)),
+    )
+    cpu.complete(first)
+    assert cpu.take(10) == 2_500 and cpu.take(10) == 0  # taken once
+    for stamp in range(30, 40):  # images that never form a set are forgotten oldest first
+        cpu.add_image("CAM_FRONT", stamp, 1)
+    second = SimpleNamespace(stamp_ns=20, frames=(frame(camera="CAM_BACK", stamp_ns=20),))
+    cpu.complete(second)
+    assert cpu.take(20) == 0
 
 
 @pytest.mark.timeout(600)

@@ -41,6 +41,7 @@ class MapInference:
         debug_offset_m: float = 0.0,
     ) -> None:
         self.predictor = predictor
+        self.last_predict_cpu_ns = 0
         self.rig = rig
         self.output_frame = output_frame
         self.score_threshold = float(score_threshold)
@@ -93,7 +94,11 @@ class MapInference:
         if can_bus is not None and self.uses_can_bus:
             vector = np.asarray(can_bus, dtype=np.float64)
         start = time.perf_counter()
+        cpu_start_ns = time.thread_time_ns()
         elements = self.predictor.predict(views, self.score_threshold, vector)
+        #: This thread's CPU time in the network (its share of the inference), for the
+        #: node's own CPU time per set (``NodeStats.record_node_cpu``).
+        self.last_predict_cpu_ns = time.thread_time_ns() - cpu_start_ns
         inference_ms = (time.perf_counter() - start) * 1e3
         if self.debug_offset_m:
             shift = np.array([0.0, self.debug_offset_m])  # BEV y is base_link x (forward)

@@ -42,7 +42,7 @@ from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers, stamp_to_ns
 from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
 from maptr_ros.ros.qos_match import MatchedSubscription
-from maptr_ros.ros.stats import NodeStats
+from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
 
@@ -86,6 +86,7 @@ class MapperNode(Node):
         self.model_id = self.inference.model_id
 
         self.stats = NodeStats(self.cameras)
+        self.cpu_per_set = SetCpuTime()
         self.health = CameraHealth(self.cameras)
         self._geometry_sources(calibration_file)
         self.sync = CameraSynchronizer(
@@ -228,16 +229,20 @@ class MapperNode(Node):
             self._warn(exc.kind, f"{camera}: {exc}")
 
     def _on_image(self, camera: str, msg: Image | CompressedImage) -> None:
+        cpu_start_ns = time.thread_time_ns()
         received_ns = time.monotonic_ns()
         self.stats.count_image(camera)
-        self.health.on_image(camera, stamp_to_ns(msg.header.stamp), received_ns)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.health.on_image(camera, stamp_ns, received_ns)
         try:
             camera_set = self.camera_messages.on_image(camera, msg, received_ns)
         except (InvalidMessageError, FrameRejected) as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
             return
+        self.cpu_per_set.add_image(camera, stamp_ns, time.thread_time_ns() - cpu_start_ns)
         if camera_set is None:
             return
+        self.cpu_per_set.complete(camera_set)
         if camera_set.missing:
             self.stats.count("sets_with_missing_cameras")
             self.get_logger().warning(
@@ -265,6 +270,7 @@ class MapperNode(Node):
                 self._mailbox.done(ok=True)
 
     def _process(self, camera_set: CameraSet, queued_ms: float = 0.0) -> None:
+        cpu_start_ns = time.thread_time_ns()
         extrinsics = self.extrinsics.resolve(camera_set.frames)
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
@@ -273,6 +279,9 @@ class MapperNode(Node):
         newest_arrival = max(f.received_ns for f in camera_set.frames)
         end_to_end_ms = (time.monotonic_ns() - newest_arrival) * 1e-6
         self.stats.record_result(out.inference_ms, end_to_end_ms, queued_ms)
+        worker_cpu_ns = time.thread_time_ns() - cpu_start_ns - self.inference.last_predict_cpu_ns
+        images_cpu_ns = self.cpu_per_set.take(camera_set.stamp_ns)
+        self.stats.record_node_cpu((worker_cpu_ns + images_cpu_ns) * 1e-6)
 
     # diagnostics ------------------------------------------------------------------------
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,7 @@ class NodeStats:
         self._end_to_end_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._overhead_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._queued_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._node_cpu_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._image_times: deque[float] = deque(maxlen=LATENCY_WINDOW * 6)
         self._result_times: deque[float] = deque(maxlen=LATENCY_WINDOW)
 
@@ -58,6 +60,14 @@ class NodeStats:
             self._overhead_ms.append(end_to_end_ms - inference_ms - queued_ms)
             self._result_times.append(time.monotonic())
 
+    def record_node_cpu(self, cpu_ms: float) -> None:
+        """The CPU time the node's own threads spent on one processed set, inference left
+        out: the image callbacks of its frames (decoding, synchronisation) and the worker's
+        work around the network (extrinsics, can_bus, messages, publishing). Thread CPU
+        time, so it is the node's own cost whatever else loads the machine."""
+        with self._lock:
+            self._node_cpu_ms.append(cpu_ms)
+
     def snapshot(self) -> dict[str, object]:
         """All counters, per-camera image counts, rates (Hz) and latency p50/p99 (ms)."""
         with self._lock:
@@ -71,12 +81,47 @@ class NodeStats:
                 ("end_to_end_ms", self._end_to_end_ms),
                 ("overhead_ms", self._overhead_ms),
                 ("queued_ms", self._queued_ms),
+                ("node_cpu_ms", self._node_cpu_ms),
             ):
                 if samples:
                     p50, p99 = np.percentile(np.asarray(samples), [50, 99])
                     values[f"{name}_p50"] = round(float(p50), 2)
                     values[f"{name}_p99"] = round(float(p99), 2)
         return values
+
+
+class SetCpuTime:
+    """Thread CPU time of the image callbacks, gathered per camera set: each image's
+    callback adds its time under (camera, stamp); the set that completes collects those of
+    its frames; the worker takes the set's total when it processes it. Entries of images
+    and sets that never get that far are forgotten oldest first (``max_pending``)."""
+
+    def __init__(self, max_pending: int = 256) -> None:
+        self._lock = threading.Lock()
+        self._images: OrderedDict[tuple[str, int], int] = OrderedDict()
+        self._sets: OrderedDict[int, int] = OrderedDict()
+        self.max_pending = max_pending
+
+    def add_image(self, camera: str, stamp_ns: int, cpu_ns: int) -> None:
+        """One image callback of ``camera`` for the image stamped ``stamp_ns`` took ``cpu_ns``."""
+        with self._lock:
+            key = (camera, stamp_ns)
+            self._images[key] = self._images.get(key, 0) + cpu_ns
+            while len(self._images) > self.max_pending:
+                self._images.popitem(last=False)
+
+    def complete(self, camera_set: Any) -> None:
+        """``camera_set`` (``frames`` with ``camera`` and ``stamp_ns``) was formed."""
+        with self._lock:
+            total = sum(self._images.pop((f.camera, f.stamp_ns), 0) for f in camera_set.frames)
+            self._sets[camera_set.stamp_ns] = total
+            while len(self._sets) > self.max_pending:
+                self._sets.popitem(last=False)
+
+    def take(self, stamp_ns: int) -> int:
+        """The image callbacks' CPU time of the set stamped ``stamp_ns`` (0 if unknown)."""
+        with self._lock:
+            return self._sets.pop(stamp_ns, 0)
 
 
 def _rate(times: deque[float], window_s: float = 5.0) -> float:
