@@ -11,13 +11,17 @@
    evaluates it on the validation split (``maptr-eval``) and compares every arm with the
    baseline (``maptr-compare``: paired scene-bootstrap intervals), then prints the table.
 
-Every arm trains ``small`` from scratch with the shipped model's recipe (seed 0).
+Every arm trains ``small`` from scratch with the shipped model's recipe (seed 0; warm-up the
+same share of its steps). ``--threads 1`` runs each arm on one core, so that two instances
+with different ``--arms`` and ``--no-table`` train side by side under the same load; a last
+run without ``--no-table`` then prints the table (trained arms are skipped).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -28,9 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = ROOT / ".venv" / "bin"
 COMMON = [
     "--config", "small", "--version", "v1.0-synth", "--lr", "2e-3", "--backbone-lr-mult", "1.0",
-    "--warmup-steps", "300", "--batch-size", "4", "--workers", "1", "--ckpt-every", "200",
+    "--batch-size", "4", "--workers", "1", "--ckpt-every", "200",
     "--val-split", "", "--seed", "0",
 ]  # fmt: skip
+#: Warm-up as a share of each arm's steps: the shipped model's 300 of 5120.
+WARMUP_FRACTION = 300 / 5120
 #: Arm name -> the maptr-train switches of its aids.
 ARMS: dict[str, list[str]] = {
     "baseline": [],
@@ -46,10 +52,16 @@ ARMS: dict[str, list[str]] = {
 }  # fmt: skip
 
 
-def step_costs(data: str, arms: list[str], rounds: int = 3, steps: int = 4) -> dict[str, float]:
+def step_costs(
+    data: str, arms: list[str], rounds: int = 3, steps: int = 4, threads: int = 0
+) -> dict[str, float]:
     """Median seconds per training step of each arm, measured interleaved (round-robin), so
-    that the machine's load hits every arm alike."""
+    that the machine's load hits every arm alike; ``threads`` as the runs use (0: torch's
+    default)."""
     import torch
+
+    if threads:
+        torch.set_num_threads(threads)
 
     from maptr_ros.data.dataset import collate
     from maptr_ros.model import build_model
@@ -99,16 +111,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("runs", type=Path, help="folder of the runs")
     parser.add_argument("--base-steps", type=int, default=1280, help="baseline's steps")
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    parser.add_argument(
+        "--threads", type=int, default=0,
+        help="torch threads per run (0: all cores); 1 lets two arms train side by side",
+    )  # fmt: skip
+    parser.add_argument("--no-table", action="store_true", help="train and evaluate only")
     args = parser.parse_args(argv)
-    arms = ["baseline", *[a for a in args.arms if a != "baseline"]]
+    # the table compares every arm with the baseline; runs side by side (--no-table) may
+    # leave it to another instance
+    arms = list(args.arms) if args.no_table else ["baseline", *args.arms]
+    arms = list(dict.fromkeys(arms))
     args.runs.mkdir(parents=True, exist_ok=True)
     costs_path = args.runs / "step_costs.json"
     costs = json.loads(costs_path.read_text()) if costs_path.exists() else {}
+    if costs.get("threads", 0) != args.threads:
+        costs = {}  # measured with another thread count: not comparable
     missing = [a for a in arms if a not in costs]
     if missing:
         print(f"measuring step costs of {', '.join(missing)} ...", flush=True)
-        costs.update(step_costs(args.data, sorted(set(missing) | {"baseline"})))
+        measured = step_costs(args.data, list(ARMS), threads=args.threads)
+        costs = {**measured, "threads": args.threads}
         costs_path.write_text(json.dumps(costs, indent=1))
+    env = dict(os.environ)
+    if args.threads:
+        env["OMP_NUM_THREADS"] = str(args.threads)
     budget_s = args.base_steps * costs["baseline"]
     results = []
     for arm in arms:
@@ -117,9 +143,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{arm}: {costs[arm]:.2f} s/step -> {steps} steps", flush=True)
         if not (out / "done").exists():
             resume = ["--resume"] if (out / "last.pt").exists() else []
+            warmup = max(10, round(steps * WARMUP_FRACTION))
             cmd = [str(BIN / "maptr-train"), *COMMON, *ARMS[arm], "--dataroot", args.data]
+            cmd += ["--warmup-steps", str(warmup)]
             cmd += ["--out", str(out), "--max-steps", str(steps), "--epochs", "1000", *resume]
-            subprocess.run(cmd, check=True)
+            subprocess.run(cmd, check=True, env=env)
             (out / "done").touch()
         if not (out / "val.json").exists():
             subprocess.run(
@@ -130,9 +158,11 @@ def main(argv: list[str] | None = None) -> int:
                     "--save-results", str(out / "val_results.json"),
                     "--save-gt", str(args.runs / "val_gt.json"),
                 ],
-                check=True,
+                check=True, env=env,
             )  # fmt: skip
         results.append(f"{arm}={out / 'val_results.json'}")
+    if args.no_table:
+        return 0
     tables = [f"{a}={args.runs / a / 'val.json'}" for a in arms]
     subprocess.run(
         [str(BIN / "python"), str(ROOT / "scripts" / "eval_table.py"), *tables], check=True
