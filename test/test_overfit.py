@@ -4,16 +4,16 @@ The small config (dropout off, no augmentation) trains on the two samples of the
 nuScenes-format fixture; the loss must fall by at least 80 % and the predictions must
 recover every ground-truth element within a Chamfer distance of 0.5 m.
 
-It trains in fp32. In bf16 the outcome depended on the CPU: with native bf16 matrix units
-(AMX, Sapphire Rapids) the loss only fell to 3.6 % after 260 steps and a crossing ended
-1.98 m off (the failure seen on a second machine), while the same run with oneDNN limited to
-AVX-512 (``ONEDNN_MAX_CPU_ISA=AVX512_CORE``: bf16 emulated) reached 0.6 % and 0.25 m. In
-fp32, on the same Sapphire Rapids CPU with its AVX-512 kernels (default, and oneDNN limited
-to AVX512_CORE: the same result), with PyTorch's and MKL's AVX2 kernels
-(``ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2``: another trajectory), and with
-seed 1 instead of 0, the loss fell to 0.2-0.4 % of its start and the worst ground-truth
-element was 0.15-0.21 m from its prediction: the thresholds (20 %, 0.5 m) leave margins of
-50x and 2.4x.
+It trains in fp32 at lr 2e-3. In bf16 the outcome depended on the CPU: with native bf16
+matrix units (AMX, Sapphire Rapids) the loss only fell to 3.6 % after 260 steps and a
+crossing ended 1.98 m off, while the same run with bf16 emulated reached 0.6 % and 0.25 m.
+At lr 4e-3, fp32 was at the edge: 0.2-0.4 % and 0.15-0.21 m on a Sapphire Rapids Xeon (its
+AVX-512 kernels, PyTorch's and MKL's AVX2 kernels, seeds 0 and 1), but on a 2-core AMD EPYC
+with AVX2 only the loss stopped at 2 % and a crossing was 0.89 m off (a suite failure). At
+lr 2e-3 on that EPYC (one thread): seed 0 0.20 % and 0.17 m, seed 1 0.35 % and 0.22 m,
+seed 0 with PyTorch's and MKL's vector kernels off (``ATEN_CPU_CAPABILITY=default
+MKL_ENABLE_INSTRUCTIONS=SSE4_2``: another trajectory) 0.16 % and 0.16 m. The thresholds (20 %,
+0.5 m) leave margins of about 50x and 2.3x there.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     dataset = MapDataset(root, VERSION, image_size=config.image_size, use_cache=True)
     cfg = TrainConfig(
         model="small", dataroot=str(root), out=str(tmp_path / "run"), version=VERSION,
-        val_split="", epochs=1, batch_size=2, lr=4e-3, backbone_lr_mult=1.0, warmup_steps=10,
+        val_split="", epochs=1, batch_size=2, lr=2e-3, backbone_lr_mult=1.0, warmup_steps=10,
         precision="fp32",  # bf16's outcome depends on the CPU's bf16 units (see above)
         num_workers=0, log_every=5, ckpt_every=0, device="cpu",
     )  # fmt: skip
