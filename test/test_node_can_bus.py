@@ -89,18 +89,20 @@ def predicted(converted: Path, sample: dict, can_bus: np.ndarray) -> list:
     return predictor.predict(views, 0.0, can_bus)
 
 
-def max_shift(a: list, b: list) -> float:
-    """The largest distance (metres, max over points) from an element of ``a`` to the
-    nearest element of ``b`` of its class: order-free, since random weights give many
-    elements nearly equal scores whose order the last bits decide."""
+def matched_share(a: list, b: list, tol_m: float = 1e-3) -> float:
+    """The share of ``a``'s elements that have an element of their class in ``b`` within
+    ``tol_m`` (max over points). Order-free and robust to a few swaps: random weights give
+    scores so alike that the last bits of the arithmetic (which the BLAS may vary with the
+    machine's load) decide which elements make the top 50."""
     assert len(a) == len(b)
-    worst = 0.0
-    for x in a:
-        nearest = min(
-            float(np.abs(x.pts_bev - y.pts_bev).max()) for y in b if y.class_id == x.class_id
+    near = [
+        any(
+            y.class_id == x.class_id and float(np.abs(x.pts_bev - y.pts_bev).max()) < tol_m
+            for y in b
         )
-        worst = max(worst, nearest)
-    return worst
+        for x in a
+    ]
+    return sum(near) / len(near)
 
 
 def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
@@ -146,10 +148,11 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     moving = predicted(converted, camera_sample, expected[1])
     at_rest = predicted(converted, camera_sample, fallback_can_bus())
     assert expected[1][13] != 0.0  # moving: a forward velocity
-    print(f"moving vs at rest: {max_shift(moving, at_rest):.3g} m")
-    assert max_shift(moving, at_rest) > 0.1  # the can_bus changes this network's answer
+    print(f"moving vs at rest: {matched_share(moving, at_rest):.2f} of the elements alike")
+    assert matched_share(moving, at_rest) < 0.5  # the can_bus changes this network's answer
     for answer, can_bus in zip(answers, expected, strict=True):
+        assert len(answer.cameras) == 6, list(answer.cameras)
         got = msg_to_elements(answer, T_base_from_bev)
-        shift = max_shift(got, predicted(converted, camera_sample, can_bus))
-        print(f"node vs Predictor: {shift:.3g} m")
-        assert shift < 5e-3
+        share = matched_share(got, predicted(converted, camera_sample, can_bus))
+        print(f"node vs Predictor: {share:.2f} of the elements alike")
+        assert share >= 0.9, share

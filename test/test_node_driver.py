@@ -153,15 +153,21 @@ def wait_for_status(
 STILL_S = 4.0
 
 
-def image_counts(mapper: dict) -> dict[str, int]:
-    """Images the node received per camera, once no more are arriving."""
+def image_counts(mapper: dict, expected: dict[str, int] | None = None) -> dict[str, int]:
+    """Images the node received per camera, once no more are arriving: every camera at
+    ``expected``, or no new image for ``STILL_S`` (twice in a row when some camera is still
+    short of ``expected``: a repaired image can come more than one heartbeat late)."""
     previous: dict[str, int] = {}
+    still = 0
     deadline = time.monotonic() + 90.0
     while time.monotonic() < deadline:
         time.sleep(STILL_S)
         values = values_of(mapper["diagnostics"].messages[-1].status[0])
         counts = {c: int(values[f"images_{c}"]) for c in CAMERA_NAMES}
-        if counts == previous:
+        if expected is not None and all(counts[c] >= expected[c] for c in CAMERA_NAMES):
+            return counts
+        still = still + 1 if counts == previous else 0
+        if still >= (1 if expected is None else 2):
             return counts
         previous = counts
     raise TimeoutError("images kept arriving for 90 s after the driver stopped")
@@ -203,7 +209,7 @@ def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, drive
     driver.command("pause")
     before = image_counts(mapper)
     first, last = driver.burst(BURST)
-    after = image_counts(mapper)
+    after = image_counts(mapper, expected={c: before[c] + BURST for c in CAMERA_NAMES})
     received = {c: after[c] - before[c] for c in CAMERA_NAMES}
     assert all(n >= 0.95 * BURST for n in received.values()), str((before, received))
     assert answers(mapper, first, last), "the node did not answer the burst"
