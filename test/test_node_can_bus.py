@@ -89,11 +89,18 @@ def predicted(converted: Path, sample: dict, can_bus: np.ndarray) -> list:
     return predictor.predict(views, 0.0, can_bus)
 
 
-def matched_share(a: list, b: list, tol_m: float = 1e-3) -> float:
+#: How close an element of the node's answer must be to one of the Predictor's: the two
+#: processes may run different kernels (in the full suite the test process's Predictor
+#: differed from the node's by up to 6 cm on these random weights, alone by 1e-14 m), while
+#: the can_bus moves this network's elements by metres.
+ALIKE_M = 0.2
+
+
+def matched_share(a: list, b: list, tol_m: float = ALIKE_M) -> float:
     """The share of ``a``'s elements that have an element of their class in ``b`` within
     ``tol_m`` (max over points). Order-free and robust to a few swaps: random weights give
-    scores so alike that the last bits of the arithmetic (which the BLAS may vary with the
-    machine's load) decide which elements make the top 50."""
+    scores so alike that the last bits of the arithmetic decide which elements make the top
+    50."""
     assert len(a) == len(b)
     near = [
         any(
