@@ -118,7 +118,7 @@ class CameraPublisher:
             self.image_pubs[camera].publish(self.image_msg(i, stamp_ns))
 
 
-def offline_elements(checkpoint: Path, sample: dict, cameras=None) -> list:
+def offline_elements(checkpoint: Path, sample: dict, cameras=None, can_bus=None) -> list:
     """What the Predictor returns for the sample with the node's default (nuScenes) rig."""
     predictor = Predictor(checkpoint, device="cpu", precision="fp32")
     rig = nuscenes_rig()
@@ -129,7 +129,17 @@ def offline_elements(checkpoint: Path, sample: dict, cameras=None) -> list:
         for c, im, k in zip(record.camera_names, sample["images"], record.intrinsics, strict=True)
         if c in use
     }
-    return predictor.predict(views, score_threshold=0.0)
+    return predictor.predict(views, score_threshold=0.0, can_bus=can_bus)
+
+
+def mapper_command(checkpoint: Path) -> list[str]:
+    """The mapper as the node tests run it: fp32 on the CPU, every element, reliable input."""
+    return [
+        console_script("mapper"), "--ros-args", "-p", f"checkpoint:={checkpoint}",
+        "-p", "score_threshold:=0.0", "-p", "device:=cpu", "-p", "precision:=fp32",
+        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
+        "-p", "input_qos:=reliable",
+    ]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -138,13 +148,7 @@ def raw_node(ros_graph, checkpoint: Path, tmp_path_factory) -> Iterator[dict]:
     outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
     markers = ros_graph.collect(MarkerArray, "/hd_map/markers", RELIABLE)
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
-    command = [
-        console_script("mapper"), "--ros-args", "-p", f"checkpoint:={checkpoint}",
-        "-p", "score_threshold:=0.0", "-p", "device:=cpu", "-p", "precision:=fp32",
-        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
-        "-p", "input_qos:=reliable",
-    ]  # fmt: skip
-    with launched(command, log) as process:
+    with launched(mapper_command(checkpoint), log) as process:
         ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
         yield {
             "process": process, "outputs": outputs, "markers": markers,

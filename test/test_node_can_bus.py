@@ -17,16 +17,22 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from maptr_msgs.msg import MapElementArray
-from ros_harness import console_script, launched, wait_until
+from ros_harness import launched, wait_until
 from test_extrinsics import tf
-from test_node import RELIABLE, CameraPublisher, stamp_of, synth_camera_sample
+from test_node import (
+    RELIABLE,
+    CameraPublisher,
+    mapper_command,
+    offline_elements,
+    stamp_of,
+    synth_camera_sample,
+)
 from test_official import OFFICIAL, needs_fixture
 from tf2_msgs.msg import TFMessage
 
 from maptr_ros.can_bus import EgoMotion
 from maptr_ros.convert_official import convert
 from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.predictor import CameraView, Predictor
 from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.ego_pose import fallback_can_bus
 from maptr_ros.ros.messages import msg_to_elements
@@ -65,28 +71,10 @@ def nano_node(ros_graph, converted: Path, tmp_path_factory) -> Iterator[dict]:
     log = tmp_path_factory.mktemp("nano_node") / "mapper.log"
     outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
-    command = [
-        console_script("mapper"), "--ros-args", "-p", f"checkpoint:={converted}",
-        "-p", "score_threshold:=0.0", "-p", "device:=cpu", "-p", "precision:=fp32",
-        "-p", "camera_timeout:=4.0", "-p", "diagnostics_period:=0.2",
-        "-p", "input_qos:=reliable",
-    ]  # fmt: skip
-    with launched(command, log) as process:
+    with launched(mapper_command(converted), log) as process:
         ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
         ros_graph.wait_for_subscriber("/tf", timeout=30.0)
         yield {"process": process, "outputs": outputs, "diagnostics": diagnostics, "log": log}
-
-
-def predicted(converted: Path, sample: dict, can_bus: np.ndarray) -> list:
-    """The Predictor's elements for the sample (the node's rig fallback) with ``can_bus``."""
-    predictor = Predictor(converted, device="cpu", precision="fp32")
-    rig = nuscenes_rig()
-    record = sample["record"]
-    views = {
-        c: CameraView(im, k, rig.T_camera_from_bev(c))
-        for c, im, k in zip(record.camera_names, sample["images"], record.intrinsics, strict=True)
-    }
-    return predictor.predict(views, 0.0, can_bus)
 
 
 #: How close an element of the node's answer must be to one of the Predictor's: the two
@@ -152,14 +140,14 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     assert values["can_bus_fallback"] == "0"
 
     T_base_from_bev = nuscenes_rig().T_base_from_bev
-    moving = predicted(converted, camera_sample, expected[1])
-    at_rest = predicted(converted, camera_sample, fallback_can_bus())
+    moving = offline_elements(converted, camera_sample, can_bus=expected[1])
+    at_rest = offline_elements(converted, camera_sample, can_bus=fallback_can_bus())
     assert expected[1][13] != 0.0  # moving: a forward velocity
     print(f"moving vs at rest: {matched_share(moving, at_rest):.2f} of the elements alike")
     assert matched_share(moving, at_rest) < 0.5  # the can_bus changes this network's answer
     for answer, can_bus in zip(answers, expected, strict=True):
         assert len(answer.cameras) == 6, list(answer.cameras)
         got = msg_to_elements(answer, T_base_from_bev)
-        share = matched_share(got, predicted(converted, camera_sample, can_bus))
+        share = matched_share(got, offline_elements(converted, camera_sample, can_bus=can_bus))
         print(f"node vs Predictor: {share:.2f} of the elements alike")
         assert share >= 0.9, share
