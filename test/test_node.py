@@ -156,6 +156,28 @@ def raw_node(ros_graph, checkpoint: Path, tmp_path_factory) -> Iterator[dict]:
         }  # fmt: skip
 
 
+def prime(publisher: CameraPublisher, outputs, before_set=None) -> None:
+    """Publish sets until the node answered one with all six cameras, then let it drain.
+
+    New DDS connections can hold their first large messages back for seconds (a set formed
+    meanwhile lacks the held cameras); priming keeps that start-up delay out of a test.
+    ``before_set(stamp_ns)`` runs before each priming set is published.
+    """
+    stamp = publisher.next_stamp()
+    deadline = time.monotonic() + 60.0
+    while not any(len(m.cameras) == 6 for m in outputs.messages):
+        assert time.monotonic() < deadline, "the node never answered a full camera set"
+        if before_set is not None:
+            before_set(stamp)
+        publisher.publish_set(stamp)
+        stamp += SET_PERIOD_NS
+        time.sleep(0.25)
+    count = -1  # drained: no new output for a second
+    while count != len(outputs.messages):
+        count = len(outputs.messages)
+        time.sleep(1.0)
+
+
 @pytest.fixture(scope="module")
 def cameras(ros_graph, raw_node, camera_sample) -> CameraPublisher:
     """One set of camera publishers for the module, primed: the node has answered a set.
@@ -164,18 +186,7 @@ def cameras(ros_graph, raw_node, camera_sample) -> CameraPublisher:
     keeps that start-up delay out of the tests' timing.
     """
     publisher = CameraPublisher(ros_graph, camera_sample, compressed=False).wait_matched()
-    stamp = publisher.next_stamp()
-    deadline = time.monotonic() + 60.0
-    while not any(len(m.cameras) == 6 for m in raw_node["outputs"].messages):
-        assert time.monotonic() < deadline, "the node never answered a full camera set"
-        publisher.publish_set(stamp)
-        stamp += SET_PERIOD_NS
-        time.sleep(0.25)
-    # let the priming sets drain: no new output for a second
-    count = -1
-    while count != len(raw_node["outputs"].messages):
-        count = len(raw_node["outputs"].messages)
-        time.sleep(1.0)
+    prime(publisher, raw_node["outputs"])
     return publisher
 
 

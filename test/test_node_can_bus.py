@@ -24,6 +24,7 @@ from test_node import (
     CameraPublisher,
     mapper_command,
     offline_elements,
+    prime,
     stamp_of,
     synth_camera_sample,
 )
@@ -52,6 +53,18 @@ def ego_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
 #: Two poses half a second apart: 2 m along a 30 degree heading, turning 3 degrees.
 POSES = (ego_pose(100.0, 50.0, 30.0), ego_pose(101.732, 51.0, 33.0))
 GAP_NS = 500_000_000
+#: The pose of the priming sets, and how long before the tested sets they end.
+PRIMING_POSE = ego_pose(90.0, 40.0, 30.0)
+PRIMING_GAP_NS = 1_500_000_000
+
+
+def sets_processed(node: dict) -> int:
+    """The node's ``sets_processed`` in the latest diagnostics (0 before any)."""
+    messages = node["diagnostics"].messages
+    if not messages:
+        return 0
+    values = {kv.key: kv.value for kv in messages[-1].status[0].values}
+    return int(values.get("sets_processed", 0))
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +119,15 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     publisher = CameraPublisher(ros_graph, camera_sample, compressed=False).wait_matched()
     tf_pub = ros_graph.node.create_publisher(TFMessage, "/tf", RELIABLE)
     wait_until(lambda: tf_pub.get_subscription_count() > 0, 30.0, "the node's /tf listener")
-    first = publisher.next_stamp()
+
+    def pose_for(stamp_ns: int) -> None:  # priming sets get a pose too: no fallback counted
+        tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", PRIMING_POSE, stamp_ns)]))
+
+    prime(publisher, nano_node["outputs"], before_set=pose_for)
+    processed_before = sets_processed(nano_node)
+    # More than EgoMotion's max_gap_s (1 s) after the priming sets, so the node's motion starts
+    # over, and less than the synchroniser's max_stamp_skew (2 s), so the frames are taken.
+    first = publisher.next_stamp() + PRIMING_GAP_NS
     stamps = (first, first + GAP_NS)
     for stamp_ns, T in zip(stamps, POSES, strict=True):
         tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", T, stamp_ns)]))
@@ -127,13 +148,7 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
         answers.append(answered()[0])
 
     wait_until(
-        lambda: any(
-            kv.key == "sets_processed" and int(kv.value) >= 2
-            for m in nano_node["diagnostics"].messages
-            for kv in m.status[0].values
-        ),
-        10.0,
-        "diagnostics after both sets",
+        lambda: sets_processed(nano_node) >= processed_before + 2, 10.0, "diagnostics after both"
     )
     values = {kv.key: kv.value for kv in nano_node["diagnostics"].messages[-1].status[0].values}
     assert values["can_bus"] == "tf odom -> base_link"
