@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import socket
 import subprocess
@@ -62,6 +63,11 @@ def test_resume_two_plus_two_equals_four_steps(tiny_root, tmp_path):
     first = load_checkpoint(straight / "last.pt")
     assert first["config"]["name"] == "small" and first["class_names"][1] == "ped_crossing"
     assert (straight / "metrics.jsonl").is_file() and (straight / "loss_curve.png").is_file()
+    # Every logged step says how long it waited for data, within the step's wall time.
+    records = [json.loads(line) for line in (straight / "metrics.jsonl").open()]
+    steps = [r for r in records if r["kind"] == "train"]
+    assert len(steps) == 4
+    assert all(0.0 <= r["data_wait_s"] <= r["sec_per_step"] for r in steps)
     # Resuming a run of another config is refused with one clear line.
     assert main(["--out", str(split), "--resume", "--config", "nano"]) == 2
 

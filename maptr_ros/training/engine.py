@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -192,8 +193,9 @@ def train_one_epoch(
     """Train until the loader is exhausted or ``after_step`` asks to stop.
 
     ``after_step(metrics)`` runs after every optimiser step (with ``state`` already
-    advanced; ``metrics`` holds the losses, ``lr`` and ``grad_norm``) and returns True to
-    stop. Returns whether the epoch was stopped early.
+    advanced; ``metrics`` holds the losses, ``lr``, ``grad_norm`` and ``data_wait_s``, the
+    seconds spent waiting for the loader) and returns True to stop. Returns whether the
+    epoch was stopped early.
     """
     model.train()
     steps_left = len(loader) // settings.accum if hasattr(loader, "__len__") else None
@@ -204,8 +206,15 @@ def train_one_epoch(
         dynamic_ncols=True,
         leave=False,
     )
+    batches = iter(grouped(loader, settings.accum))
     try:
-        for group in grouped(loader, settings.accum):
+        while True:
+            # Time spent waiting for the loader: near zero unless data loading is the bottleneck.
+            wait_start = time.perf_counter()
+            group = next(batches, None)
+            if group is None:
+                break
+            data_wait_s = time.perf_counter() - wait_start
             factor = lr_factor(
                 state.step,
                 settings.total_steps,
@@ -217,6 +226,7 @@ def train_one_epoch(
             micro = [move_batch(b, settings.device) for b in group]
             metrics = train_step(model, criterion, micro, optimizer, scaler, settings)
             metrics["lr"] = lr
+            metrics["data_wait_s"] = data_wait_s
             state.step += 1
             state.batch_in_epoch += settings.accum
             bar.update(1)
