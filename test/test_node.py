@@ -156,19 +156,17 @@ def raw_node(ros_graph, checkpoint: Path, tmp_path_factory) -> Iterator[dict]:
         }  # fmt: skip
 
 
-def prime(publisher: CameraPublisher, outputs, before_set=None) -> None:
-    """Publish sets until the node answered one with all six cameras, then let it drain.
+def prime(publisher: CameraPublisher, outputs, until=None) -> None:
+    """Publish sets until the node answered one with all six cameras (and ``until()`` holds,
+    if given), then let it drain.
 
     New DDS connections can hold their first large messages back for seconds (a set formed
     meanwhile lacks the held cameras); priming keeps that start-up delay out of a test.
-    ``before_set(stamp_ns)`` runs before each priming set is published.
     """
     stamp = publisher.next_stamp()
     deadline = time.monotonic() + 60.0
-    while not any(len(m.cameras) == 6 for m in outputs.messages):
+    while not (any(len(m.cameras) == 6 for m in outputs.messages) and (until is None or until())):
         assert time.monotonic() < deadline, "the node never answered a full camera set"
-        if before_set is not None:
-            before_set(stamp)
         publisher.publish_set(stamp)
         stamp += SET_PERIOD_NS
         time.sleep(0.25)

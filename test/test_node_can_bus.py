@@ -9,7 +9,6 @@ for two camera sets and checks that the node's answers are the Predictor's with 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -53,17 +52,24 @@ def ego_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
 #: Two poses half a second apart: 2 m along a 30 degree heading, turning 3 degrees.
 POSES = (ego_pose(100.0, 50.0, 30.0), ego_pose(101.732, 51.0, 33.0))
 GAP_NS = 500_000_000
-#: The pose of the priming sets, and how long before the tested sets they end.
+#: The pose of the priming sets, the span of their stamps, and the gap to the tested sets.
 PRIMING_POSE = ego_pose(90.0, 40.0, 30.0)
+PRIMING_SPAN_NS = 5_000_000_000
 PRIMING_GAP_NS = 1_500_000_000
+#: The node's synchroniser for sets published one by one: every set has all six cameras
+#: (however long an answer takes), and a stamp may jump ahead of the previous set's.
+SYNC_PARAMS = ["-p", "camera_timeout:=60.0", "-p", "min_cameras:=6", "-p", "max_stamp_skew:=60.0"]
+
+
+def last_values(node: dict) -> dict[str, str]:
+    """The key/values of the node's latest diagnostics ({} before any)."""
+    messages = node["diagnostics"].messages
+    return {kv.key: kv.value for kv in messages[-1].status[0].values} if messages else {}
 
 
 def sets_processed(node: dict) -> int:
     """The node's ``sets_processed`` in the latest diagnostics (0 before any)."""
-    messages = node["diagnostics"].messages
-    if not messages:
-        return 0
-    values = {kv.key: kv.value for kv in messages[-1].status[0].values}
+    values = last_values(node)
     return int(values.get("sets_processed", 0))
 
 
@@ -84,7 +90,10 @@ def nano_node(ros_graph, converted: Path, tmp_path_factory) -> Iterator[dict]:
     log = tmp_path_factory.mktemp("nano_node") / "mapper.log"
     outputs = ros_graph.collect(MapElementArray, "/hd_map/elements", RELIABLE)
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
-    with launched(mapper_command(converted), log) as process:
+    # Sets are published one at a time, each after the answer to the one before: cameras
+    # stay in the sets however long that takes, and the tested stamps may jump ahead.
+    command = [*mapper_command(converted), *SYNC_PARAMS]
+    with launched(command, log) as process:
         ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
         ros_graph.wait_for_subscriber("/tf", timeout=30.0)
         yield {"process": process, "outputs": outputs, "diagnostics": diagnostics, "log": log}
@@ -120,19 +129,26 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     tf_pub = ros_graph.node.create_publisher(TFMessage, "/tf", RELIABLE)
     wait_until(lambda: tf_pub.get_subscription_count() > 0, 30.0, "the node's /tf listener")
 
-    def pose_for(stamp_ns: int) -> None:  # priming sets get a pose too: no fallback counted
-        tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", PRIMING_POSE, stamp_ns)]))
-
-    prime(publisher, nano_node["outputs"], before_set=pose_for)
-    processed_before = sets_processed(nano_node)
-    # More than EgoMotion's max_gap_s (1 s) after the priming sets, so the node's motion starts
-    # over, and less than the synchroniser's max_stamp_skew (2 s), so the frames are taken.
-    first = publisher.next_stamp() + PRIMING_GAP_NS
+    # Every pose goes out in one TFMessage before any image: a reliable sample that DDS must
+    # repeat (a packet lost beside the large images) arrives only at the writer's next
+    # heartbeat, seconds later, and holds back every later sample on /tf. Priming goes on
+    # until a set found its pose, so the node has them all before the tested sets.
+    priming_start = publisher.next_stamp()
+    priming_end = priming_start + PRIMING_SPAN_NS
+    # More than EgoMotion's max_gap_s (1 s) after any priming set: the node's motion starts over.
+    first = priming_end + PRIMING_GAP_NS
     stamps = (first, first + GAP_NS)
-    for stamp_ns, T in zip(stamps, POSES, strict=True):
-        tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", T, stamp_ns)]))
-    time.sleep(0.5)  # the poses are in the node's buffer before the images arrive
+    poses = [(priming_start, PRIMING_POSE), (priming_end, PRIMING_POSE)]
+    poses += list(zip(stamps, POSES, strict=True))
+    tf_pub.publish(TFMessage(transforms=[tf("odom", "base_link", T, t) for t, T in poses]))
 
+    def pose_found() -> bool:
+        assert publisher.next_stamp() <= priming_end, "the poses on /tf never reached the node"
+        return last_values(nano_node).get("can_bus") == "tf odom -> base_link"
+
+    prime(publisher, nano_node["outputs"], until=pose_found)
+    processed_before = sets_processed(nano_node)
+    fallbacks_before = int(last_values(nano_node)["can_bus_fallback"])
     motion, expected = EgoMotion(), []
     for stamp_ns, T in zip(stamps, POSES, strict=True):
         motion.update(stamp_ns * 1e-9, T, matrix_to_quaternion(T[:3, :3]))
@@ -150,9 +166,9 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     wait_until(
         lambda: sets_processed(nano_node) >= processed_before + 2, 10.0, "diagnostics after both"
     )
-    values = {kv.key: kv.value for kv in nano_node["diagnostics"].messages[-1].status[0].values}
+    values = last_values(nano_node)
     assert values["can_bus"] == "tf odom -> base_link"
-    assert values["can_bus_fallback"] == "0"
+    assert int(values["can_bus_fallback"]) == fallbacks_before  # neither tested set fell back
 
     T_base_from_bev = nuscenes_rig().T_base_from_bev
     moving = offline_elements(converted, camera_sample, can_bus=expected[1])
