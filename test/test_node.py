@@ -190,14 +190,16 @@ def cameras(ros_graph, raw_node, camera_sample) -> CameraPublisher:
     return publisher
 
 
-def last_diagnostics(node: dict) -> dict[str, str]:
+def last_diagnostics(node: dict, required: bool = True) -> dict[str, str]:
+    """The key/values of the node's latest diagnostics; {} before any unless ``required``."""
     messages = node["diagnostics"].messages
-    assert messages, "no diagnostics received"
-    return {kv.key: kv.value for kv in messages[-1].status[0].values}
+    assert messages or not required, "no diagnostics received"
+    return {kv.key: kv.value for kv in messages[-1].status[0].values} if messages else {}
 
 
 def counter(node: dict, key: str) -> int:
-    return int(last_diagnostics(node).get(key, 0))
+    """A counter in the node's latest diagnostics (0 before any)."""
+    return int(last_diagnostics(node, required=False).get(key, 0))
 
 
 def stamp_of(msg) -> int:
@@ -214,7 +216,7 @@ def wait_for_stamp(node: dict, stamp_ns: int, timeout: float = 30.0):
     try:
         wait_until(lambda: found() is not None, timeout, f"the output stamped {stamp_ns}")
     except TimeoutError as exc:
-        diagnostics = last_diagnostics(node) if node["diagnostics"].messages else {}
+        diagnostics = last_diagnostics(node, required=False)
         raise TimeoutError(f"{exc}; node diagnostics: {diagnostics}") from None
     return found()
 

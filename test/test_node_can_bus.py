@@ -21,6 +21,8 @@ from test_extrinsics import tf
 from test_node import (
     RELIABLE,
     CameraPublisher,
+    counter,
+    last_diagnostics,
     mapper_command,
     offline_elements,
     prime,
@@ -59,18 +61,6 @@ PRIMING_GAP_NS = 1_500_000_000
 #: The node's synchroniser for sets published one by one: every set has all six cameras
 #: (however long an answer takes), and a stamp may jump ahead of the previous set's.
 SYNC_PARAMS = ["-p", "camera_timeout:=60.0", "-p", "min_cameras:=6", "-p", "max_stamp_skew:=60.0"]
-
-
-def last_values(node: dict) -> dict[str, str]:
-    """The key/values of the node's latest diagnostics ({} before any)."""
-    messages = node["diagnostics"].messages
-    return {kv.key: kv.value for kv in messages[-1].status[0].values} if messages else {}
-
-
-def sets_processed(node: dict) -> int:
-    """The node's ``sets_processed`` in the latest diagnostics (0 before any)."""
-    values = last_values(node)
-    return int(values.get("sets_processed", 0))
 
 
 @pytest.fixture(scope="module")
@@ -144,11 +134,11 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
 
     def pose_found() -> bool:
         assert publisher.next_stamp() <= priming_end, "the poses on /tf never reached the node"
-        return last_values(nano_node).get("can_bus") == "tf odom -> base_link"
+        return last_diagnostics(nano_node, required=False).get("can_bus") == "tf odom -> base_link"
 
     prime(publisher, nano_node["outputs"], until=pose_found)
-    processed_before = sets_processed(nano_node)
-    fallbacks_before = int(last_values(nano_node)["can_bus_fallback"])
+    processed_before = counter(nano_node, "sets_processed")
+    fallbacks_before = int(last_diagnostics(nano_node)["can_bus_fallback"])
     motion, expected = EgoMotion(), []
     for stamp_ns, T in zip(stamps, POSES, strict=True):
         motion.update(stamp_ns * 1e-9, T, matrix_to_quaternion(T[:3, :3]))
@@ -164,9 +154,11 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
         answers.append(answered()[0])
 
     wait_until(
-        lambda: sets_processed(nano_node) >= processed_before + 2, 10.0, "diagnostics after both"
+        lambda: counter(nano_node, "sets_processed") >= processed_before + 2,
+        10.0,
+        "diagnostics after both",
     )
-    values = last_values(nano_node)
+    values = last_diagnostics(nano_node)
     assert values["can_bus"] == "tf odom -> base_link"
     assert int(values["can_bus_fallback"]) == fallbacks_before  # neither tested set fell back
 
