@@ -104,6 +104,14 @@ def step_costs(
     return {arm: statistics.median(t) for arm, t in times.items()}
 
 
+def trained_steps(run: Path) -> int:
+    """The optimiser steps in ``run/last.pt`` (0 without one)."""
+    from maptr_ros.checkpoint import load_checkpoint
+
+    last = run / "last.pt"
+    return int(load_checkpoint(last)["state"]["step"]) if last.exists() else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ablation; returns the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -148,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
             cmd += ["--warmup-steps", str(warmup)]
             cmd += ["--out", str(out), "--max-steps", str(steps), "--epochs", "1000", *resume]
             subprocess.run(cmd, check=True, env=env)
+            reached = trained_steps(out)
+            if reached < steps:
+                # maptr-train exits 0 when stopped (SIGINT/SIGTERM) after saving: not done
+                print(f"{arm}: stopped at step {reached} of {steps}; run again to resume")
+                return 1
             (out / "done").touch()
         if not (out / "val.json").exists():
             subprocess.run(
