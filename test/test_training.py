@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import pytest
 import torch
 from nuscenes_tiny import VERSION, write_dataset
@@ -17,6 +18,7 @@ from nuscenes_tiny import VERSION, write_dataset
 from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.training.cli import main
+from maptr_ros.training.metrics import MetricsLog, plot_loss_curve
 from maptr_ros.training.optim import lr_factor, param_groups
 from maptr_ros.training.sampler import ResumableBatchSampler
 
@@ -55,6 +57,8 @@ def test_resume_two_plus_two_equals_four_steps(tiny_root, tmp_path):
     assert main(_args(tiny_root, split, "--epochs", "2", "--batch-size", "1",
                       "--stop-after", "2")) == 0  # fmt: skip
     assert load_checkpoint(split / "last.pt")["state"]["step"] == 2
+    seconds_at_2 = load_checkpoint(split / "last.pt")["state"]["train_seconds"]
+    assert seconds_at_2 > 0.0
     assert main(["--out", str(split), "--resume", "--stop-after", "100"]) == 0
     a, b = _params(straight / "last.pt"), _params(split / "last.pt")
     assert load_checkpoint(split / "last.pt")["state"]["step"] == 4
@@ -68,6 +72,17 @@ def test_resume_two_plus_two_equals_four_steps(tiny_root, tmp_path):
     steps = [r for r in records if r["kind"] == "train"]
     assert len(steps) == 4
     assert all(0.0 <= r["data_wait_s"] <= r["sec_per_step"] for r in steps)
+    # The training clock grows with every step and is what the checkpoint holds; a resumed
+    # run continues it.
+    hours = [r["train_hours"] for r in steps]
+    assert 0.0 < hours[0] < hours[1] < hours[2] < hours[3]
+    assert hours[3] * 3600.0 == pytest.approx(first["state"]["train_seconds"])
+    resumed = [json.loads(line) for line in (split / "metrics.jsonl").open()]
+    assert [r["train_hours"] * 3600.0 > seconds_at_2 for r in resumed if r["step"] > 2] == [
+        True,
+        True,
+    ]
+    assert load_checkpoint(split / "last.pt")["state"]["train_seconds"] > seconds_at_2
     # Resuming a run of another config is refused with one clear line.
     assert main(["--out", str(split), "--resume", "--config", "nano"]) == 2
 
@@ -184,3 +199,20 @@ def test_init_weights_starts_from_a_checkpoint_and_checks_its_config(
     save_checkpoint(nano, model_payload(build_model("nano"), get_config("nano")))
     assert main([*_args(tiny_root, tmp_path / "bad"), "--init-weights", str(nano)]) == 2
     assert "network config differs" in capsys.readouterr().err
+
+
+def test_loss_curve_shows_map_over_training_hours(tmp_path):
+    def curve(run: Path, with_val: bool) -> tuple[int, ...]:
+        run.mkdir()
+        log = MetricsLog(run)
+        for step in (10, 20, 30):
+            log.write("train", step=step, loss=30.0 / step, loss_cls=1.0, loss_pts=2.0)
+        if with_val:
+            log.write("val", step=20, train_hours=0.5, mAP=3.0)
+            log.write("val", step=30, train_hours=0.75, mAP=5.0)
+        return cv2.imread(str(plot_loss_curve(run))).shape
+
+    losses_only = curve(tmp_path / "a", with_val=False)
+    with_time_panel = curve(tmp_path / "b", with_val=True)
+    assert with_time_panel[0] == losses_only[0]
+    assert with_time_panel[1] > 1.5 * losses_only[1]

@@ -71,6 +71,9 @@ class TrainState:
     epoch: int = 0
     batch_in_epoch: int = 0
     best_map: float | None = None
+    #: Wall-clock seconds spent in training steps over the whole run, resumes included
+    #: (validation and checkpoint saving not counted): the x axis of mAP against time.
+    train_seconds: float = 0.0
 
 
 @dataclass

@@ -14,7 +14,8 @@ class MetricsLog:
     """Appends one JSON object per line to ``<run>/metrics.jsonl``.
 
     Lines carry a ``kind``: ``train`` (step averages of the losses, lr, grad norm) or
-    ``val`` (mAP and per-class AP after an epoch).
+    ``val`` (mAP and per-class AP after an epoch); both carry ``train_hours``, the run's
+    training wall-clock time so far (``TrainState.train_seconds``).
     """
 
     def __init__(self, run_dir: str | Path) -> None:
@@ -46,7 +47,8 @@ def read_metrics(path: str | Path) -> list[dict[str, Any]]:
 
 
 def plot_loss_curve(run_dir: str | Path) -> Path | None:
-    """Draw training loss (log scale) and validation mAP over steps into ``loss_curve.png``."""
+    """Draw training loss (log scale) and validation mAP over steps into ``loss_curve.png``,
+    and beside it validation mAP over training hours where the log has them."""
     run_dir = Path(run_dir)
     metrics = run_dir / METRICS_FILE
     if not metrics.is_file():
@@ -61,7 +63,16 @@ def plot_loss_curve(run_dir: str | Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    timed = [r for r in val if r.get("train_hours") is not None]
+    if timed:
+        fig, (ax, ax_time) = plt.subplots(1, 2, figsize=(13, 4.5), width_ratios=(8, 5))
+        hours, maps = [r["train_hours"] for r in timed], [r["mAP"] for r in timed]
+        ax_time.plot(hours, maps, "o-", color="tab:green")
+        ax_time.set_xlabel("training wall-clock hours (validation and saving not counted)")
+        ax_time.set_ylabel("val mAP (%)")
+        ax_time.grid(True, alpha=0.3)
+    else:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
     steps = [r["step"] for r in train]
     ax.plot(steps, [r["loss"] for r in train], label="total", color="black")
     for key, color in (("loss_cls", "tab:blue"), ("loss_pts", "tab:orange")):

@@ -321,11 +321,13 @@ def _fit(
     window: dict[str, list[float]] = {}
     stopped = False
     tic = time.perf_counter()
+    clock = tic  # the end of the previous step, for state.train_seconds
 
     with _StopFlag() as stop_flag:
 
         def after_step(metrics: dict[str, float]) -> bool:
-            nonlocal tic
+            nonlocal tic, clock
+            state.train_seconds += time.perf_counter() - clock
             for key, value in metrics.items():
                 window.setdefault(key, []).append(value)
             if state.step % cfg.log_every == 0:
@@ -337,6 +339,7 @@ def _fit(
                     record = dict(zip(keys, means.tolist(), strict=True))
                     record["lr"] = metrics["lr"]
                     record["sec_per_step"] = (now - tic) / len(window["loss"])
+                    record["train_hours"] = state.train_seconds / 3600.0
                     log.write("train", step=state.step, epoch=state.epoch, **record)
                 window.clear()
                 tic = now
@@ -349,12 +352,14 @@ def _fit(
             periodic = cfg.ckpt_every > 0 and state.step % cfg.ckpt_every == 0
             if flag.item() > 0 or periodic:
                 save(LAST, all_gather_objects(capture_rng_state()))
+            clock = time.perf_counter()
             return flag.item() > 0
 
         while state.epoch < num_epochs and state.step < total_steps and not stopped:
             seeded_train.epoch = state.epoch
             sampler.set_epoch(state.epoch, state.batch_in_epoch)
             loader = _loader(seeded_train, sampler, cfg, collate)
+            clock = time.perf_counter()  # validation and saving before this are not training
             stopped = train_one_epoch(
                 ddp_model, criterion, loader, optimizer, scaler, state, settings, after_step
             )
@@ -402,7 +407,14 @@ def _validate(
     if not info.is_main:
         return
     m_ap, per_class = evaluate_map(preds, gts)
-    log.write("val", step=state.step, epoch=state.epoch, mAP=m_ap, **per_class)
+    log.write(
+        "val",
+        step=state.step,
+        epoch=state.epoch,
+        train_hours=state.train_seconds / 3600.0,
+        mAP=m_ap,
+        **per_class,
+    )
     print(f"epoch {state.epoch}: val mAP {m_ap:.2f}", file=sys.stderr)
     if state.best_map is None or m_ap > state.best_map:
         state.best_map = m_ap
