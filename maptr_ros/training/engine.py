@@ -72,7 +72,8 @@ class TrainState:
     batch_in_epoch: int = 0
     best_map: float | None = None
     #: Wall-clock seconds spent in training steps over the whole run, resumes included
-    #: (validation and checkpoint saving not counted): the x axis of mAP against time.
+    #: (validation and checkpoint saving not counted): the x axis of mAP against time. A
+    #: checkpoint written before this clock existed resumes it from 0.
     train_seconds: float = 0.0
 
 
