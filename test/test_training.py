@@ -78,10 +78,8 @@ def test_resume_two_plus_two_equals_four_steps(tiny_root, tmp_path):
     assert 0.0 < hours[0] < hours[1] < hours[2] < hours[3]
     assert hours[3] * 3600.0 == pytest.approx(first["state"]["train_seconds"])
     resumed = [json.loads(line) for line in (split / "metrics.jsonl").open()]
-    assert [r["train_hours"] * 3600.0 > seconds_at_2 for r in resumed if r["step"] > 2] == [
-        True,
-        True,
-    ]
+    later = [r["train_hours"] * 3600.0 for r in resumed if r["step"] > 2]
+    assert len(later) == 2 and min(later) > seconds_at_2
     assert load_checkpoint(split / "last.pt")["state"]["train_seconds"] > seconds_at_2
     # Resuming a run of another config is refused with one clear line.
     assert main(["--out", str(split), "--resume", "--config", "nano"]) == 2

@@ -320,13 +320,13 @@ def _fit(
     )
     window: dict[str, list[float]] = {}
     stopped = False
-    tic = time.perf_counter()
-    clock = tic  # the end of the previous step, for state.train_seconds
+    clock = time.perf_counter()  # the end of the previous step, for state.train_seconds
+    window_start = state.train_seconds
 
     with _StopFlag() as stop_flag:
 
         def after_step(metrics: dict[str, float]) -> bool:
-            nonlocal tic, clock
+            nonlocal clock, window_start
             state.train_seconds += time.perf_counter() - clock
             for key, value in metrics.items():
                 window.setdefault(key, []).append(value)
@@ -334,15 +334,15 @@ def _fit(
                 keys = sorted(window)
                 means = torch.tensor([float(np.mean(window[k])) for k in keys], device=device)
                 means = all_reduce_sum(means) / info.world_size
-                now = time.perf_counter()
                 if info.is_main:
                     record = dict(zip(keys, means.tolist(), strict=True))
                     record["lr"] = metrics["lr"]
-                    record["sec_per_step"] = (now - tic) / len(window["loss"])
+                    step_s = state.train_seconds - window_start
+                    record["sec_per_step"] = step_s / len(window["loss"])
                     record["train_hours"] = state.train_seconds / 3600.0
                     log.write("train", step=state.step, epoch=state.epoch, **record)
                 window.clear()
-                tic = now
+                window_start = state.train_seconds
             want_stop = (
                 stop_flag.requested
                 or (cfg.stop_after is not None and state.step >= cfg.stop_after)
