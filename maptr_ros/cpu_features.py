@@ -39,9 +39,15 @@ class CpuFeatures:
     @property
     def int8_dot(self) -> bool:
         """int8 dot products with int32 accumulation in one instruction (VNNI or AMX-INT8):
-        int8 convolutions are exact in their accumulators and several times faster than fp32.
-        Without them (AVX2 only) the int8 kernels saturate in 16 bits, so int8 is not used."""
+        int8 convolutions are exact in their accumulators and several times faster than fp32."""
         return bool(self.flags & {"amx_int8", "avx512_vnni", "avx_vnni"})
+
+    @property
+    def int8_avx2(self) -> bool:
+        """AVX2 int8 kernels without VNNI: pairs of u8 x s8 products are summed in 16 bits,
+        which saturates unless the activations keep to 7 bits (``reduce_range``); with that
+        the int8 convolutions still run about twice as fast as fp32 ones."""
+        return "avx2" in self.flags and not self.int8_dot
 
     @property
     def amx(self) -> bool:

@@ -62,7 +62,8 @@ def resolve_path(
 
     ``backend="auto"``: ``maptr_ros.model.execution_path.choose_path`` from the device and
     the CPU's features (``features``, default this machine's): int8 backbone and neck where
-    the CPU has int8 dot products and the precision is left to ``auto``, else eager.
+    the CPU has int8 kernels (VNNI, AMX-INT8 or AVX2) and the precision is left to ``auto``,
+    else eager.
     ``precision="auto"`` with an explicit backend: bf16 on CUDA devices with bf16 and on
     CPUs that compute it natively (AVX-512-BF16 or AMX), fp16 on other CUDA devices, else
     fp32. Explicit values pass through unchanged.

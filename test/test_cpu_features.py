@@ -12,7 +12,8 @@ from maptr_ros.predictor import resolve_path
 
 BASE = "fpu sse sse2 avx avx2 fma avx512f avx512bw avx512vl"
 #: A Sapphire Rapids Xeon (AMX), a Zen 4 EPYC (AVX-512-BF16 and VNNI, no AMX), an Alder Lake
-#: laptop (AVX-VNNI only), an older AVX2 server (nothing), and a CPU with bf16 but no VNNI.
+#: laptop (AVX-VNNI only), an older AVX2 server (no matrix extensions), a CPU with bf16 but no
+#: VNNI, and an Arm server (no x86 int8 kernels at all).
 XEON_AMX = CpuFeatures(
     "Intel(R) Xeon(R) Platinum 8480+",
     frozenset(f"{BASE} avx512_vnni avx_vnni avx512_bf16 amx_bf16 amx_int8 amx_tile".split()),
@@ -21,6 +22,7 @@ EPYC = CpuFeatures("AMD EPYC 9654", frozenset(f"{BASE} avx512_vnni avx512_bf16".
 ALDER_LAKE = CpuFeatures("12th Gen Intel(R) Core(TM) i7", frozenset(["avx", "avx2", "avx_vnni"]))
 AVX2 = CpuFeatures("Intel(R) Xeon(R) CPU E5-2690 v4", frozenset(["avx", "avx2", "fma"]))
 BF16_ONLY = CpuFeatures("hypothetical", frozenset(f"{BASE} avx512_bf16".split()))
+ARM = CpuFeatures("Neoverse-V1", frozenset(["fp", "asimd", "aes", "sha2", "crc32"]))
 
 CPUINFO = """processor\t: 0
 vendor_id\t: AuthenticAMD
@@ -49,6 +51,9 @@ def test_feature_properties_follow_the_flags():
     assert ALDER_LAKE.int8_dot and not ALDER_LAKE.native_bf16
     assert BF16_ONLY.native_bf16 and not BF16_ONLY.int8_dot
     assert not (AVX2.int8_dot or AVX2.native_bf16 or AVX2.amx)
+    # AVX2 int8 kernels count only where nothing better does the int8 products.
+    assert AVX2.int8_avx2 and not XEON_AMX.int8_avx2 and not ALDER_LAKE.int8_avx2
+    assert not (ARM.int8_dot or ARM.int8_avx2 or ARM.native_bf16)
     assert XEON_AMX.matrix_extensions()[:2] == ["AMX-BF16", "AMX-INT8"]
 
 
@@ -64,8 +69,9 @@ def test_this_machine_is_read():
         (XEON_AMX, ExecutionPath("int8", "bf16")),
         (EPYC, ExecutionPath("int8", "bf16")),
         (ALDER_LAKE, ExecutionPath("int8", "fp32")),
-        (BF16_ONLY, ExecutionPath("eager", "bf16")),
-        (AVX2, ExecutionPath("eager", "fp32")),
+        (BF16_ONLY, ExecutionPath("int8", "bf16")),  # AVX2 int8 kernels and native bf16
+        (AVX2, ExecutionPath("int8", "fp32")),
+        (ARM, ExecutionPath("eager", "fp32")),
     ],
 )
 def test_auto_path_follows_the_cpu_features(features, want):

@@ -20,7 +20,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from test_cpu_features import AVX2, XEON_AMX
+from test_cpu_features import ARM, AVX2, XEON_AMX
 from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
 
@@ -253,9 +253,14 @@ def test_stages_timed_inside_one_call_add_up_to_the_call(small_checkpoint):
 
 @needs_int8
 def test_predictor_auto_path_follows_the_given_cpu_features(small_checkpoint, synthetic_inputs):
-    plain = Predictor(small_checkpoint, device="cpu", cpu_features=AVX2)
+    plain = Predictor(small_checkpoint, device="cpu", cpu_features=ARM)
     assert (plain.backend, plain.precision) == ("eager", "fp32")
     assert plain.runner.backend == "eager"
+    avx2 = Predictor(small_checkpoint, device="cpu", cpu_features=AVX2)
+    assert (avx2.runner.backend, avx2.runner.precision) == ("int8", "fp32")
+    # 7-bit activations for AVX2's 16-bit sums: within the int8 tolerance of fp32
+    int8_pts = avx2.forward(*synthetic_inputs)[1] - plain.forward(*synthetic_inputs)[1]
+    assert int8_pts.abs().max().item() <= INT8_PTS
     amx = Predictor(small_checkpoint, device="cpu", cpu_features=XEON_AMX)
     assert (amx.backend, amx.precision) == ("int8", "bf16")
     assert amx.runner.backend == "int8" and amx.runner.precision == "bf16"

@@ -7,9 +7,14 @@ On the CPU, with the precision left to ``auto``:
   AVX-512-BF16): the ``int8`` path (int8 backbone + neck) with bf16 encoder and decoder;
   int8 convolutions run several times faster than bf16 ones, the rest at bf16 rate;
 - int8 dot products only: ``int8`` with the encoder and decoder in fp32;
-- native bf16 only: ``eager`` bf16;
-- neither: ``eager`` fp32 (folded BatchNorm, channels-last). Without VNNI the int8 kernels
-  multiply in 16-bit saturating steps (AVX2), and bf16 is emulated.
+- AVX2 without int8 dot products: ``int8`` too, the encoder and decoder in bf16 where the
+  CPU computes it natively, else in fp32. The AVX2 int8 kernels sum pairs of products in
+  16 bits, so the activations are quantised to 7 bits (``quantize.qconfig_for``), which
+  keeps the sums clear of saturation: on a 2-core AVX2 EPYC the shipped model scored the
+  mAP of fp32 (12.93 vs 12.92) at 1.28x the speed of eager fp32 with folded BatchNorm
+  (README, Speed);
+- no x86 int8 kernels at all (no AVX2): ``eager`` in bf16 where native, else fp32 (folded
+  BatchNorm, channels-last).
 
 An explicit precision (``fp32``, ``bf16``) asks for that arithmetic: the eager path in it
 (int8 is not fp32). On CUDA: eager in bf16 where the device has it, else fp16. The
@@ -54,6 +59,6 @@ def choose_path(
     if precision != "auto":
         return ExecutionPath("eager", precision)
     float_precision = auto_precision(device_type, features, cuda_bf16)
-    if device_type == "cpu" and features.int8_dot:
+    if device_type == "cpu" and (features.int8_dot or features.int8_avx2):
         return ExecutionPath("int8", float_precision)
     return ExecutionPath("eager", float_precision)

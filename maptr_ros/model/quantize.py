@@ -1,5 +1,6 @@
 """The int8 backbone and neck: static post-training quantisation with PyTorch's FX graph
-mode on the oneDNN engine (AMX-INT8 or VNNI kernels where the CPU has them).
+mode on the oneDNN engine (AMX-INT8 or VNNI kernels where the CPU has them, AVX2 ones
+elsewhere).
 
 ``quantize_backbone_neck`` traces ResNet + FPN, fuses every Conv + BatchNorm (+ ReLU) and,
 with oneDNN's backend config, the residual Add + ReLU into the convolution before it (an
