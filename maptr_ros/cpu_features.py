@@ -43,11 +43,12 @@ class CpuFeatures:
         return bool(self.flags & {"amx_int8", "avx512_vnni", "avx_vnni"})
 
     @property
-    def int8_avx2(self) -> bool:
-        """AVX2 int8 kernels without VNNI: pairs of u8 x s8 products are summed in 16 bits,
-        which saturates unless the activations keep to 7 bits (``reduce_range``); with that
-        the int8 convolutions still run about twice as fast as fp32 ones."""
-        return "avx2" in self.flags and not self.int8_dot
+    def int8_kernels(self) -> bool:
+        """x86 int8 kernels that beat fp32: VNNI or AMX-INT8 (``int8_dot``), or AVX2, whose
+        pairs of u8 x s8 products are summed in 16 bits and saturate unless the activations
+        keep to 7 bits (``reduce_range``); with that they still run about twice as fast as
+        fp32 convolutions."""
+        return self.int8_dot or "avx2" in self.flags
 
     @property
     def amx(self) -> bool:

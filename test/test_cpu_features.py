@@ -51,9 +51,8 @@ def test_feature_properties_follow_the_flags():
     assert ALDER_LAKE.int8_dot and not ALDER_LAKE.native_bf16
     assert BF16_ONLY.native_bf16 and not BF16_ONLY.int8_dot
     assert not (AVX2.int8_dot or AVX2.native_bf16 or AVX2.amx)
-    # AVX2 int8 kernels count only where nothing better does the int8 products.
-    assert AVX2.int8_avx2 and not XEON_AMX.int8_avx2 and not ALDER_LAKE.int8_avx2
-    assert not (ARM.int8_dot or ARM.int8_avx2 or ARM.native_bf16)
+    assert AVX2.int8_kernels and XEON_AMX.int8_kernels and ALDER_LAKE.int8_kernels
+    assert not (ARM.int8_dot or ARM.int8_kernels or ARM.native_bf16)
     assert XEON_AMX.matrix_extensions()[:2] == ["AMX-BF16", "AMX-INT8"]
 
 

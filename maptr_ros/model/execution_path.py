@@ -59,6 +59,6 @@ def choose_path(
     if precision != "auto":
         return ExecutionPath("eager", precision)
     float_precision = auto_precision(device_type, features, cuda_bf16)
-    if device_type == "cpu" and (features.int8_dot or features.int8_avx2):
+    if device_type == "cpu" and features.int8_kernels:
         return ExecutionPath("int8", float_precision)
     return ExecutionPath("eager", float_precision)
