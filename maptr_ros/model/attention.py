@@ -124,8 +124,14 @@ def _sample(
     sampled = functional.grid_sample(
         value.float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
     )  # (B*heads, C/heads, points, Q)
-    weights = weights.permute(0, 2, 3, 1).reshape(b * heads, 1, points, q)
-    out = (sampled * weights).sum(2)  # (B*heads, C/heads, Q)
+    # Contiguous weights: with B = 1 the reshape is a view whose Q stride is heads * points,
+    # and a product over that stride does not vectorise (4-6x slower on CPU). One fused
+    # multiply-add per point keeps the (C/heads, Q) sum in cache instead of writing and
+    # re-reading the whole (C/heads, points, Q) product.
+    weights = weights.permute(0, 2, 3, 1).reshape(b * heads, 1, points, q).contiguous()
+    out = sampled[:, :, 0] * weights[:, :, 0]  # (B*heads, C/heads, Q)
+    for point in range(1, points):
+        out.addcmul_(sampled[:, :, point], weights[:, :, point])
     return out.view(b, -1, q).transpose(1, 2)
 
 

@@ -305,7 +305,7 @@ class GKTCrossAttention(nn.Module):
 
         # Dense attention matrix (B, heads, cells, N_cam * Hf * Wf) filled by a scatter.
         attn = weights.new_zeros(b, heads, cells, n_cam * feat_h * feat_w)
-        attn = attn.scatter_add(
+        attn.scatter_add_(
             -1, index.view(b, heads, cells, n_cam * taps), weights.view(b, heads, cells, -1)
         )
         feats = features.flatten(3).transpose(2, 3)  # (B, N_cam, Hf*Wf, C)
