@@ -227,6 +227,8 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
         "overhead_ms_p99",
         "node_cpu_ms_p50",
         "node_cpu_ms_p99",
+        "node_path_cpu_ms_p50",
+        "node_path_cpu_ms_p99",
         "queued_ms_p50",
         "inference_ms_p50",
         "end_to_end_ms_p50",
@@ -427,14 +429,16 @@ def _print_overhead(spec: PathSpec, overhead: dict[str, float] | None) -> None:
     if overhead is None:
         print("node overhead: the node reported no latencies (see the replay's output)")
         return
+    o = overhead
     print(
-        f"node overhead ({spec.name}, {overhead['sets_processed']:.0f} sets of the "
-        f"sample bag): p50 {overhead['overhead_ms_p50']:.2f} ms, "
-        f"p99 {overhead['overhead_ms_p99']:.2f} ms wall clock; the node's own CPU time per "
-        f"set p50 {overhead['node_cpu_ms_p50']:.2f} ms, p99 {overhead['node_cpu_ms_p99']:.2f} "
-        f"ms (inference p50 "
-        f"{overhead['inference_ms_p50']:.0f} ms, queued p50 "
-        f"{overhead['queued_ms_p50']:.0f} ms, not counted)"
+        f"node overhead ({spec.name}, {o['sets_processed']:.0f} sets of the sample bag): "
+        f"wall clock p50 {o['overhead_ms_p50']:.2f} ms, p99 {o['overhead_ms_p99']:.2f} ms; "
+        f"the node's own CPU time on the latency path (completing image's callback and the "
+        f"worker around the network) p50 {o['node_path_cpu_ms_p50']:.2f} ms, p99 "
+        f"{o['node_path_cpu_ms_p99']:.2f} ms; in all per set (six image callbacks "
+        f"included) p50 {o['node_cpu_ms_p50']:.2f} ms, p99 {o['node_cpu_ms_p99']:.2f} ms "
+        f"(inference p50 {o['inference_ms_p50']:.0f} ms, queued p50 "
+        f"{o['queued_ms_p50']:.0f} ms, not counted)"
     )
 
 

@@ -176,7 +176,9 @@ def test_node_stats_report_the_overhead():
     stats = NodeStats(["CAM_FRONT"])
     for inference_ms, end_to_end_ms, queued in ((100, 103, 0), (120, 171, 50), (90, 95, 0)):
         stats.record_result(inference_ms, end_to_end_ms, queued)
+    stats.record_node_cpu(6.0, 1.5)
     values = stats.snapshot()
+    assert values["node_cpu_ms_p50"] == 6.0 and values["node_path_cpu_ms_p99"] == 1.5
     assert values["overhead_ms_p50"] == pytest.approx(3.0)
     assert 4.0 < values["overhead_ms_p99"] <= 5.0
     assert values["queued_ms_p99"] > 40.0
@@ -195,13 +197,13 @@ def test_set_cpu_time_gathers_the_image_callbacks_of_each_set():
         stamp_ns=10,
         frames=(frame(camera="CAM_FRONT", stamp_ns=10), frame(camera="CAM_BACK", stamp_ns=10)),
     )
-    cpu.complete(first)
-    assert cpu.take(10) == 2_500 and cpu.take(10) == 0  # taken once
+    cpu.complete(first, ("CAM_BACK", 10))  # the CAM_BACK image completed the set
+    assert cpu.take(10) == (2_500, 1_000) and cpu.take(10) == (0, 0)  # taken once
     for stamp in range(30, 40):  # images that never form a set are forgotten oldest first
         cpu.add_image("CAM_FRONT", stamp, 1)
     second = SimpleNamespace(stamp_ns=20, frames=(frame(camera="CAM_BACK", stamp_ns=20),))
-    cpu.complete(second)
-    assert cpu.take(20) == 0
+    cpu.complete(second, ("CAM_BACK", 20))
+    assert cpu.take(20) == (0, 0)
 
 
 @pytest.mark.timeout(600)

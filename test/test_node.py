@@ -252,6 +252,8 @@ def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sam
     assert "inference_ms_p50" in values and "end_to_end_ms_p99" in values
     # the node's own CPU time per set: decoding six images and building the messages
     assert 0.0 < float(values["node_cpu_ms_p50"]) <= float(values["node_cpu_ms_p99"])
+    # of which on the latency path: the completing image's callback and the worker's part
+    assert 0.0 < float(values["node_path_cpu_ms_p50"]) <= float(values["node_cpu_ms_p50"])
     # no TF in this graph: the nuScenes rig, said once per frame in the log and shown in
     # the diagnostics (the images carry the rig's own names, which TF does not have)
     assert values["extrinsics_CAM_FRONT"] == values["extrinsics_BEV"] == "nuScenes rig (fallback)"

@@ -47,16 +47,16 @@ def raw_image_to_rgb(msg: Any) -> np.ndarray:
         bytes(data) if not isinstance(data, bytes | bytearray) else data, np.uint8
     )
     rows = buffer.reshape(height, step)[:, : width * channels]
-    pixels = rows.reshape(height, width, channels)
     if encoding == "rgb8":
-        return np.ascontiguousarray(pixels)
-    if encoding == "bgr8":
-        return np.ascontiguousarray(pixels[..., ::-1])
-    if encoding == "mono8":
-        return np.repeat(pixels, 3, axis=2)
-    if encoding == "rgba8":
-        return np.ascontiguousarray(pixels[..., :3])
-    return np.ascontiguousarray(pixels[..., 2::-1])  # bgra8
+        return np.ascontiguousarray(rows).reshape(height, width, 3)
+    # OpenCV's SIMD conversions: numpy copies of channel-reversed views are several times
+    # slower. cvtColor wants each row contiguous, which padded rows are.
+    pixels = rows.reshape(height, width, channels) if channels > 1 else rows
+    return cv2.cvtColor(pixels, _TO_RGB[encoding])
+
+
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB,
+           "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}  # fmt: skip
 
 
 _REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
@@ -81,7 +81,7 @@ def compressed_image_to_rgb(msg: Any, reduction: int = 1) -> np.ndarray:
     if image is None or image.ndim != 3:
         msg_ = f"compressed image ({data.size} bytes, format {msg.format!r}) does not decode"
         raise InvalidMessageError("corrupt_image", msg_)
-    return np.ascontiguousarray(image[..., ::-1])
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def intrinsics_from_camera_info(msg: Any) -> tuple[np.ndarray, int, int]:

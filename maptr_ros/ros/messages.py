@@ -5,6 +5,7 @@ Message types only, no rclpy: the node and the bag tools share these functions.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -52,19 +53,36 @@ def elements_to_msg(
     out.model_id = model_id
     out.cameras = list(cameras)
     out.inference_ms = float(inference_ms)
-    for element in sorted(elements, key=lambda e: -e.score):
-        pts_bev = np.asarray(element.pts_bev, dtype=np.float64)
-        if element.closed and len(pts_bev) > 1 and np.allclose(pts_bev[0], pts_bev[-1]):
-            pts_bev = pts_bev[:-1]
-        pts_base = bev_points_to_base_link(pts_bev, T_base_from_bev)  # (K, 3)
+    ordered = sorted(elements, key=lambda e: -e.score)
+    kept = [_open_ring(e) for e in ordered]
+    if not kept:
+        return out
+    # One transform and one tolist() for all points: per-element numpy calls and
+    # iterating numpy rows cost more than building the Point messages themselves.
+    pts_base = bev_points_to_base_link(np.concatenate(kept), T_base_from_bev).tolist()
+    start = 0
+    for element, pts_bev in zip(ordered, kept, strict=True):
+        rows = pts_base[start : start + len(pts_bev)]
+        start += len(pts_bev)
         msg = MapElementMsg()
         msg.class_id = int(element.class_id)
         msg.label = CLASS_NAMES[element.class_id]
         msg.score = float(element.score)
         msg.closed = bool(element.closed)
-        msg.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts_base]
+        msg.points = [Point(x=x, y=y, z=z) for x, y, z in rows]
         out.elements.append(msg)
     return out
+
+
+def _open_ring(element: MapElement) -> np.ndarray:
+    """``pts_bev (K, 2)`` of an element, without the repeated last vertex of a closed one."""
+    pts_bev = np.asarray(element.pts_bev, dtype=np.float64).reshape(-1, 2)
+    if element.closed and len(pts_bev) > 1:
+        (x0, y0), (x1, y1) = pts_bev[0].tolist(), pts_bev[-1].tolist()
+        # np.allclose's default tolerances, on two points without its per-call overhead
+        if abs(x1 - x0) <= 1e-8 + 1e-5 * abs(x0) and abs(y1 - y0) <= 1e-8 + 1e-5 * abs(y0):
+            return pts_bev[:-1]
+    return pts_bev
 
 
 def msg_to_elements(msg: MapElementArray, T_base_from_bev: np.ndarray) -> list[MapElement]:
@@ -87,15 +105,19 @@ def elements_msg_to_markers(msg: MapElementArray, line_width: float = 0.15) -> M
     clear.ns = MARKER_NAMESPACE
     clear.action = Marker.DELETEALL
     markers.markers.append(clear)
+    # Every LINE_STRIP shares header, pose, scale and lifetime: shallow copies of one
+    # template (never modified afterwards) cost a quarter of building each Marker anew.
+    template = Marker()
+    template.header = msg.header
+    template.ns = MARKER_NAMESPACE
+    template.type = Marker.LINE_STRIP
+    template.action = Marker.ADD
+    template.pose.orientation.w = 1.0
+    template.scale.x = line_width
+    template.lifetime = Duration(sec=0, nanosec=0)
     for index, element in enumerate(msg.elements):
-        marker = Marker()
-        marker.header = msg.header
-        marker.ns = MARKER_NAMESPACE
+        marker = copy.copy(template)
         marker.id = index
-        marker.type = Marker.LINE_STRIP
-        marker.action = Marker.ADD
-        marker.pose.orientation.w = 1.0
-        marker.scale.x = line_width
         r, g, b = (
             CLASS_COLORS[element.class_id] if element.class_id < len(CLASS_COLORS) else (1, 1, 1)
         )
@@ -105,7 +127,6 @@ def elements_msg_to_markers(msg: MapElementArray, line_width: float = 0.15) -> M
         marker.points = list(element.points)
         if element.closed and marker.points:
             marker.points.append(marker.points[0])
-        marker.lifetime = Duration(sec=0, nanosec=0)
         markers.markers.append(marker)
     return markers
 

@@ -242,7 +242,7 @@ class MapperNode(Node):
         self.cpu_per_set.add_image(camera, stamp_ns, time.thread_time_ns() - cpu_start_ns)
         if camera_set is None:
             return
-        self.cpu_per_set.complete(camera_set)
+        self.cpu_per_set.complete(camera_set, (camera, stamp_ns))
         if camera_set.missing:
             self.stats.count("sets_with_missing_cameras")
             self.get_logger().warning(
@@ -275,13 +275,18 @@ class MapperNode(Node):
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
         self.elements_pub.publish(out)
-        self.markers_pub.publish(elements_msg_to_markers(out))
+        # RViz markers only while someone listens: building and serialising them costs
+        # as much CPU as the elements themselves.
+        if self.markers_pub.get_subscription_count() > 0:
+            self.markers_pub.publish(elements_msg_to_markers(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
         end_to_end_ms = (time.monotonic_ns() - newest_arrival) * 1e-6
         self.stats.record_result(out.inference_ms, end_to_end_ms, queued_ms)
         worker_cpu_ns = time.thread_time_ns() - cpu_start_ns - self.inference.last_predict_cpu_ns
-        images_cpu_ns = self.cpu_per_set.take(camera_set.stamp_ns)
-        self.stats.record_node_cpu((worker_cpu_ns + images_cpu_ns) * 1e-6)
+        images_cpu_ns, completing_cpu_ns = self.cpu_per_set.take(camera_set.stamp_ns)
+        self.stats.record_node_cpu(
+            (worker_cpu_ns + images_cpu_ns) * 1e-6, (worker_cpu_ns + completing_cpu_ns) * 1e-6
+        )
 
     # diagnostics ------------------------------------------------------------------------
 

@@ -29,6 +29,7 @@ class NodeStats:
         self._overhead_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._queued_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._node_cpu_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._path_cpu_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._image_times: deque[float] = deque(maxlen=LATENCY_WINDOW * 6)
         self._result_times: deque[float] = deque(maxlen=LATENCY_WINDOW)
 
@@ -60,13 +61,17 @@ class NodeStats:
             self._overhead_ms.append(end_to_end_ms - inference_ms - queued_ms)
             self._result_times.append(time.monotonic())
 
-    def record_node_cpu(self, cpu_ms: float) -> None:
+    def record_node_cpu(self, cpu_ms: float, path_cpu_ms: float) -> None:
         """The CPU time the node's own threads spent on one processed set, inference left
-        out: the image callbacks of its frames (decoding, synchronisation) and the worker's
-        work around the network (extrinsics, can_bus, messages, publishing). Thread CPU
-        time, so it is the node's own cost whatever else loads the machine."""
+        out. ``cpu_ms``: all of it, the image callbacks of its frames (decoding,
+        synchronisation) and the worker's work around the network (extrinsics, can_bus,
+        messages, publishing). ``path_cpu_ms``: the part between the newest image's arrival
+        and the result's publication (the callback of the image that completed the set,
+        and the worker's part), which is what the node adds to the latency. Thread CPU
+        time, so both are the node's own cost whatever else loads the machine."""
         with self._lock:
             self._node_cpu_ms.append(cpu_ms)
+            self._path_cpu_ms.append(path_cpu_ms)
 
     def snapshot(self) -> dict[str, object]:
         """All counters, per-camera image counts, rates (Hz) and latency p50/p99 (ms)."""
@@ -82,6 +87,7 @@ class NodeStats:
                 ("overhead_ms", self._overhead_ms),
                 ("queued_ms", self._queued_ms),
                 ("node_cpu_ms", self._node_cpu_ms),
+                ("node_path_cpu_ms", self._path_cpu_ms),
             ):
                 if samples:
                     p50, p99 = np.percentile(np.asarray(samples), [50, 99])
@@ -93,13 +99,14 @@ class NodeStats:
 class SetCpuTime:
     """Thread CPU time of the image callbacks, gathered per camera set: each image's
     callback adds its time under (camera, stamp); the set that completes collects those of
-    its frames; the worker takes the set's total when it processes it. Entries of images
-    and sets that never get that far are forgotten oldest first (``max_pending``)."""
+    its frames, and apart the time of the image whose callback completed it; the worker
+    takes both when it processes the set. Entries of images and sets that never get that
+    far are forgotten oldest first (``max_pending``)."""
 
     def __init__(self, max_pending: int = 256) -> None:
         self._lock = threading.Lock()
         self._images: OrderedDict[tuple[str, int], int] = OrderedDict()
-        self._sets: OrderedDict[int, int] = OrderedDict()
+        self._sets: OrderedDict[int, tuple[int, int]] = OrderedDict()
         self.max_pending = max_pending
 
     def add_image(self, camera: str, stamp_ns: int, cpu_ns: int) -> None:
@@ -110,18 +117,21 @@ class SetCpuTime:
             while len(self._images) > self.max_pending:
                 self._images.popitem(last=False)
 
-    def complete(self, camera_set: Any) -> None:
-        """``camera_set`` (``frames`` with ``camera`` and ``stamp_ns``) was formed."""
+    def complete(self, camera_set: Any, completed_by: tuple[str, int]) -> None:
+        """``camera_set`` (``frames`` with ``camera`` and ``stamp_ns``) was formed by the
+        callback of the image ``completed_by`` = (camera, stamp_ns)."""
         with self._lock:
+            last = self._images.get(completed_by, 0)
             total = sum(self._images.pop((f.camera, f.stamp_ns), 0) for f in camera_set.frames)
-            self._sets[camera_set.stamp_ns] = total
+            self._sets[camera_set.stamp_ns] = (total, last)
             while len(self._sets) > self.max_pending:
                 self._sets.popitem(last=False)
 
-    def take(self, stamp_ns: int) -> int:
-        """The image callbacks' CPU time of the set stamped ``stamp_ns`` (0 if unknown)."""
+    def take(self, stamp_ns: int) -> tuple[int, int]:
+        """The image callbacks' CPU time of the set stamped ``stamp_ns``, all of them and
+        the completing one's, in ns ((0, 0) if unknown)."""
         with self._lock:
-            return self._sets.pop(stamp_ns, 0)
+            return self._sets.pop(stamp_ns, (0, 0))
 
 
 def _rate(times: deque[float], window_s: float = 5.0) -> float:
