@@ -111,7 +111,7 @@ def replay(
     topics = _topic_types(bag)
     compressed = any(t.endswith("/compressed") for t in topics.counts)
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)  # not sys.argv: its NAME:=VALUE are ours
     node = rclpy.create_node("maptr_bag_replay", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
