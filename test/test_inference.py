@@ -299,18 +299,19 @@ class _OpCounter(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-@pytest.mark.parametrize("heads", [2, 8])
-def test_deformable_attention_samples_every_head_in_one_call(heads):
-    torch.manual_seed(0)
-    attention = DeformableAttention(64, heads, 4).eval()
-    query, value = torch.randn(2, 30, 64), torch.randn(2, 64, 10, 12)
-    with torch.no_grad(), _OpCounter() as counter:
-        out = attention(query, None, value, torch.rand(2, 30, 2))
-    assert out.shape == (2, 30, 64)
-    sampled = counter.ops["grid_sampler"] + counter.ops["grid_sampler_2d"]
-    assert sampled == 1
-    # The operator count does not grow with the heads: no per-head Python work.
-    assert sum(counter.ops.values()) < 60
+def test_deformable_attention_samples_every_head_in_one_call():
+    counts = {}
+    for heads in (2, 8):
+        torch.manual_seed(0)
+        attention = DeformableAttention(64, heads, 4).eval()
+        query, value = torch.randn(2, 30, 64), torch.randn(2, 64, 10, 12)
+        with torch.no_grad(), _OpCounter() as counter:
+            out = attention(query, None, value, torch.rand(2, 30, 2))
+        assert out.shape == (2, 30, 64)
+        assert counter.ops["grid_sampler"] + counter.ops["grid_sampler_2d"] == 1
+        counts[heads] = dict(counter.ops)
+    # The same operators, as often, for 2 and 8 heads: no per-head Python work.
+    assert counts[2] == counts[8]
 
 
 def test_decoder_self_attention_runs_the_fused_kernel_in_bf16(small_model):
