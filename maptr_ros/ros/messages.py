@@ -98,7 +98,11 @@ def msg_to_elements(msg: MapElementArray, T_base_from_bev: np.ndarray) -> list[M
 
 
 def elements_msg_to_markers(msg: MapElementArray, line_width: float = 0.15) -> MarkerArray:
-    """RViz markers for a ``MapElementArray``: a DELETEALL, then one LINE_STRIP per element."""
+    """RViz markers for a ``MapElementArray``: a DELETEALL, then one LINE_STRIP per element.
+
+    The LINE_STRIPs share one header, pose, scale and lifetime object (and their points
+    are the message's own ``Point`` objects): copy a marker before changing those in place.
+    """
     markers = MarkerArray()
     clear = Marker()
     clear.header = msg.header
