@@ -197,13 +197,13 @@ def test_set_cpu_time_gathers_the_image_callbacks_of_each_set():
         stamp_ns=10,
         frames=(frame(camera="CAM_FRONT", stamp_ns=10), frame(camera="CAM_BACK", stamp_ns=10)),
     )
-    cpu.complete(first, ("CAM_BACK", 10))  # the CAM_BACK image completed the set
+    cpu.complete(first, 1_000)  # the CAM_BACK image's callback (1 000 ns) completed it
     assert cpu.take(10) == (2_500, 1_000) and cpu.take(10) == (0, 0)  # taken once
     for stamp in range(30, 40):  # images that never form a set are forgotten oldest first
         cpu.add_image("CAM_FRONT", stamp, 1)
     second = SimpleNamespace(stamp_ns=20, frames=(frame(camera="CAM_BACK", stamp_ns=20),))
-    cpu.complete(second, ("CAM_BACK", 20))
-    assert cpu.take(20) == (0, 0)
+    cpu.complete(second, 7)
+    assert cpu.take(20) == (0, 7)
 
 
 @pytest.mark.timeout(600)

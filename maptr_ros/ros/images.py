@@ -14,6 +14,9 @@ import numpy as np
 
 #: Raw encodings the node accepts, with their channel counts.
 RAW_ENCODINGS: dict[str, int] = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
+#: OpenCV conversions of the raw encodings other than rgb8 to RGB.
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB,
+           "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}  # fmt: skip
 
 
 class InvalidMessageError(ValueError):
@@ -53,10 +56,6 @@ def raw_image_to_rgb(msg: Any) -> np.ndarray:
     # slower. cvtColor wants each row contiguous, which padded rows are.
     pixels = rows.reshape(height, width, channels) if channels > 1 else rows
     return cv2.cvtColor(pixels, _TO_RGB[encoding])
-
-
-_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB,
-           "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}  # fmt: skip
 
 
 _REDUCED_FLAGS = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,

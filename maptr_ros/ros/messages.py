@@ -20,6 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from maptr_ros.classes import CLASS_COLORS, CLASS_NAMES
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import base_link_points_to_bev, bev_points_to_base_link
+from maptr_ros.geometry import is_closed
 
 MARKER_NAMESPACE = "hd_map"
 
@@ -77,12 +78,7 @@ def elements_to_msg(
 def _open_ring(element: MapElement) -> np.ndarray:
     """``pts_bev (K, 2)`` of an element, without the repeated last vertex of a closed one."""
     pts_bev = np.asarray(element.pts_bev, dtype=np.float64).reshape(-1, 2)
-    if element.closed and len(pts_bev) > 1:
-        (x0, y0), (x1, y1) = pts_bev[0].tolist(), pts_bev[-1].tolist()
-        # np.allclose's default tolerances, on two points without its per-call overhead
-        if abs(x1 - x0) <= 1e-8 + 1e-5 * abs(x0) and abs(y1 - y0) <= 1e-8 + 1e-5 * abs(y0):
-            return pts_bev[:-1]
-    return pts_bev
+    return pts_bev[:-1] if element.closed and is_closed(pts_bev) else pts_bev
 
 
 def msg_to_elements(msg: MapElementArray, T_base_from_bev: np.ndarray) -> list[MapElement]:

@@ -239,10 +239,11 @@ class MapperNode(Node):
         except (InvalidMessageError, FrameRejected) as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
             return
-        self.cpu_per_set.add_image(camera, stamp_ns, time.thread_time_ns() - cpu_start_ns)
+        callback_cpu_ns = time.thread_time_ns() - cpu_start_ns
+        self.cpu_per_set.add_image(camera, stamp_ns, callback_cpu_ns)
         if camera_set is None:
             return
-        self.cpu_per_set.complete(camera_set, (camera, stamp_ns))
+        self.cpu_per_set.complete(camera_set, callback_cpu_ns)
         if camera_set.missing:
             self.stats.count("sets_with_missing_cameras")
             self.get_logger().warning(

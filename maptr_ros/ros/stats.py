@@ -117,13 +117,12 @@ class SetCpuTime:
             while len(self._images) > self.max_pending:
                 self._images.popitem(last=False)
 
-    def complete(self, camera_set: Any, completed_by: tuple[str, int]) -> None:
-        """``camera_set`` (``frames`` with ``camera`` and ``stamp_ns``) was formed by the
-        callback of the image ``completed_by`` = (camera, stamp_ns)."""
+    def complete(self, camera_set: Any, completing_cpu_ns: int) -> None:
+        """``camera_set`` (``frames`` with ``camera`` and ``stamp_ns``) was formed by an
+        image callback that took ``completing_cpu_ns`` up to then."""
         with self._lock:
-            last = self._images.get(completed_by, 0)
             total = sum(self._images.pop((f.camera, f.stamp_ns), 0) for f in camera_set.frames)
-            self._sets[camera_set.stamp_ns] = (total, last)
+            self._sets[camera_set.stamp_ns] = (total, completing_cpu_ns)
             while len(self._sets) > self.max_pending:
                 self._sets.popitem(last=False)
 
