@@ -23,14 +23,16 @@ from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.predictor import CheckpointError, Predictor, PredictorError, default_checkpoint
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
+from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import CanBusInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.map_inference import MapInference
-from maptr_ros.ros.messages import elements_msg_to_markers, stamp_to_ns
 from maptr_ros.ros.tf_buffer import TransformBuffer
 from maptr_ros.ros.topics import (
     ELEMENTS_TOPIC,
+    ELEMENTS_TYPE,
     MARKERS_TOPIC,
+    MARKERS_TYPE,
     TF_STATIC_TOPIC,
     TF_TOPIC,
     parse_camera_topic,
@@ -125,8 +127,8 @@ class _SetRunner:
         while self.pending and (log_time_ns is None or self.pending[0][1] < log_time_ns):
             camera_set, _ = self.pending.pop(0)
             vector = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
-            result = self.inference.run(camera_set, can_bus=vector)
-            stamp_ns = stamp_to_ns(result.header.stamp)
-            self.writer.write(ELEMENTS_TOPIC, result, stamp_ns)
-            self.writer.write(MARKERS_TOPIC, elements_msg_to_markers(result), stamp_ns)
+            out = self.inference.run(camera_set, can_bus=vector)
+            stamp_ns = out.stamp_ns
+            self.writer.write_cdr(ELEMENTS_TOPIC, ELEMENTS_TYPE, map_elements_cdr(out), stamp_ns)
+            self.writer.write_cdr(MARKERS_TOPIC, MARKERS_TYPE, markers_cdr(out), stamp_ns)
             self.processed += 1

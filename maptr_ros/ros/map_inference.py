@@ -1,5 +1,5 @@
 """The map of a camera set: the predictor on the set's images and geometry, and the
-``MapElementArray`` the node publishes (the offline bag runner builds the same message).
+``OutputMap`` the node publishes (the offline bag runner writes the same bytes).
 
 Free of rclpy, so the offline path gives exactly what the node publishes.
 """
@@ -10,18 +10,17 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from maptr_msgs.msg import MapElementArray
 
 from maptr_ros.elements import MapElement
 from maptr_ros.predictor import CameraView, Predictor
 from maptr_ros.rig_calibration import CalibrationError, RigCalibration
 from maptr_ros.ros.camera_sync import CameraSet
 from maptr_ros.ros.extrinsics import SetExtrinsics
-from maptr_ros.ros.messages import elements_to_msg
+from maptr_ros.ros.messages import OutputMap, output_map
 
 
 class MapInference:
-    """Runs the predictor on camera sets and builds the ``MapElementArray`` to publish.
+    """Runs the predictor on camera sets and builds the ``OutputMap`` to publish.
 
     Args:
         predictor: the network.
@@ -74,8 +73,8 @@ class MapInference:
         camera_set: CameraSet,
         extrinsics: SetExtrinsics | None = None,
         can_bus: np.ndarray | None = None,
-    ) -> MapElementArray:
-        """The map for one camera set, as the message the node publishes.
+    ) -> OutputMap:
+        """The map for one camera set, as the node publishes it.
 
         Args:
             camera_set: the synchronized images.
@@ -105,7 +104,7 @@ class MapInference:
             elements = [
                 MapElement(e.class_id, e.pts_bev + shift, e.score, e.closed) for e in elements
             ]
-        return elements_to_msg(
+        return output_map(
             elements,
             geometry.T_output_from_bev,
             camera_set.stamp_ns,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -35,6 +36,84 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
+@dataclass(frozen=True)
+class OutputMap:
+    """The map of one camera set as the node publishes it, before it is a message.
+
+    ``pts_out (P, 3)`` metres in ``frame_id`` holds every element's points in turn, element
+    ``i`` at rows ``starts[i]:starts[i + 1]``; closed elements without their repeated last
+    vertex (``closed`` says that the last point connects to the first). Elements in
+    descending score order; ``scores`` are float32, as in the message.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    model_id: str
+    cameras: tuple[str, ...]
+    inference_ms: float
+    class_ids: np.ndarray  # (N,) int64
+    scores: np.ndarray  # (N,) float32
+    closed: np.ndarray  # (N,) bool
+    pts_out: np.ndarray  # (P, 3) float64 metres in frame_id
+    starts: np.ndarray  # (N + 1,) int64
+
+    def element_points(self, i: int) -> np.ndarray:
+        """``(K, 3)`` points of element ``i``."""
+        return self.pts_out[self.starts[i] : self.starts[i + 1]]
+
+
+def output_map(
+    elements: Sequence[MapElement],
+    T_out_from_bev: np.ndarray,
+    stamp_ns: int,
+    frame_id: str = "base_link",
+    model_id: str = "",
+    cameras: Sequence[str] = (),
+    inference_ms: float = 0.0,
+) -> OutputMap:
+    """Map elements in the BEV frame, sorted by score and moved to ``frame_id`` by
+    ``T_out_from_bev (4, 4)``."""
+    ordered = sorted(elements, key=lambda e: -e.score)
+    kept = [_open_ring(e) for e in ordered]
+    lengths = np.array([len(p) for p in kept], dtype=np.int64)
+    pts_bev = np.concatenate(kept) if kept else np.zeros((0, 2))
+    return OutputMap(
+        stamp_ns=int(stamp_ns),
+        frame_id=frame_id,
+        model_id=model_id,
+        cameras=tuple(cameras),
+        inference_ms=float(inference_ms),
+        class_ids=np.array([int(e.class_id) for e in ordered], dtype=np.int64),
+        scores=np.array([e.score for e in ordered], dtype=np.float32),
+        closed=np.array([bool(e.closed) for e in ordered], dtype=bool),
+        pts_out=bev_points_to_base_link(pts_bev, T_out_from_bev).reshape(-1, 3),
+        starts=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+    )
+
+
+def output_map_to_msg(out: OutputMap) -> MapElementArray:
+    """``out`` as a ``MapElementArray`` message (the node publishes ``map_elements_cdr``'s
+    bytes of it instead, which skips the per-point Python objects)."""
+    msg = MapElementArray()
+    msg.header = Header(stamp=ns_to_stamp(out.stamp_ns), frame_id=out.frame_id)
+    msg.model_id = out.model_id
+    msg.cameras = list(out.cameras)
+    msg.inference_ms = out.inference_ms
+    # One tolist() for all points: iterating numpy rows costs more than the Points.
+    rows = out.pts_out.tolist()
+    scores = out.scores.tolist()
+    for i, class_id in enumerate(out.class_ids.tolist()):
+        element = MapElementMsg()
+        element.class_id = class_id
+        element.label = CLASS_NAMES[class_id]
+        element.score = scores[i]
+        element.closed = bool(out.closed[i])
+        start, stop = int(out.starts[i]), int(out.starts[i + 1])
+        element.points = [Point(x=x, y=y, z=z) for x, y, z in rows[start:stop]]
+        msg.elements.append(element)
+    return msg
+
+
 def elements_to_msg(
     elements: Sequence[MapElement],
     T_base_from_bev: np.ndarray,
@@ -49,30 +128,10 @@ def elements_to_msg(
     Closed elements lose their repeated last vertex: in the message, ``closed`` says that the
     last point connects to the first.
     """
-    out = MapElementArray()
-    out.header = Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
-    out.model_id = model_id
-    out.cameras = list(cameras)
-    out.inference_ms = float(inference_ms)
-    ordered = sorted(elements, key=lambda e: -e.score)
-    kept = [_open_ring(e) for e in ordered]
-    if not kept:
-        return out
-    # One transform and one tolist() for all points: per-element numpy calls and
-    # iterating numpy rows cost more than building the Point messages themselves.
-    pts_base = bev_points_to_base_link(np.concatenate(kept), T_base_from_bev).tolist()
-    start = 0
-    for element, pts_bev in zip(ordered, kept, strict=True):
-        rows = pts_base[start : start + len(pts_bev)]
-        start += len(pts_bev)
-        msg = MapElementMsg()
-        msg.class_id = int(element.class_id)
-        msg.label = CLASS_NAMES[element.class_id]
-        msg.score = float(element.score)
-        msg.closed = bool(element.closed)
-        msg.points = [Point(x=x, y=y, z=z) for x, y, z in rows]
-        out.elements.append(msg)
-    return out
+    out = output_map(
+        elements, T_base_from_bev, stamp_ns, frame_id, model_id, cameras, inference_ms
+    )
+    return output_map_to_msg(out)
 
 
 def _open_ring(element: MapElement) -> np.ndarray:

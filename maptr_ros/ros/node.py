@@ -34,12 +34,13 @@ from maptr_ros.rig_calibration import default_calibration_path, load_calibration
 from maptr_ros.ros.camera_health import CameraHealth
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
+from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
 from maptr_ros.ros.map_inference import MapInference
-from maptr_ros.ros.messages import diagnostics_msg, elements_msg_to_markers, stamp_to_ns
+from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
 from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
 from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
@@ -275,11 +276,11 @@ class MapperNode(Node):
         extrinsics = self.extrinsics.resolve(camera_set.frames)
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
-        self.elements_pub.publish(out)
-        # RViz markers only while someone listens: building and serialising them costs
-        # as much CPU as the elements themselves.
-        if self.markers_pub.get_subscription_count() > 0:
-            self.markers_pub.publish(elements_msg_to_markers(out))
+        # Serialised here from arrays (maptr_ros.ros.cdr): rclpy messages would cost one
+        # Python object per point, and converting them back to C as much again.
+        self.elements_pub.publish(map_elements_cdr(out))
+        if self.markers_pub.get_subscription_count() > 0:  # RViz markers only for listeners
+            self.markers_pub.publish(markers_cdr(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
         end_to_end_ms = (time.monotonic_ns() - newest_arrival) * 1e-6
         self.stats.record_result(out.inference_ms, end_to_end_ms, queued_ms)

@@ -13,6 +13,9 @@ CAMERA_INFO_TOPIC = "/{camera}/camera_info"
 ELEMENTS_TOPIC = "/hd_map/elements"
 MARKERS_TOPIC = "/hd_map/markers"
 DIAGNOSTICS_TOPIC = "/diagnostics"
+#: Their message types, as rosbag2 names them.
+ELEMENTS_TYPE = "maptr_msgs/msg/MapElementArray"
+MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 
 #: Ground truth in bags made by ``maptr-bag convert``.
 GT_TOPIC = "/hd_map/gt"
