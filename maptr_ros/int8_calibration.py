@@ -92,7 +92,12 @@ def calibration_frames(
             for name, image in zip(config.camera_names, images, strict=True)
         }
         batch, _, _ = camera_set_inputs(
-            views, config.camera_names, config.input_size, config.pixel_mean, config.pixel_std
+            views,
+            config.camera_names,
+            config.input_size,
+            config.pixel_mean,
+            config.pixel_std,
+            config.resize_filter,
         )
         frames.append(torch.from_numpy(batch))
     return frames

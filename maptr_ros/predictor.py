@@ -232,6 +232,7 @@ class Predictor:
             self.config.input_size,
             self.config.pixel_mean,
             self.config.pixel_std,
+            self.config.resize_filter,
         )
         return (
             torch.from_numpy(images)[None].to(self.device),

@@ -253,6 +253,21 @@ def test_fast_jpeg_decode_is_close_and_cached_apart(tmp_path):
     assert np.abs(fast.astype(int) - full.astype(int)).mean() < 1.5
 
 
+def test_resize_filters_are_cached_apart(tmp_path):
+    image = np.random.default_rng(3).integers(0, 256, (900, 1600, 3), dtype=np.uint8)
+    path = tmp_path / "noise.png"
+    cv2.imwrite(str(path), image)
+    cache = ImageCache(tmp_path / "c")
+    area = cache.load(path, (320, 180))
+    bilinear = cache.load(path, (320, 180), resize_filter="bilinear")
+    assert cache.misses == 2  # the bilinear image is not served the area image's file
+    rgb = image[..., ::-1]
+    np.testing.assert_array_equal(bilinear, rgb[2::5, 2::5])  # 1/5: taps on pixels
+    np.testing.assert_array_equal(area, cv2.resize(rgb, (320, 180), interpolation=cv2.INTER_AREA))
+    assert np.array_equal(cache.load(path, (320, 180), resize_filter="bilinear"), bilinear)
+    assert cache.hits == 1
+
+
 def test_records_and_ground_truth_are_cached(tmp_path):
     root = write_dataset(tmp_path / "data", num_samples=2, image_size=(160, 90))
     cache = tmp_path / "cache"

@@ -1,17 +1,26 @@
-"""The network's camera preprocessing: normalisation, padding and the one lidar2img rule."""
+"""The network's camera preprocessing: resizing, normalisation, padding and the one lidar2img
+rule."""
 
 from __future__ import annotations
 
+import dataclasses
+
+import cv2
 import numpy as np
 import pytest
 
+from maptr_ros.model.config import MapTRConfig, get_config
+from maptr_ros.model.from_checkpoint import checkpoint_config
 from maptr_ros.model.preprocess import (
     PIXEL_MEAN,
     PIXEL_STD,
+    CameraView,
+    camera_set_inputs,
     lidar2img_matrix,
     normalize_image,
     normalized_batch,
     pad_images,
+    resize_image,
 )
 from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
 
@@ -52,3 +61,53 @@ def test_lidar2img_scales_pixels_with_the_image_from_its_corner() -> None:
 def test_lidar2img_wants_both_sizes_or_neither() -> None:
     with pytest.raises(ValueError, match="both camera_size and image_size"):
         lidar2img_matrix(np.eye(3), np.eye(4), (1600, 900))
+
+
+def _reference_inputs(image: np.ndarray, scale: float, input_size: tuple[int, int]):
+    """The reference's order: normalise the float image, resize it bilinearly, pad."""
+    normed = (image.astype(np.float32) - np.float32(PIXEL_MEAN)) / np.float32(PIXEL_STD)
+    h, w = image.shape[:2]
+    size = (int(w * scale), int(h * scale))
+    resized = cv2.resize(normed, size, interpolation=cv2.INTER_LINEAR).transpose(2, 0, 1)
+    out = np.zeros((3, *input_size), dtype=np.float32)
+    out[:, : size[1], : size[0]] = resized
+    return out
+
+
+@pytest.mark.parametrize(("name", "tolerance"), [("nano", 1e-5), ("tiny", 0.5 / min(PIXEL_STD))])
+def test_reference_configs_resize_as_the_reference(name: str, tolerance: float) -> None:
+    config = get_config(name)
+    assert config.resize_filter == "bilinear"
+    image = np.random.default_rng(1).integers(0, 256, (900, 1600, 3), dtype=np.uint8)
+    view = CameraView(image, np.eye(3), np.eye(4))
+    images, _, _ = camera_set_inputs(
+        {"CAM_FRONT": view}, ["CAM_FRONT"], config.input_size, resize_filter="bilinear"
+    )
+    expected = _reference_inputs(image, config.image_scale, config.input_size)
+    # nano's 1/5: every bilinear tap lands on a pixel (exact); tiny's 1/2: between two, so
+    # resizing uint8 before normalising rounds to half a grey level.
+    np.testing.assert_allclose(images[0], expected, rtol=0, atol=tolerance + 1e-5)
+    if name == "nano":  # at 1/2 both filters average 2 x 2 pixels; at 1/5 they differ
+        area, _, _ = camera_set_inputs(
+            {"CAM_FRONT": view}, ["CAM_FRONT"], config.input_size, resize_filter="area"
+        )
+        assert np.abs(area[0] - expected).max() > 0.5
+
+
+def test_area_filter_for_small_and_for_checkpoints_from_before_the_field() -> None:
+    assert get_config("small").resize_filter == "area"
+    older = {k: v for k, v in dataclasses.asdict(get_config("nano")).items()}
+    del older["resize_filter"]
+    assert MapTRConfig.from_dict(older).resize_filter == "area"
+    with pytest.raises(ValueError, match="resize_filter"):
+        get_config("nano").replace(resize_filter="cubic")
+    with pytest.raises(ValueError, match="resize_filter"):
+        resize_image(np.zeros((4, 4, 3), np.uint8), (2, 2), "cubic")
+
+
+def test_official_conversions_from_before_the_field_resize_bilinearly() -> None:
+    older = dataclasses.asdict(get_config("nano"))
+    del older["resize_filter"]
+    converted = {"config": older, "origin": {"official": "maptr_nano_r18_110e"}}
+    assert checkpoint_config(converted, "nano.pt").resize_filter == "bilinear"
+    assert checkpoint_config({"config": older}, "ours.pt").resize_filter == "area"

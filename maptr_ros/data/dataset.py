@@ -106,6 +106,8 @@ class MapDataset(Dataset):
             images (a synthetic dataset written at scale 0.2 needs 1.0, or ``image_size``).
         image_size: ``(width, height)`` every image is resized to, whatever its stored size
             (overrides ``image_scale``; the projections follow per axis).
+        resize_filter: how images are scaled (``maptr_ros.model.preprocess.resize_image``;
+            pass the network config's).
         pad_divisor: images are padded to multiples of this.
         pixel_mean: normalisation mean, RGB, 0-255.
         pixel_std: normalisation std, RGB, 0-255.
@@ -137,6 +139,7 @@ class MapDataset(Dataset):
         split: str = ALL_SPLIT,
         image_scale: float = 0.2,
         image_size: tuple[int, int] | None = None,
+        resize_filter: str = "area",
         pad_divisor: int = 32,
         pixel_mean: Sequence[float] = PIXEL_MEAN,
         pixel_std: Sequence[float] = PIXEL_STD,
@@ -163,6 +166,7 @@ class MapDataset(Dataset):
         )
         self.image_scale = float(image_scale)
         self.image_size = tuple(int(v) for v in image_size) if image_size is not None else None
+        self.resize_filter = resize_filter
         self.pad_divisor = int(pad_divisor)
         self.pixel_mean = tuple(float(v) for v in pixel_mean)
         self.pixel_std = tuple(float(v) for v in pixel_std)
@@ -240,7 +244,7 @@ class MapDataset(Dataset):
         for i, path in enumerate(rec.image_paths):
             full = rec.image_sizes[i]
             size = self.image_size or scaled_size(*full, self.image_scale)
-            img = self.cache.load(path, size, source_size=full)
+            img = self.cache.load(path, size, full, self.resize_filter)
             h, w = img.shape[:2]
             sizes.append((h, w))
             lidar2img.append(lidar2img_matrix(rec.intrinsics[i], T_cam[i], full, (w, h)))

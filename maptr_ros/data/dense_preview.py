@@ -210,6 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             root,
             args.version,
             image_size=net.image_size,
+            resize_filter=net.resize_filter,
             camera_names=net.camera_names,
             pc_range=net.pc_range,
             augment=AugmentConfig(photometric=False, gridmask=False),

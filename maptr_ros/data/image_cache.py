@@ -62,8 +62,10 @@ def read_scaled(
     size: tuple[int, int],
     source_size: tuple[int, int] | None = None,
     fast_jpeg: bool = False,
+    resize_filter: str = "area",
 ) -> np.ndarray:
-    """Decode an image and resize it to ``size`` (w, h): RGB uint8 ``(h, w, 3)``.
+    """Decode an image and resize it to ``size`` (w, h) with ``resize_filter``
+    (``maptr_ros.model.preprocess.resize_image``): RGB uint8 ``(h, w, 3)``.
 
     With ``source_size`` (w, h, as recorded) the decoded size is checked against the record
     (projections are scaled from it): a mismatch raises ``ValueError``. With ``fast_jpeg``
@@ -82,7 +84,7 @@ def read_scaled(
                 f"{source_size[0]}x{source_size[1]}"
             )
             raise ValueError(msg)
-    return resize_image(img, size)
+    return resize_image(img, size, resize_filter)
 
 
 class ImageCache:
@@ -112,10 +114,12 @@ class ImageCache:
         self.hits = 0
         self.misses = 0
 
-    def _key_path(self, path: Path, size: tuple[int, int]) -> Path:
+    def _key_path(self, path: Path, size: tuple[int, int], resize_filter: str) -> Path:
         st = path.stat()
         mode = "fast" if self.fast_jpeg else "full"
         key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}|{mode}"
+        if resize_filter != "area":  # area images keep the keys they had before the filter
+            key += f"|{resize_filter}"
         digest = hashlib.sha1(key.encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.{self.fmt}"
 
@@ -124,8 +128,10 @@ class ImageCache:
         path: str | Path,
         size: tuple[int, int],
         source_size: tuple[int, int] | None = None,
+        resize_filter: str = "area",
     ) -> np.ndarray:
-        """The image at ``path`` resized to ``size`` = (w, h): RGB uint8 ``(h, w, 3)``.
+        """The image at ``path`` resized to ``size`` = (w, h) with ``resize_filter``: RGB
+        uint8 ``(h, w, 3)``.
 
         ``source_size`` (w, h, the recorded size), when given, allows a faster reduced JPEG
         decode and is checked against the file on a cache miss (see ``read_scaled``).
@@ -135,15 +141,15 @@ class ImageCache:
             msg = f"image not found: {path}"
             raise FileNotFoundError(msg)
         if not self.enabled:
-            return read_scaled(path, size, source_size, self.fast_jpeg)
-        cached = self._key_path(path, size)
+            return read_scaled(path, size, source_size, self.fast_jpeg, resize_filter)
+        cached = self._key_path(path, size, resize_filter)
         if cached.is_file():
             img = self._read(cached)
             if img is not None:
                 self.hits += 1
                 return img
         self.misses += 1
-        img = read_scaled(path, size, source_size, self.fast_jpeg)
+        img = read_scaled(path, size, source_size, self.fast_jpeg, resize_filter)
         self._write(cached, img)
         return img
 

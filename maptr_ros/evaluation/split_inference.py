@@ -84,6 +84,7 @@ def _predict_split(
         version,
         split,
         image_size=cfg.image_size,  # as in training, whatever size the dataset stores
+        resize_filter=cfg.resize_filter,
         pixel_mean=cfg.pixel_mean,
         pixel_std=cfg.pixel_std,
         camera_names=cfg.camera_names,

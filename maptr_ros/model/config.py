@@ -14,7 +14,7 @@ from typing import Any
 from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
-from maptr_ros.model.preprocess import PIXEL_MEAN, PIXEL_STD
+from maptr_ros.model.preprocess import PIXEL_MEAN, PIXEL_STD, RESIZE_FILTERS
 from maptr_ros.nuscenes_rig import CAMERA_NAMES, IMAGE_HEIGHT, IMAGE_WIDTH
 
 
@@ -30,6 +30,9 @@ class MapTRConfig:
         image_scale: factor applied to the 1600x900 camera images before padding.
         input_size: padded network input ``(H, W)`` in pixels, multiples of 32.
         pixel_mean, pixel_std: RGB normalisation on the 0-255 scale.
+        resize_filter: how camera images are scaled to the network's size
+            (``maptr_ros.model.preprocess.resize_image``): ``bilinear``, the reference's,
+            or ``area``, what ``small`` and the older maptr_ros models were trained on.
         camera_names: the trained cameras; the network's camera dimension follows this order.
         pc_range: BEV range ``(x_min, y_min, z_min, x_max, y_max, z_max)`` in metres.
         bev_h, bev_w: BEV grid cells along y (rows) and x (columns).
@@ -73,6 +76,7 @@ class MapTRConfig:
     input_size: tuple[int, int] = (192, 320)
     pixel_mean: tuple[float, float, float] = PIXEL_MEAN
     pixel_std: tuple[float, float, float] = PIXEL_STD
+    resize_filter: str = "bilinear"
     camera_names: tuple[str, ...] = CAMERA_NAMES
     pc_range: tuple[float, float, float, float, float, float] = PC_RANGE
     bev_h: int = 80
@@ -121,6 +125,9 @@ class MapTRConfig:
             raise ValueError(msg)
         if self.backbone_stages not in (3, 4):
             msg = f"backbone_stages must be 3 or 4, got {self.backbone_stages}"
+            raise ValueError(msg)
+        if self.resize_filter not in RESIZE_FILTERS:
+            msg = f"resize_filter must be one of {RESIZE_FILTERS}, got {self.resize_filter!r}"
             raise ValueError(msg)
         if self.bev_self_attn not in BEV_SELF_ATTN:
             msg = f"bev_self_attn must be one of {BEV_SELF_ATTN}, got {self.bev_self_attn!r}"
@@ -201,6 +208,7 @@ LEGACY: dict[str, Any] = {
     "aux_bev_seg": False,
     "aux_pv_seg": False,
     "aux_depth": False,
+    "resize_filter": "area",
 }
 
 #: MapTR-nano as the reference config ``maptr_nano_r18_110e``.
@@ -224,7 +232,8 @@ TINY = MapTRConfig(
 #: padded to 192x128; stride-16 features, 8x12 per camera: the stride-32 map would be 4x6,
 #: too coarse to place lines), a 1.5 m BEV grid of 40x20 cells, 128 channels, 50 queries,
 #: 2 decoder layers, no attention-probability dropout (it forces the slow attention path on
-#: CPU). It keeps the compact encoder (``LEGACY``) that the shipped default model has.
+#: CPU). It keeps the compact encoder and the area filter (``LEGACY``) that the shipped
+#: default model has.
 SMALL = MapTRConfig(
     name="small",
     backbone_depth=18,

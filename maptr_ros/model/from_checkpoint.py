@@ -32,8 +32,14 @@ def checkpoint_config(
     Raises:
         CheckpointError: the stored config is invalid, or its name is not ``expected_name``.
     """
+    stored = dict(ckpt["config"])
+    origin = ckpt.get("origin")
+    if isinstance(origin, Mapping) and origin.get("official") and "resize_filter" not in stored:
+        # Official weights were trained on the reference's bilinear resize, whenever
+        # maptr-convert wrote them (before the field existed: its LEGACY value is ours).
+        stored["resize_filter"] = "bilinear"
     try:
-        config = MapTRConfig.from_dict(dict(ckpt["config"]))
+        config = MapTRConfig.from_dict(stored)
     except (TypeError, ValueError) as exc:
         msg = f"checkpoint {path} holds an invalid model config: {exc}"
         raise CheckpointError(msg) from None

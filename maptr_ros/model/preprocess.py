@@ -12,8 +12,11 @@ path:
   same ``lidar2img`` however they were decoded on the way (full size, or a JPEG decoded at a
   reduced size): only the calibrated size and the network's image size enter.
 * ``PIXEL_MEAN`` and ``PIXEL_STD`` are the normalisation (the reference's, RGB, 0-255).
-* Images are resized with an area filter when shrinking (``resize_image``), normalised into
-  ``(3, H, W)`` float32 and zero-padded at the bottom and right, which moves no pixel.
+* Images are resized (``resize_image``) with the network's ``resize_filter``: ``bilinear``,
+  the reference's (the official checkpoints were trained on it), or ``area``, which averages
+  every source pixel when shrinking (what ``small`` and the older maptr_ros models were
+  trained on). They are then normalised into ``(3, H, W)`` float32 and zero-padded at the
+  bottom and right, which moves no pixel.
 
 The random augmentations of training are in ``maptr_ros.data.augment``.
 """
@@ -74,12 +77,29 @@ def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
     return max(1, int(width * scale + 0.5)), max(1, int(height * scale + 0.5))
 
 
-def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resize an image ``(H, W, C)`` to ``size`` = (width, height) (area filter to shrink)."""
+#: ``resize_image``'s filters.
+RESIZE_FILTERS: tuple[str, ...] = ("bilinear", "area")
+
+
+def resize_image(
+    image: np.ndarray, size: tuple[int, int], resize_filter: str = "area"
+) -> np.ndarray:
+    """Resize an image ``(H, W, C)`` to ``size`` = (width, height).
+
+    ``bilinear``: OpenCV's bilinear filter, as the reference (mmcv's ``imresize``) resizes;
+    the reference resizes the normalised float image, this the uint8 one before normalising:
+    the same where the filter's taps fall on pixels (nano's 1/5), within half a grey level
+    where they fall between them (tiny's 1/2). ``area``: the area filter when shrinking,
+    bilinear when enlarging.
+    """
     h, w = image.shape[:2]
     if tuple(size) == (w, h):
         return image
-    interp = cv2.INTER_AREA if size[0] < w else cv2.INTER_LINEAR
+    if resize_filter not in RESIZE_FILTERS:
+        msg = f"resize_filter must be one of {RESIZE_FILTERS}, got {resize_filter!r}"
+        raise ValueError(msg)
+    shrink = size[0] < w
+    interp = cv2.INTER_AREA if resize_filter == "area" and shrink else cv2.INTER_LINEAR
     return cv2.resize(image, tuple(size), interpolation=interp)
 
 
@@ -201,6 +221,7 @@ def prepare_inputs(
     mean: Sequence[float] = PIXEL_MEAN,
     std: Sequence[float] = PIXEL_STD,
     image_size: tuple[int, int] | None = None,
+    resize_filter: str = "area",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Network inputs of one camera set, prepared exactly as ``MapDataset`` prepares them.
 
@@ -209,8 +230,8 @@ def prepare_inputs(
             refer to, or None for a missing camera (its input is zero, its mask False).
         intrinsics: ``(3, 3)`` per camera.
         T_camera_from_bev: ``(4, 4)`` per camera.
-        image_scale, pad_divisor, mean, std, image_size: as the dataset's (``image_size``,
-            (width, height), overrides ``image_scale``).
+        image_scale, pad_divisor, mean, std, image_size, resize_filter: as the dataset's
+            (``image_size``, (width, height), overrides ``image_scale``).
 
     Returns:
         images ``(N, 3, H, W)`` float32, lidar2img ``(N, 4, 4)`` float32 and camera_mask
@@ -226,7 +247,7 @@ def prepare_inputs(
     for img, k, t in zip(images, intrinsics, T_camera_from_bev, strict=True):
         h, w = img.shape[:2] if img is not None else (ref_h, ref_w)
         size = tuple(image_size) if image_size is not None else scaled_size(w, h, image_scale)
-        resized.append(None if img is None else resize_image(img, size))
+        resized.append(None if img is None else resize_image(img, size, resize_filter))
         lidar2img.append(lidar2img_matrix(k, np.asarray(t, dtype=np.float64), (w, h), size))
     batch = normalized_batch(resized, pad_divisor, mean, std)
     mask = np.array([im is not None for im in resized])
@@ -239,6 +260,7 @@ def camera_set_inputs(
     input_size: Sequence[int],
     mean: Sequence[float] = PIXEL_MEAN,
     std: Sequence[float] = PIXEL_STD,
+    resize_filter: str = "area",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Network inputs of one camera set, each camera fitted into the input.
 
@@ -247,6 +269,7 @@ def camera_set_inputs(
         camera_names: the network's cameras, in input order.
         input_size: the network's padded input ``(H, W)``.
         mean, std: the normalisation (the network config's).
+        resize_filter: ``resize_image``'s filter (the network config's).
 
     Returns:
         images ``(N_cam, 3, H, W)`` float32 (normalised, zero where a camera is missing),
@@ -264,7 +287,7 @@ def camera_set_inputs(
             continue
         camera_size = view.calibrated_size
         size = network_image_size(camera_size, (in_h, in_w))
-        scaled = resize_image(view.image, size)
+        scaled = resize_image(view.image, size, resize_filter)
         sh, sw = min(scaled.shape[0], in_h), min(scaled.shape[1], in_w)
         _normalize_into(scaled[:sh, :sw], images[i, :, :sh, :sw], mean, std)
         lidar2img[i] = lidar2img_matrix(view.intrinsics, view.T_camera_from_bev, camera_size, size)

@@ -134,6 +134,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             cfg.version,
             split,
             image_size=image_size,
+            resize_filter=model_config.resize_filter,
             pixel_mean=model_config.pixel_mean,
             pixel_std=model_config.pixel_std,
             camera_names=model_config.camera_names,
