@@ -111,3 +111,27 @@ def test_official_conversions_from_before_the_field_resize_bilinearly() -> None:
     converted = {"config": older, "origin": {"official": "maptr_nano_r18_110e"}}
     assert checkpoint_config(converted, "nano.pt").resize_filter == "bilinear"
     assert checkpoint_config({"config": older}, "ours.pt").resize_filter == "area"
+
+
+def test_area_filter_halves_first_and_stays_close_to_one_area_step() -> None:
+    rng = np.random.default_rng(2)
+    yy, xx = np.mgrid[0:900, 0:1600]
+    ramps = np.stack([xx * 0.15, yy * 0.25, (xx + yy) * 0.1], -1)
+    image = np.clip(ramps + rng.normal(0.0, 20.0, ramps.shape), 0, 255).astype(np.uint8)
+
+    def one_area_step(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+
+    # 8.33x: halvings to 400 x 225, then one area step (measured 0.89 grey levels here)
+    ours = resize_image(image, (192, 108), "area").astype(int)
+    assert np.abs(ours - one_area_step(image, (192, 108))).mean() < 1.5
+    for size in ((320, 180), (400, 225)):  # whole ratios: one area step, a box filter
+        expected = one_area_step(image, size)
+        np.testing.assert_array_equal(resize_image(image, size, "area"), expected)
+    halved = resize_image(image, (800, 450), "area")  # an exact halving: 2 x 2 means
+    means = image.reshape(450, 2, 800, 2, 3).astype(float).mean(axis=(1, 3))
+    assert np.abs(halved - means).max() <= 0.5 + 1e-9
+    crop = image[:180, :320]  # under 2x: one area step
+    np.testing.assert_array_equal(
+        resize_image(crop, (192, 108), "area"), one_area_step(crop, (192, 108))
+    )

@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.model.preprocess import jpeg_reduction, resize_image
+from maptr_ros.model.preprocess import RESIZE_VERSION, jpeg_reduction, resize_image
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
@@ -118,8 +118,7 @@ class ImageCache:
         st = path.stat()
         mode = "fast" if self.fast_jpeg else "full"
         key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}|{mode}"
-        if resize_filter != "area":  # area images keep the keys they had before the filter
-            key += f"|{resize_filter}"
+        key += f"|{resize_filter}|{RESIZE_VERSION}"
         digest = hashlib.sha1(key.encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.{self.fmt}"
 

@@ -79,6 +79,9 @@ def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
 
 #: ``resize_image``'s filters.
 RESIZE_FILTERS: tuple[str, ...] = ("bilinear", "area")
+#: Bump when ``resize_image`` changes its pixels: cached images (``maptr_ros.data``) are keyed
+#: by it, so that none predates the change.
+RESIZE_VERSION = 2
 
 
 def resize_image(
@@ -90,7 +93,11 @@ def resize_image(
     the reference resizes the normalised float image, this the uint8 one before normalising:
     the same where the filter's taps fall on pixels (nano's 1/5), within half a grey level
     where they fall between them (tiny's 1/2). ``area``: the area filter when shrinking,
-    bilinear when enlarging.
+    bilinear when enlarging. A reduction by a ratio that is not a whole number is done as
+    exact halvings (2 x 2 means) while the image stays at least twice the target and its
+    sides even, then one area step: OpenCV's area filter at such ratios is several times
+    slower than its halving (1600 x 900 to 192 x 108: about 5x), and the two differ by
+    about a grey level on average on a noisy image (``test/test_preprocess.py``).
     """
     h, w = image.shape[:2]
     if tuple(size) == (w, h):
@@ -98,9 +105,15 @@ def resize_image(
     if resize_filter not in RESIZE_FILTERS:
         msg = f"resize_filter must be one of {RESIZE_FILTERS}, got {resize_filter!r}"
         raise ValueError(msg)
-    shrink = size[0] < w
-    interp = cv2.INTER_AREA if resize_filter == "area" and shrink else cv2.INTER_LINEAR
-    return cv2.resize(image, tuple(size), interpolation=interp)
+    if resize_filter == "bilinear" or size[0] >= w:
+        return cv2.resize(image, tuple(size), interpolation=cv2.INTER_LINEAR)
+    whole_ratio = w % size[0] == 0 and h % size[1] == 0  # a box filter, no halvings
+    while not whole_ratio and w % 2 == h % 2 == 0 and w >= 2 * size[0] and h >= 2 * size[1]:
+        w, h = w // 2, h // 2
+        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+    if (w, h) == tuple(size):
+        return image
+    return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
 
 
 def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
