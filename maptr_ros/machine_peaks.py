@@ -115,10 +115,23 @@ def _measure(kind: str, precision: str, budget_s: float) -> Peak:
         if kind == "conv":
             rate = conv_flops() / best_seconds(_conv(precision), budget_s)
         else:
-            rate = max(2 * n**3 / best_seconds(_gemm(precision, n), budget_s) for n in GEMM_SIZES)
+            rate = _gemm_rate(precision, budget_s)
     except (RuntimeError, NotImplementedError) as exc:  # e.g. no int8 engine on this CPU
         return Peak(kind, precision, None, f"{type(exc).__name__}: {exc}".splitlines()[0])
     return Peak(kind, precision, rate / 1e9)
+
+
+def _gemm_rate(precision: str, budget_s: float) -> float:
+    """Best FLOP/s over ``GEMM_SIZES``, smallest first, stopping after a size whose best call
+    took longer than the budget: a kernel that slow (bf16 emulated on a CPU without native
+    bf16: about 1 GFLOP/s, 17 s per 2048 call) gains nothing from a larger size."""
+    rate = 0.0
+    for n in GEMM_SIZES:
+        seconds = best_seconds(_gemm(precision, n), budget_s)
+        rate = max(rate, 2 * n**3 / seconds)
+        if seconds > budget_s:
+            break
+    return rate
 
 
 def format_peaks(peaks: dict[str, Peak], threads: int) -> str:

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from maptr_ros import machine_peaks
 from maptr_ros.machine_peaks import (
     KINDS,
     PRECISIONS,
@@ -61,3 +62,17 @@ def test_stage_rates_divide_flops_by_time_and_by_the_matching_peak():
     assert "50% conv-int8" in row and "n/a" not in row
     assert "n/a" in format_rates("eager-fp32", fp32)
     assert "backbone+neck GFLOP/s (% peak)" in rates_header()
+
+
+def test_a_slow_gemm_is_not_timed_at_the_larger_sizes(monkeypatch):
+    sizes = []
+
+    def slow(fn, budget_s, min_calls=2):
+        sizes.append(fn)
+        return 10.0 * budget_s + 1.0
+
+    monkeypatch.setattr(machine_peaks, "best_seconds", slow)
+    peak = machine_peaks._measure("gemm", "bf16", budget_s=0.01)
+    assert len(sizes) == 1 and peak.gflops is not None  # the first size only
+    n = machine_peaks.GEMM_SIZES[0]
+    assert peak.gflops == pytest.approx(2 * n**3 / (0.1 + 1.0) / 1e9)
