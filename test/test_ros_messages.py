@@ -16,7 +16,12 @@ from maptr_ros.rig_calibration import (
     nuscenes_rig,
     save_calibration,
 )
-from maptr_ros.ros.messages import elements_msg_to_markers, elements_to_msg, msg_to_elements
+from maptr_ros.ros.messages import (
+    elements_msg_to_markers,
+    msg_to_elements,
+    output_map,
+    output_map_to_msg,
+)
 from maptr_ros.ros.node_params import PARAMETERS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,7 +32,8 @@ def test_elements_round_trip_through_the_message() -> None:
     ring = np.array([[1.0, 2.0], [4.0, 2.0], [4.0, 6.0], [1.0, 2.0]])
     line = np.array([[-5.0, -20.0], [-5.0, 0.0], [-4.0, 25.0]])
     elements = [MapElement(0, line, 0.4), MapElement(1, ring, 0.9, closed=True)]
-    msg = elements_to_msg(elements, T, 1_533_151_603_512_404_000, "base_link", "m", ["CAM_FRONT"])
+    out = output_map(elements, T, 1_533_151_603_512_404_000, "base_link", "m", ["CAM_FRONT"])
+    msg = output_map_to_msg(out)
     assert msg.header.stamp.sec == 1_533_151_603 and msg.header.stamp.nanosec == 512_404_000
     assert [e.label for e in msg.elements] == ["ped_crossing", "divider"]  # by score
     assert len(msg.elements[0].points) == 3  # the ring's repeated vertex is dropped

@@ -33,10 +33,12 @@ from maptr_ros.data.ego_track import EgoPose, ego_track
 from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.frames import invert_transform, matrix_to_quaternion
 from maptr_ros.nuscenes_rig import LIDAR_NAME
-from maptr_ros.ros.messages import elements_to_msg, ns_to_stamp
+from maptr_ros.ros.cdr import map_elements_cdr
+from maptr_ros.ros.messages import ns_to_stamp, output_map
 from maptr_ros.ros.topics import (
     CAMERA_INFO_TOPIC,
     COMPRESSED_TOPIC,
+    ELEMENTS_TYPE,
     GT_TOPIC,
     IMAGE_TOPIC,
     TF_STATIC_TOPIC,
@@ -164,13 +166,13 @@ def convert(
                 else:
                     jpeg = CompressedImage(header=header, format="jpeg", data=data)
                     bag.write(COMPRESSED_TOPIC.format(camera=cam), jpeg, stamp_ns)
-            gt = elements_to_msg(
+            gt = output_map(
                 reader.map_elements(record),
                 record.T_ego_from_bev,
                 stamp_ns,
                 BASE_FRAME,
                 GT_MODEL_ID,
             )
-            bag.write(GT_TOPIC, gt, stamp_ns)
+            bag.write_cdr(GT_TOPIC, ELEMENTS_TYPE, map_elements_cdr(gt), stamp_ns)
         _write_poses(bag, poses, None)  # the sweeps after the last key frame
     return len(records)

@@ -84,7 +84,7 @@ class CdrWriter:
         if len(pts):
             self.raw(np.ascontiguousarray(pts, dtype="<f8").tobytes(), 8)
 
-    def bytes(self) -> bytes:
+    def getvalue(self) -> bytes:
         """The message so far."""
         return bytes(self.buf)
 
@@ -105,7 +105,7 @@ def map_elements_cdr(out: OutputMap) -> bytes:
         w.pack(_FLOAT32, 4, float(out.scores[i]))
         w.uint8(bool(out.closed[i]))
         w.points(out.element_points(i))
-    return w.bytes()
+    return w.getvalue()
 
 
 def markers_cdr(out: OutputMap, line_width: float = 0.15) -> bytes:
@@ -122,7 +122,7 @@ def markers_cdr(out: OutputMap, line_width: float = 0.15) -> bytes:
             pts = np.concatenate([pts, pts[:1]])  # RViz draws the ring closed
         rgba = (r, g, b, max(scores[i], 0.2))
         _marker(w, out, _LINE_STRIP, _ADD, i, line_width, rgba, pts)
-    return w.bytes()
+    return w.getvalue()
 
 
 def _marker(

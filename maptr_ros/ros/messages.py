@@ -114,26 +114,6 @@ def output_map_to_msg(out: OutputMap) -> MapElementArray:
     return msg
 
 
-def elements_to_msg(
-    elements: Sequence[MapElement],
-    T_base_from_bev: np.ndarray,
-    stamp_ns: int,
-    frame_id: str = "base_link",
-    model_id: str = "",
-    cameras: Sequence[str] = (),
-    inference_ms: float = 0.0,
-) -> MapElementArray:
-    """Map elements in the BEV frame as a ``MapElementArray`` in ``frame_id``.
-
-    Closed elements lose their repeated last vertex: in the message, ``closed`` says that the
-    last point connects to the first.
-    """
-    out = output_map(
-        elements, T_base_from_bev, stamp_ns, frame_id, model_id, cameras, inference_ms
-    )
-    return output_map_to_msg(out)
-
-
 def _open_ring(element: MapElement) -> np.ndarray:
     """``pts_bev (K, 2)`` of an element, without the repeated last vertex of a closed one."""
     pts_bev = np.asarray(element.pts_bev, dtype=np.float64).reshape(-1, 2)
@@ -141,7 +121,8 @@ def _open_ring(element: MapElement) -> np.ndarray:
 
 
 def msg_to_elements(msg: MapElementArray, T_base_from_bev: np.ndarray) -> list[MapElement]:
-    """Inverse of ``elements_to_msg``: elements in the BEV frame, closed rings re-closed."""
+    """Inverse of ``output_map_to_msg(output_map(...))``: elements in the BEV frame, closed
+    rings re-closed."""
     elements = []
     for e in msg.elements:
         pts_base = np.array([[p.x, p.y, p.z] for p in e.points], dtype=np.float64).reshape(-1, 3)
