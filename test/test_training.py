@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -18,9 +19,10 @@ from nuscenes_tiny import VERSION, write_dataset
 from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.training.cli import main
-from maptr_ros.training.metrics import MetricsLog, plot_loss_curve
+from maptr_ros.training.metrics import MetricsLog, epoch_history, plot_loss_curve, read_metrics
 from maptr_ros.training.optim import lr_factor, param_groups
 from maptr_ros.training.sampler import ResumableBatchSampler
+from maptr_ros.training.trainer import _StopFlag
 
 # Small camera images keep the small config's steps fast (120x68 pixels after scaling).
 IMAGE_SIZE = (800, 450)
@@ -214,3 +216,40 @@ def test_loss_curve_shows_map_over_training_hours(tmp_path):
     with_time_panel = curve(tmp_path / "b", with_val=True)
     assert with_time_panel[0] == losses_only[0]
     assert with_time_panel[1] > 1.5 * losses_only[1]
+
+
+def test_history_table_counts_stalled_windows_at_the_median(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    log = MetricsLog(run)
+    # 10-step windows at 2 s per step, one of them stalled (a stopped process) at 50 s.
+    for step, sec in ((10, 2.0), (20, 2.0), (30, 50.0), (40, 2.0)):
+        log.write("train", step=step, epoch=0, loss=1.0, sec_per_step=sec)
+    log.write("val", step=20, epoch=1, train_hours=40 / 3600, mAP=10.0,
+              AP_divider=9.0, AP_ped_crossing=10.0, AP_boundary=11.0)  # fmt: skip
+    log.write("val", step=40, epoch=2, train_hours=540 / 3600, mAP=20.0,
+              AP_divider=19.0, AP_ped_crossing=20.0, AP_boundary=21.0)  # fmt: skip
+    history, median = epoch_history(read_metrics(run / "metrics.jsonl"))
+    assert median == 2.0
+    assert [e.epoch for e in history] == [1, 2]
+    assert history[0].busy_hours == pytest.approx(40 / 3600)
+    assert history[1].busy_hours == pytest.approx(80 / 3600)  # the 500 s window counts 20 s
+    assert history[1].clock_hours == pytest.approx(540 / 3600)
+    assert history[1].class_ap == {"divider": 19.0, "ped_crossing": 20.0, "boundary": 21.0}
+
+    assert main(["--out", str(run), "--history"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].startswith("| epoch | step |") and "boundary" in table[0]
+    assert table[3] == "| 2 | 40 | 0.15 | 0.02 | 20.0 | 19.0 | 20.0 | 21.0 |"
+    assert main(["--out", str(tmp_path / "none"), "--history"]) == 2
+    assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGCONT"), reason="POSIX signals")
+def test_stop_flag_notes_a_continue_after_a_stop():
+    with _StopFlag() as flag:
+        assert not flag.take_continued()
+        os.kill(os.getpid(), signal.SIGCONT)  # what the shell sends after SIGSTOP or Ctrl-Z
+        assert flag.take_continued()
+        assert not flag.take_continued()
+        assert not flag.requested  # a continue is not a request to stop

@@ -4,6 +4,7 @@ Examples::
 
     maptr-train --config nano --dataroot data/nuscenes --out runs/nano
     maptr-train --out runs/nano --resume            # continue exactly where it stopped
+    maptr-train --out runs/nano --history           # validation mAP and hours per epoch
     torchrun --nproc-per-node 4 -m maptr_ros.training.cli --config nano ...   # multi-GPU
 """
 
@@ -18,6 +19,7 @@ from typing import Any
 
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint
 from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
+from maptr_ros.training.metrics import METRICS_FILE, epoch_history, format_history, read_metrics
 from maptr_ros.training.trainer import fit
 
 #: CLI flag destinations that map onto ``TrainConfig`` fields of another name.
@@ -40,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         default=False,
         help="continue from OUT/last.pt; unset flags keep the checkpoint's values",
+    )
+    run.add_argument(
+        "--history",
+        action="store_true",
+        default=False,
+        help="print OUT's validation mAP and training hours per epoch, and exit",
     )
     run.add_argument(
         "--init-weights",
@@ -121,7 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     """The run's ``TrainConfig`` and whether to resume; raises ValueError on bad input."""
-    given: dict[str, Any] = {_RENAMED.get(k, k): v for k, v in vars(args).items() if k != "resume"}
+    given: dict[str, Any] = {
+        _RENAMED.get(k, k): v for k, v in vars(args).items() if k not in ("resume", "history")
+    }
     resume = bool(args.resume)
     if resume:
         ckpt = load_checkpoint(Path(args.out) / "last.pt")
@@ -136,6 +146,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``maptr-train``."""
     args = build_parser().parse_args(argv)
+    if args.history:
+        return print_history(Path(args.out))
     try:
         cfg, resume = config_from_args(args)
         if not resume and (Path(cfg.out) / "last.pt").exists():
@@ -149,6 +161,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"maptr-train: error: {exc}", file=sys.stderr)
         return 2
     print(f"run saved in {run_dir}")
+    return 0
+
+
+def print_history(run_dir: Path) -> int:
+    """Print a run's per-epoch table from its metrics log (``--history``)."""
+    path = run_dir / METRICS_FILE
+    if not path.is_file():
+        print(f"maptr-train: error: no {METRICS_FILE} in {run_dir}", file=sys.stderr)
+        return 2
+    history, median = epoch_history(read_metrics(path))
+    if not history:
+        print(f"maptr-train: error: {path} holds no validation yet", file=sys.stderr)
+        return 2
+    print(format_history(history, median))
     return 0
 
 

@@ -72,8 +72,9 @@ class TrainState:
     batch_in_epoch: int = 0
     best_map: float | None = None
     #: Wall-clock seconds spent in training steps over the whole run, resumes included
-    #: (validation and checkpoint saving not counted): the x axis of mAP against time. A
-    #: checkpoint written before this clock existed resumes it from 0.
+    #: (validation, checkpoint saving and time the process was stopped by SIGSTOP or Ctrl-Z
+    #: not counted: that step counts at the previous step's time): the x axis of mAP
+    #: against time. A checkpoint written before this clock existed resumes it from 0.
     train_seconds: float = 0.0
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import statistics
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,76 @@ def read_metrics(path: str | Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return records
+
+
+#: A logging window slower than this many times the run's median step time held a stop or
+#: a restart (the trainer's clock of a run from before it skipped stops counts them).
+STALL_FACTOR = 3.0
+
+
+@dataclass
+class EpochSummary:
+    """One validation of a run: its step, both training clocks (hours) and the APs (%)."""
+
+    epoch: int
+    step: int
+    clock_hours: float | None  # the trainer's own clock, ``train_hours``
+    busy_hours: float | None  # windows slower than STALL_FACTOR x median at the median
+    map_pct: float
+    class_ap: dict[str, float] = field(default_factory=dict)
+
+
+def epoch_history(records: list[dict[str, Any]]) -> tuple[list[EpochSummary], float | None]:
+    """Per-validation summaries of a run's records, and its median seconds per step."""
+    windows = sorted(
+        (r["step"], r["sec_per_step"])
+        for r in records
+        if r.get("kind") == "train" and r.get("sec_per_step") is not None
+    )
+    median = statistics.median(s for _, s in windows) if windows else None
+    busy_at: dict[int, float] = {}
+    busy, previous = 0.0, 0
+    for step, sec_per_step in windows:
+        stalled = median is not None and sec_per_step > STALL_FACTOR * median
+        busy += (median if stalled else sec_per_step) * (step - previous)
+        previous = step
+        busy_at[step] = busy / 3600.0
+    history = []
+    for r in records:
+        if r.get("kind") != "val" or r.get("mAP") is None:
+            continue
+        history.append(
+            EpochSummary(
+                epoch=r.get("epoch", 0),
+                step=r["step"],
+                clock_hours=r.get("train_hours"),
+                busy_hours=busy_at.get(r["step"]),
+                map_pct=r["mAP"],
+                class_ap={k[3:]: v for k, v in r.items() if k.startswith("AP_")},
+            )
+        )
+    return history, median
+
+
+def format_history(history: list[EpochSummary], median: float | None) -> str:
+    """The history as a Markdown table (one row per validation)."""
+    classes = list(history[0].class_ap) if history else []
+    head = ["epoch", "step", "hours, trainer's clock", "hours, stalls at median", "mAP", *classes]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def hours(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    for e in history:
+        cells = [str(e.epoch), str(e.step), hours(e.clock_hours), hours(e.busy_hours)]
+        cells += [f"{e.map_pct:.1f}", *(f"{e.class_ap.get(c, float('nan')):.1f}" for c in classes)]
+        lines.append("| " + " | ".join(cells) + " |")
+    if median is not None:
+        lines.append(
+            f"\nmedian {median:.2f} s per step; stalls: logging windows slower than "
+            f"{STALL_FACTOR:g} x the median (a stopped process, a restart), counted at the median"
+        )
+    return "\n".join(lines)
 
 
 def plot_loss_curve(run_dir: str | Path) -> Path | None:

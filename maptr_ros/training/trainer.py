@@ -92,23 +92,39 @@ class SeededDataset(Dataset):
 
 
 class _StopFlag:
-    """Set by SIGINT/SIGTERM; checked at step boundaries (a second SIGINT aborts)."""
+    """Set by SIGINT/SIGTERM; checked at step boundaries (a second SIGINT aborts).
+
+    Also notes SIGCONT: the process was stopped (SIGSTOP, Ctrl-Z) and has gone on, so the
+    step in progress must not count the stopped time as training.
+    """
 
     def __init__(self) -> None:
         self.requested = False
+        self.continued = False
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> _StopFlag:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        signals = [signal.SIGINT, signal.SIGTERM]
+        if hasattr(signal, "SIGCONT"):  # POSIX only
+            signals.append(signal.SIGCONT)
+        for sig in signals:
             with contextlib.suppress(ValueError):  # not the main thread
                 self._previous[sig] = signal.signal(sig, self._handle)
         return self
+
+    def take_continued(self) -> bool:
+        """Whether a SIGCONT came since the last call."""
+        continued, self.continued = self.continued, False
+        return continued
 
     def __exit__(self, *exc: object) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
     def _handle(self, signum: int, frame: object) -> None:
+        if signum == getattr(signal, "SIGCONT", None):
+            self.continued = True
+            return
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = True
@@ -325,10 +341,15 @@ def _fit(
     window_start = state.train_seconds
 
     with _StopFlag() as stop_flag:
+        last_step_s: float | None = None
 
         def after_step(metrics: dict[str, float]) -> bool:
-            nonlocal clock, window_start
-            state.train_seconds += time.perf_counter() - clock
+            nonlocal clock, window_start, last_step_s
+            step_s = time.perf_counter() - clock
+            if stop_flag.take_continued() and last_step_s is not None:
+                step_s = min(step_s, last_step_s)  # it was stopped during this step
+            last_step_s = step_s
+            state.train_seconds += step_s
             for key, value in metrics.items():
                 window.setdefault(key, []).append(value)
             if state.step % cfg.log_every == 0:
@@ -338,8 +359,8 @@ def _fit(
                 if info.is_main:
                     record = dict(zip(keys, means.tolist(), strict=True))
                     record["lr"] = metrics["lr"]
-                    step_s = state.train_seconds - window_start
-                    record["sec_per_step"] = step_s / len(window["loss"])
+                    window_s = state.train_seconds - window_start
+                    record["sec_per_step"] = window_s / len(window["loss"])
                     record["train_hours"] = state.train_seconds / 3600.0
                     log.write("train", step=state.step, epoch=state.epoch, **record)
                 window.clear()
