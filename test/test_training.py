@@ -22,7 +22,7 @@ from maptr_ros.training.cli import main
 from maptr_ros.training.metrics import MetricsLog, epoch_history, plot_loss_curve, read_metrics
 from maptr_ros.training.optim import lr_factor, param_groups
 from maptr_ros.training.sampler import ResumableBatchSampler
-from maptr_ros.training.trainer import _StopFlag
+from maptr_ros.training.trainer import _StepClock, _StopFlag
 
 # Small camera images keep the small config's steps fast (120x68 pixels after scaling).
 IMAGE_SIZE = (800, 450)
@@ -253,3 +253,13 @@ def test_stop_flag_notes_a_continue_after_a_stop():
         assert flag.take_continued()
         assert not flag.take_continued()
         assert not flag.requested  # a continue is not a request to stop
+
+
+def test_step_clock_counts_a_stopped_step_at_the_previous_steps_time():
+    clock = _StepClock()
+    clock.restart(now=100.0)
+    assert clock.lap(was_stopped=False, now=101.5) == 1.5
+    assert clock.lap(was_stopped=True, now=161.5) == 1.5  # stopped for a minute in this step
+    assert clock.lap(was_stopped=False, now=163.5) == 2.0
+    clock.restart(now=200.0)  # validation and saving in between are not counted
+    assert clock.lap(was_stopped=False, now=201.0) == 1.0

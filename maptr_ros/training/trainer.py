@@ -94,8 +94,8 @@ class SeededDataset(Dataset):
 class _StopFlag:
     """Set by SIGINT/SIGTERM; checked at step boundaries (a second SIGINT aborts).
 
-    Also notes SIGCONT: the process was stopped (SIGSTOP, Ctrl-Z) and has gone on, so the
-    step in progress must not count the stopped time as training.
+    Also notes SIGCONT (``continued``): the process was stopped (SIGSTOP, Ctrl-Z) and has
+    gone on, so the step in progress must not count the stopped time as training.
     """
 
     def __init__(self) -> None:
@@ -104,12 +104,12 @@ class _StopFlag:
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> _StopFlag:
-        signals = [signal.SIGINT, signal.SIGTERM]
+        handlers = {signal.SIGINT: self._handle_stop, signal.SIGTERM: self._handle_stop}
         if hasattr(signal, "SIGCONT"):  # POSIX only
-            signals.append(signal.SIGCONT)
-        for sig in signals:
+            handlers[signal.SIGCONT] = self._handle_continue
+        for sig, handler in handlers.items():
             with contextlib.suppress(ValueError):  # not the main thread
-                self._previous[sig] = signal.signal(sig, self._handle)
+                self._previous[sig] = signal.signal(sig, handler)
         return self
 
     def take_continued(self) -> bool:
@@ -121,14 +121,39 @@ class _StopFlag:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
-    def _handle(self, signum: int, frame: object) -> None:
-        if signum == getattr(signal, "SIGCONT", None):
-            self.continued = True
-            return
+    def _handle_continue(self, signum: int, frame: object) -> None:
+        self.continued = True
+
+    def _handle_stop(self, signum: int, frame: object) -> None:
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = True
         print("\nstop requested: saving at the end of this step", file=sys.stderr)
+
+
+class _StepClock:
+    """Wall-clock seconds of each training step, ``restart`` marking where a step begins.
+
+    A step during which the process was stopped counts at the previous step's time.
+    """
+
+    def __init__(self) -> None:
+        self.started = time.perf_counter()
+        self.last_step_s: float | None = None
+
+    def restart(self, now: float | None = None) -> None:
+        """Start timing from ``now`` (what came before is not training)."""
+        self.started = time.perf_counter() if now is None else now
+
+    def lap(self, was_stopped: bool, now: float | None = None) -> float:
+        """Seconds of the step that ends ``now``; the next one starts there."""
+        now = time.perf_counter() if now is None else now
+        step_s = now - self.started
+        if was_stopped and self.last_step_s is not None:
+            step_s = min(step_s, self.last_step_s)
+        self.last_step_s = step_s
+        self.started = now
+        return step_s
 
 
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
@@ -337,19 +362,14 @@ def _fit(
     )
     window: dict[str, list[float]] = {}
     stopped = False
-    clock = time.perf_counter()  # the end of the previous step, for state.train_seconds
+    clock = _StepClock()  # for state.train_seconds
     window_start = state.train_seconds
 
     with _StopFlag() as stop_flag:
-        last_step_s: float | None = None
 
         def after_step(metrics: dict[str, float]) -> bool:
-            nonlocal clock, window_start, last_step_s
-            step_s = time.perf_counter() - clock
-            if stop_flag.take_continued() and last_step_s is not None:
-                step_s = min(step_s, last_step_s)  # it was stopped during this step
-            last_step_s = step_s
-            state.train_seconds += step_s
+            nonlocal window_start
+            state.train_seconds += clock.lap(stop_flag.take_continued())
             for key, value in metrics.items():
                 window.setdefault(key, []).append(value)
             if state.step % cfg.log_every == 0:
@@ -374,14 +394,14 @@ def _fit(
             periodic = cfg.ckpt_every > 0 and state.step % cfg.ckpt_every == 0
             if flag.item() > 0 or periodic:
                 save(LAST, all_gather_objects(capture_rng_state()))
-            clock = time.perf_counter()
+            clock.restart()  # saving is not training
             return flag.item() > 0
 
         while state.epoch < num_epochs and state.step < total_steps and not stopped:
             seeded_train.epoch = state.epoch
             sampler.set_epoch(state.epoch, state.batch_in_epoch)
             loader = _loader(seeded_train, sampler, cfg, collate)
-            clock = time.perf_counter()  # validation and saving before this are not training
+            clock.restart()  # validation and saving before this are not training
             stopped = train_one_epoch(
                 ddp_model, criterion, loader, optimizer, scaler, state, settings, after_step
             )
