@@ -1,5 +1,6 @@
-"""scripts/model_figures.py end to end: two untrained models on a tiny dataset, every figure
-file the model card keeps in docs/model/, and the check against recorded figures."""
+"""scripts/model_figures.py end to end: the shipped model against an untrained one on two
+short synthetic scenes, every figure file the model card keeps in docs/model/, and the check
+against recorded figures."""
 
 from __future__ import annotations
 
@@ -9,12 +10,10 @@ import shutil
 from pathlib import Path
 
 import pytest
-import torch
-from nuscenes_tiny import VERSION, write_dataset
 
-from maptr_ros.checkpoint import model_payload, save_checkpoint
+from maptr_ros.data.synth import SynthConfig, generate_dataset
 from maptr_ros.evaluation import evaluate, load_gt_json, load_results_json
-from maptr_ros.model import build_model, get_config
+from maptr_ros.predictor import default_checkpoint
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "model_figures.py"
 
@@ -26,41 +25,50 @@ def _load_script():
     return module
 
 
-def _untrained(path: Path, seed: int) -> Path:
-    torch.manual_seed(seed)
-    config = get_config("small")
-    save_checkpoint(path, model_payload(build_model(config), config))
-    return path
-
-
-def test_model_figures_writes_the_cards_files_and_checks_them(tmp_path, capsys):
+def test_model_figures_writes_the_cards_files_and_checks_them(tmp_path, capsys, small_checkpoint):
     figures = _load_script()
-    model = _untrained(tmp_path / "new.pt", seed=0)
-    previous = _untrained(tmp_path / "old.pt", seed=1)
-    data = write_dataset(tmp_path / "tiny", num_samples=2)
+    # Two one-second validation scenes (two key frames each) at the shipped model's scale.
+    config = SynthConfig(scenes=2, val_scenes=2, seed=41, image_scale=0.2, scene_seconds=1.0)
+    data = tmp_path / "synth"
+    generate_dataset(data, config, progress=False)
     out = tmp_path / "out"
+    # The trained model is "new" and the untrained one "previous": their figures differ, so
+    # a file written from the wrong run or the wrong results cannot pass as the right one.
     rc = figures.main([
-        "--model", str(model), "--previous", str(previous), "--data", str(data),
-        "--data777", str(data), "--out", str(out), "--version", VERSION, "--split", "all",
+        "--model", str(default_checkpoint()), "--previous", str(small_checkpoint),
+        "--data", str(data), "--data777", str(data), "--out", str(out),
+        "--version", config.version,
     ])  # fmt: skip
     assert rc == 0
     for name in figures.FIGURES:
         assert (out / f"{name}.json").exists(), name
     assert (out / "model_pr.png").stat().st_size > 1000
 
-    # The fp32 table is the model's results scored against the saved ground truth.
     table = json.loads((out / "val_fp32.json").read_text())
+    previous_table = json.loads((out / "val_previous_fp32.json").read_text())
+    assert table["num_samples"] == 4
+    # Loose bounds: any trained model finds some of the map, an untrained one almost none.
+    assert table["mAP"] > 5.0
+    assert previous_table["mAP"] < table["mAP"]
+    assert json.loads((out / "val_auto.json").read_text())["mAP"] > 5.0
+
+    # The table is the saved results scored against the saved ground truth, and that ground
+    # truth (scores 1) scored as results is a perfect map.
     preds = load_results_json(out / "val_model.json")
     gts = load_gt_json(out / "val_gt.json")
-    assert table["num_samples"] == len(gts) == 2
+    assert len(gts) == 4
     assert evaluate(preds, gts).map_pct == pytest.approx(table["mAP"], abs=1e-9)
+    assert evaluate(gts, gts).map_pct == pytest.approx(100.0)
+
+    # The comparison pairs the right results with the right names, previous as reference.
     comparison = json.loads((out / "compare_val.json").read_text())
     assert comparison["reference"] == "previous"
+    assert comparison["num_units"] == 2
     assert comparison["runs"]["new"]["AP"]["mAP"] == pytest.approx(table["mAP"], abs=1e-9)
-    previous_table = json.loads((out / "val_previous_fp32.json").read_text())
     assert comparison["runs"]["previous"]["AP"]["mAP"] == pytest.approx(
         previous_table["mAP"], abs=1e-9
     )
+    assert comparison["runs"]["new"]["difference_90"]["mAP"][1] > 0.0
     assert f"val_fp32: mAP {table['mAP']:.2f}" in capsys.readouterr().out
 
     # Against itself every difference is zero; a changed figure shows by how much.
