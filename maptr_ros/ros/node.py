@@ -348,6 +348,20 @@ class MapperNode(Node):
         super().destroy_node()
 
 
+def shutdown_rclpy() -> None:
+    """Shut the default context down, if a signal has not already done so.
+
+    rclpy's SIGINT/SIGTERM handler shuts the context down from its own thread, so between
+    ``try_shutdown``'s check and its ``shutdown`` the context can go, and ``shutdown`` then
+    raises "rcl_shutdown already called": a clean exit, not an error.
+    """
+    try:
+        rclpy.try_shutdown()
+    except Exception:
+        if rclpy.ok():
+            raise
+
+
 def main(args: list[str] | None = None) -> None:
     """Console script ``mapper`` (``ros2 run maptr_ros mapper``)."""
     # The worker's Python (between torch kernels) holds the GIL for up to a switch interval
@@ -359,13 +373,13 @@ def main(args: list[str] | None = None) -> None:
     try:
         node = MapperNode()
     except KeyboardInterrupt:  # interrupted while loading the model
-        rclpy.try_shutdown()
+        shutdown_rclpy()
         return
     except Exception as exc:  # start-up errors: one clear line, no traceback
         if not rclpy.ok():  # SIGTERM while starting: a shutdown, not an error
             return
         print(f"[mapper] error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
+        shutdown_rclpy()
         sys.exit(1)
     try:
         executor.add_node(node)
@@ -379,4 +393,4 @@ def main(args: list[str] | None = None) -> None:
     finally:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_rclpy()
