@@ -33,6 +33,7 @@ from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter, ReadReport, message_class, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.rig_calibration import save_calibration
+from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.topics import (
     CLOCK_TOPIC,
     COMPRESSED_TOPIC,
@@ -225,7 +226,7 @@ def replay(
             log.close()
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        shutdown_rclpy(context)
         with lock:
             if writer is not None:
                 writer.__exit__(None, None, None)

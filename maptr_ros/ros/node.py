@@ -43,6 +43,7 @@ from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
 from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
 from maptr_ros.ros.qos_match import MatchedSubscription
+from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
@@ -346,20 +347,6 @@ class MapperNode(Node):
         self._mailbox.close()
         self._worker.join(timeout=1.5)
         super().destroy_node()
-
-
-def shutdown_rclpy() -> None:
-    """Shut the default context down, if a signal has not already done so.
-
-    rclpy's SIGINT/SIGTERM handler shuts the context down from its own thread, so between
-    ``try_shutdown``'s check and its ``shutdown`` the context can go, and ``shutdown`` then
-    raises "rcl_shutdown already called": a clean exit, not an error.
-    """
-    try:
-        rclpy.try_shutdown()
-    except Exception:
-        if rclpy.ok():
-            raise
 
 
 def main(args: list[str] | None = None) -> None:
