@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-import rclpy
-from rclpy.context import Context
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rclpy.context import Context
 
 
 def shutdown_rclpy(context: Context | None = None) -> None:
@@ -13,6 +15,8 @@ def shutdown_rclpy(context: Context | None = None) -> None:
     ``try_shutdown``'s check and its ``shutdown`` the context can go, and ``shutdown`` then
     raises "rcl_shutdown already called": a clean exit, not an error.
     """
+    import rclpy  # here, not at the top: the bag tools import this without starting ROS
+
     try:
         rclpy.try_shutdown(context=context)
     except Exception:
