@@ -15,7 +15,7 @@ from maptr_ros.data.augment import (
     perturb_extrinsics,
     photometric_distortion,
 )
-from maptr_ros.data.dataset import MapDataset, collate, element_targets
+from maptr_ros.data.dataset import JoinedDataset, MapDataset, collate, element_targets
 from maptr_ros.data.image_cache import ImageCache, read_rgb
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, denormalize_bev
@@ -127,6 +127,29 @@ def test_reseed_makes_augmentation_repeatable(tiny_root, tmp_path):
         torch.testing.assert_close(first[key], again[key])
     dataset.reseed(8)
     assert not torch.allclose(dataset[0]["images"], first["images"])
+
+
+def test_joined_dataset_indexes_both_and_forwards_reseed(tiny_root, tmp_path):
+    other = write_dataset(tmp_path / "other", num_samples=3, yaw=0.4)
+    aug = AugmentConfig(gridmask_prob=1.0, extrinsic_noise_rotation=0.02)
+    first = MapDataset(tiny_root, VERSION, cache_dir=tmp_path, train=True, augment=aug)
+    second = MapDataset(other, VERSION, cache_dir=tmp_path, train=True, augment=aug)
+    joined = JoinedDataset([first, second])
+    assert len(joined) == 5
+    assert [r.sample_token for r in joined.records] == [
+        *(r.sample_token for r in first.records),
+        *(r.sample_token for r in second.records),
+    ]
+    assert joined[3]["sample_token"] == second.records[1].sample_token
+    # The trainer reseeds before every sample: the same seed gives the same augmentation
+    # in the second dataset too (its own generator would have moved on).
+    joined.reseed(7)
+    once = joined[4]
+    joined[4]
+    joined.reseed(7)
+    again = joined[4]
+    for key in ("images", "lidar2img"):
+        torch.testing.assert_close(once[key], again[key])
 
 
 def test_camera_dropout_zeroes_images_and_keeps_one(tiny_root, tmp_path):

@@ -180,6 +180,21 @@ def test_cli_reports_bad_input_in_one_line(tmp_path, capsys):
     assert len(err) == 3 and all(line.startswith("maptr-train: error:") for line in err)
 
 
+def test_extra_train_root_joins_the_training_set(tiny_root, tmp_path, capsys):
+    other = write_dataset(tmp_path / "other", num_samples=2, yaw=0.4, image_size=IMAGE_SIZE)
+    out = tmp_path / "joined"
+    # Batch 2 over 2 + 2 samples: 2 steps in the epoch (1 without the second root).
+    argv = _args(tiny_root, out, "--epochs", "1", "--batch-size", "2", "--dropout", "0")
+    assert main([*argv, "--extra-train-root", str(other)]) == 0
+    ckpt = load_checkpoint(out / "last.pt")
+    assert ckpt["state"]["step"] == 2
+    assert list(ckpt["train_config"]["extra_train_dataroots"]) == [str(other)]
+    missing = tmp_path / "missing"
+    argv = _args(tiny_root, tmp_path / "bad", "--extra-train-root", str(missing))
+    assert main(argv) == 2
+    assert f"dataset root not found: {missing}" in capsys.readouterr().err
+
+
 def test_init_weights_starts_from_a_checkpoint_and_checks_its_config(
     tiny_root, tmp_path, small_checkpoint, capsys
 ):

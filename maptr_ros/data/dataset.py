@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import ConcatDataset, Dataset
 
 from maptr_ros.can_bus import can_bus_of_track
 from maptr_ros.data.augment import (
@@ -321,6 +321,27 @@ class MapDataset(Dataset):
             points,
             self.pc_range,
         )
+
+
+class JoinedDataset(ConcatDataset):
+    """Several ``MapDataset`` one after the other, as one training set.
+
+    Like ``ConcatDataset``, and also forwards ``reseed`` (the trainer's per-sample
+    augmentation seed) to the dataset the index falls in.
+    """
+
+    def __init__(self, datasets: Sequence[MapDataset]) -> None:
+        super().__init__(datasets)
+
+    def reseed(self, seed: int) -> None:
+        """Seed every joined dataset's augmentation generator (see ``MapDataset.reseed``)."""
+        for dataset in self.datasets:
+            dataset.reseed(seed)
+
+    @property
+    def records(self) -> list[SampleRecord]:
+        """The samples' records, in joined order."""
+        return [rec for dataset in self.datasets for rec in dataset.records]
 
 
 #: Sample keys of equal shape in every sample, stacked by ``collate``; the dense targets only

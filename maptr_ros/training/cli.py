@@ -5,6 +5,7 @@ Examples::
     maptr-train --config nano --dataroot data/nuscenes --out runs/nano
     maptr-train --out runs/nano --resume            # continue exactly where it stopped
     maptr-train --out runs/nano --history           # validation mAP and hours per epoch
+    maptr-train ... --dataroot data/a --extra-train-root data/b   # train on a's and b's train
     torchrun --nproc-per-node 4 -m maptr_ros.training.cli --config nano ...   # multi-GPU
 """
 
@@ -36,6 +37,14 @@ def build_parser() -> argparse.ArgumentParser:
     run = p.add_argument_group("run")
     run.add_argument("--config", help="model config: nano, tiny or small (default nano)")
     run.add_argument("--dataroot", help="dataset root in the nuScenes layout")
+    run.add_argument(
+        "--extra-train-root",
+        dest="extra_train_dataroots",
+        action="append",
+        metavar="DIR",
+        help="another dataset root whose training split joins training (repeatable; "
+        "validation stays on --dataroot)",
+    )
     run.add_argument("--out", required=True, help="run directory (checkpoints, metrics, plot)")
     run.add_argument(
         "--resume",
@@ -153,9 +162,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not resume and (Path(cfg.out) / "last.pt").exists():
             msg = f"{cfg.out} already holds a run; pass --resume or choose another --out"
             raise TrainConfigError(msg)
-        if not Path(cfg.dataroot).is_dir():
-            msg = f"dataset root not found: {cfg.dataroot}"
-            raise TrainConfigError(msg)
+        for root in (cfg.dataroot, *cfg.extra_train_dataroots):
+            if not Path(root).is_dir():
+                msg = f"dataset root not found: {root}"
+                raise TrainConfigError(msg)
         run_dir = fit(cfg, resume=resume)
     except (TrainConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
         print(f"maptr-train: error: {exc}", file=sys.stderr)

@@ -26,6 +26,9 @@ class TrainConfig:
     Attributes:
         model: model config name (``maptr_ros.model.config``).
         dataroot: dataset root (nuScenes layout, real or synthetic).
+        extra_train_dataroots: more dataset roots (same ``version``) whose ``train_split``
+            joins the training set; validation stays on ``dataroot``'s ``val_split``. For
+            more training scenes without moving the validation scenes.
         out: run directory (checkpoints, metrics, plots).
         version: dataset version folder under ``dataroot``.
         train_split, val_split: split names; an empty ``val_split`` disables validation.
@@ -72,6 +75,7 @@ class TrainConfig:
 
     model: str = "nano"
     dataroot: str = ""
+    extra_train_dataroots: tuple[str, ...] = ()
     out: str = ""
     version: str = "v1.0-trainval"
     train_split: str = "train"
@@ -114,6 +118,8 @@ class TrainConfig:
     depth_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        # Checkpoints and the CLI hand lists; the frozen config keeps a tuple.
+        object.__setattr__(self, "extra_train_dataroots", tuple(self.extra_train_dataroots))
         if self.precision not in PRECISIONS:
             msg = f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
             raise TrainConfigError(msg)

@@ -157,7 +157,11 @@ class _StepClock:
 
 
 def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset, Dataset | None]:
-    """The training (augmented) and validation ``MapDataset`` of a run."""
+    """The training (augmented) and validation ``MapDataset`` of a run.
+
+    The training set joins ``cfg.dataroot``'s training split with those of
+    ``cfg.extra_train_dataroots``, in that order; validation is ``cfg.dataroot``'s alone.
+    """
     # The Predictor fits any camera image to the same size.
     image_size = model_config.image_size
     dense = None
@@ -169,9 +173,9 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             depth=model_config.aux_depth,
         )
 
-    def make(split: str, train: bool) -> Dataset:
+    def make(root: str, split: str, train: bool) -> Dataset:
         return map_dataset.MapDataset(
-            cfg.dataroot,
+            root,
             cfg.version,
             split,
             image_size=image_size,
@@ -185,8 +189,11 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             dense_targets=dense if train else None,
         )
 
-    train_set = make(cfg.train_split, cfg.augment)
-    val_set = make(cfg.val_split, False) if cfg.val_split else None
+    train_set = make(cfg.dataroot, cfg.train_split, cfg.augment)
+    if cfg.extra_train_dataroots:
+        extra = [make(root, cfg.train_split, cfg.augment) for root in cfg.extra_train_dataroots]
+        train_set = map_dataset.JoinedDataset([train_set, *extra])
+    val_set = make(cfg.dataroot, cfg.val_split, False) if cfg.val_split else None
     return train_set, val_set
 
 
