@@ -189,6 +189,9 @@ def test_extra_train_root_joins_the_training_set(tiny_root, tmp_path, capsys):
     ckpt = load_checkpoint(out / "last.pt")
     assert ckpt["state"]["step"] == 2
     assert list(ckpt["train_config"]["extra_train_dataroots"]) == [str(other)]
+    # A resumed run rebuilds the joined set from the checkpoint (the schedule is done).
+    assert main(["--out", str(out), "--resume"]) == 0
+    assert load_checkpoint(out / "last.pt")["state"]["step"] == 2
     missing = tmp_path / "missing"
     argv = _args(tiny_root, tmp_path / "bad", "--extra-train-root", str(missing))
     assert main(argv) == 2
