@@ -326,12 +326,10 @@ class MapDataset(Dataset):
 class JoinedDataset(ConcatDataset):
     """Several ``MapDataset`` one after the other, as one training set.
 
-    Like ``ConcatDataset``, and also forwards ``reseed`` (the trainer's per-sample
-    augmentation seed) to the dataset the index falls in.
+    Like ``ConcatDataset``, and also has ``reseed`` (the trainer's per-sample augmentation
+    seed), which it hands to every joined dataset: the next index then draws from a freshly
+    seeded generator, whichever dataset it falls in.
     """
-
-    def __init__(self, datasets: Sequence[MapDataset]) -> None:
-        super().__init__(datasets)
 
     def reseed(self, seed: int) -> None:
         """Seed every joined dataset's augmentation generator (see ``MapDataset.reseed``)."""
