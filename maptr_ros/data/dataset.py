@@ -336,11 +336,6 @@ class JoinedDataset(ConcatDataset):
         for dataset in self.datasets:
             dataset.reseed(seed)
 
-    @property
-    def records(self) -> list[SampleRecord]:
-        """The samples' records, in joined order."""
-        return [rec for dataset in self.datasets for rec in dataset.records]
-
 
 #: Sample keys of equal shape in every sample, stacked by ``collate``; the dense targets only
 #: where the samples have them.
