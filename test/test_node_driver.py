@@ -276,6 +276,8 @@ def test_input_qos_follows_the_offers_as_ros2_bag_record_does():
 
 def test_the_default_transport_delivers_95_percent_of_every_camera(mapper, driver):
     driver.command("pause")
+    idle = wait_for_status(mapper, lambda status: "missing cameras" in status.message, 30.0)
+    assert "(all: publisher still there" in idle.message, idle.message  # paused, not gone
     for attempt in (1, 2):
         before = image_counts(mapper)
         first, last = driver.burst(BURST)

@@ -51,6 +51,11 @@ from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPI
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
 QOS_REFRESH_S = 1.0
+#: What to try when a camera's publisher is up but its images stop arriving.
+STALL_FIXES = (
+    "restart the driver, send compressed images (input_type:=compressed), or run driver and "
+    "node with FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA"
+)
 #: The interpreter's thread switch interval in the node process, seconds.
 GIL_SWITCH_INTERVAL_S = 0.0005
 #: The synchroniser's attribute for each run-time sync parameter.
@@ -330,7 +335,7 @@ class MapperNode(Node):
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
 
-        problems = [f"missing cameras: {', '.join(missing)}"] if missing else []
+        problems = [self._missing_text(missing)] if missing else []
         for text in behind:
             problems.append(text)
             self.get_logger().warning(text, throttle_duration_sec=10.0)
@@ -341,6 +346,20 @@ class MapperNode(Node):
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
         return values, problems
+
+    def _missing_text(self, missing: list[str]) -> str:
+        """``missing cameras: ...``, saying which of them still have a publisher: a driver
+        that is up but silent (paused, or its images no longer delivered) is not one that
+        left."""
+        text = f"missing cameras: {', '.join(missing)}"
+        published = [c for c in missing if self.count_publishers(self.inputs[f"image_{c}"].topic)]
+        if published:
+            who = "all" if published == missing else ", ".join(published)
+            text += (
+                f" ({who}: publisher still there, so not publishing or not delivered; "
+                f"if the driver still publishes: {STALL_FIXES})"
+            )
+        return text
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the set in progress) and destroy the node."""
