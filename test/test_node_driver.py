@@ -249,10 +249,11 @@ def answered_burst(mapper: dict, driver: DriverProcess, count: int) -> list[MapE
     """Publish ``count`` sets; the node's full answers to them.
 
     Now and then, on a loaded machine, Fast DDS's default transport (UDP + SHM) stops
-    delivering one driver participant's large images to the node altogether, while a new
-    driver process is served at once (seen in about one burst in 30 under load). These tests
-    are not about that transport, so when not one image of a burst reached the node, the
-    driver is replaced and the burst published again, once, with a warning. A burst whose
+    delivering one driver participant's large images to the node altogether (seen in about
+    one burst in 30 under load; in the cases seen, a new driver process was served at
+    once). These tests are not about that transport, so when not one image of a burst
+    reached the node, the driver is replaced and the burst published again, once, with a
+    warning. A burst whose
     images came in but got no answer is the node's failure and fails the test."""
     before = images_received(mapper)
     first, last = driver.burst(count)
