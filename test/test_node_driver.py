@@ -222,6 +222,14 @@ def answers(mapper: dict, first: int, last: int) -> list[MapElementArray]:
     return full_outputs(mapper, first, last)
 
 
+def wait_for_answer_since(mapper: dict, start_ns: int, timeout: float) -> None:
+    """Wait for a full answer stamped ``start_ns`` or later (a new driver's stream: its
+    stamps start at its own clock)."""
+    wait_until(
+        lambda: any(stamp_of(m) >= start_ns for m in full_outputs(mapper)), timeout, "an answer"
+    )
+
+
 def images_received(mapper: dict) -> int:
     """Images of all cameras the node has received, by its latest status."""
     values = values_of(mapper["diagnostics"].messages[-1].status[0])
@@ -232,7 +240,7 @@ def restart_driver(mapper: dict, driver: DriverProcess) -> None:
     """Replace the driver process and wait until the node answers the new one's stream."""
     start = time.time_ns()  # the new driver's stamps start at its clock
     driver.restart()
-    wait_until(lambda: any(stamp_of(m) >= start for m in full_outputs(mapper)), 120.0, "an answer")
+    wait_for_answer_since(mapper, start, 120.0)
     driver.command("pause")
 
 
@@ -400,10 +408,7 @@ def test_a_best_effort_driver_is_matched_best_effort(mapper, driver, tmp_path):
         wait_for_status(
             mapper, lambda s: all(values_of(s).get(k) == v for k, v in expected.items()), 60.0
         )
-        start = time.time_ns()
-        wait_until(
-            lambda: any(stamp_of(m) > start for m in full_outputs(mapper)), 60.0, "an answer"
-        )
+        wait_for_answer_since(mapper, time.time_ns(), 60.0)
     finally:
         replacement.stop()
     assert "qos_changes" in values_of(mapper["diagnostics"].messages[-1].status[0])
