@@ -173,7 +173,11 @@ def main() -> None:
         pass
     finally:
         stop.set()
+        streaming.join()
         executor.shutdown(timeout_sec=1.0)
+        # A spinning thread still inside rclpy's wait at interpreter exit aborts the process
+        # (std::terminate), and an aborted driver lingers in the graph until its lease ends.
+        spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
 
