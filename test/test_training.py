@@ -19,6 +19,7 @@ from nuscenes_tiny import VERSION, write_dataset
 from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.training.cli import main
+from maptr_ros.training.engine import steps_this_epoch
 from maptr_ros.training.metrics import MetricsLog, epoch_history, plot_loss_curve, read_metrics
 from maptr_ros.training.optim import lr_factor, param_groups
 from maptr_ros.training.sampler import ResumableBatchSampler
@@ -155,6 +156,15 @@ def test_lr_schedule_warmup_and_cosine():
     peak = values.index(max(values))
     assert all(a <= b for a, b in itertools.pairwise(values[: peak + 1]))
     assert all(a >= b for a, b in itertools.pairwise(values[peak:]))
+
+
+def test_progress_total_stops_where_max_steps_ends_the_schedule():
+    # A 5080-batch epoch resumed at step 2081 of a 4400-step schedule has 2319 steps left.
+    assert steps_this_epoch(5080 - 2081, 1, 2081, 4400) == 2319
+    assert steps_this_epoch(2999, 1, 2081, 10_000) == 2999  # the epoch ends first
+    assert steps_this_epoch(100, 4, 0, 1000) == 25  # batches grouped by accumulation
+    assert steps_this_epoch(100, 1, 1000, 1000) == 0
+    assert steps_this_epoch(None, 1, 0, 1000) is None
 
 
 def test_sampler_splits_global_batches_and_resumes():

@@ -185,6 +185,20 @@ def grouped(loader: Iterable[Batch], size: int) -> Iterator[list[Batch]]:
             group = []
 
 
+def steps_this_epoch(
+    num_batches: int | None, accum: int, step: int, total_steps: int
+) -> int | None:
+    """Optimiser steps the coming epoch will take: its batches, cut where the schedule ends.
+
+    ``num_batches`` is what the loader still yields this epoch (None when it has no length);
+    ``step`` the steps already done. The progress bar's total, so that a ``--max-steps``
+    run that ends mid-epoch shows the time to its end, not to the epoch's.
+    """
+    if num_batches is None:
+        return None
+    return max(0, min(num_batches // accum, total_steps - step))
+
+
 def train_one_epoch(
     model: nn.Module,
     criterion: SetCriterion,
@@ -203,7 +217,8 @@ def train_one_epoch(
     epoch was stopped early.
     """
     model.train()
-    steps_left = len(loader) // settings.accum if hasattr(loader, "__len__") else None
+    num_batches = len(loader) if hasattr(loader, "__len__") else None
+    steps_left = steps_this_epoch(num_batches, settings.accum, state.step, settings.total_steps)
     bar = tqdm(
         total=steps_left,
         desc=f"epoch {state.epoch + 1}",
