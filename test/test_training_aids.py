@@ -147,6 +147,8 @@ def test_release_drops_the_training_only_parts(tmp_path: Path) -> None:
     assert released["config"]["num_one2many"] == 0 and not released["config"]["aux_depth"]
     assert not any(k.startswith("dense_heads.") for k in released["model"])
     assert released["model"]["decoder.instance_embedding.weight"].shape[0] == 6
+    lean = release_payload(load_checkpoint(path), keep_training_weights=False)
+    assert "training_weights" not in lean and lean["model"].keys() == released["model"].keys()
     out = save_checkpoint(tmp_path / "model.pt", released)
     predictor = Predictor(out, device="cpu", precision="fp32")
     batch = _batch(config)
@@ -154,6 +156,26 @@ def test_release_drops_the_training_only_parts(tmp_path: Path) -> None:
         want = model.eval()(batch["images"], batch["lidar2img"], batch["camera_mask"])[1]
     got = predictor.forward(batch["images"], batch["lidar2img"], batch["camera_mask"])[1]
     torch.testing.assert_close(got, want, atol=2e-3, rtol=0)  # fp16 weights
+
+
+def test_released_model_carries_the_training_weights_on(tmp_path: Path) -> None:
+    """--init-weights from a released file restores its dense heads and one-to-many
+    queries (kept apart under ``training_weights``) rather than starting them again."""
+    from maptr_ros.training.trainer import _load_initial_weights
+
+    torch.manual_seed(0)
+    config = _config(**AIDS)
+    trained = build_model(config)
+    path = save_checkpoint(tmp_path / "run.pt", model_payload(trained, config))
+    model_file = save_checkpoint(tmp_path / "model.pt", release_payload(load_checkpoint(path)))
+    torch.manual_seed(1)
+    target = build_model(config)
+    _load_initial_weights(target, config, str(model_file))
+    want, got = trained.state_dict(), target.state_dict()
+    heads = [k for k in want if k.startswith("dense_heads.")]
+    assert heads
+    for key in [*heads, "decoder.instance_embedding.weight"]:
+        torch.testing.assert_close(got[key], want[key], atol=2e-3, rtol=1e-3)  # fp16 copy
 
 
 def test_init_weights_into_a_model_with_aids(tmp_path: Path) -> None:

@@ -480,11 +480,12 @@ def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) 
         msg = f"--init-weights {path}: its network config differs from {mcfg.name!r}"
         raise CheckpointError(msg)
     # The training-only parts (one-to-many queries, dense heads) may differ: what exists
-    # in both is copied, the rest keeps its initialisation.
+    # in both is copied, the rest keeps its initialisation. A released model keeps them
+    # apart, under ``training_weights``.
     own = model.state_dict()
     weights = {}
-    for key, stored in init["model"].items():
-        if key not in own:
+    for key, stored in {**init["model"], **init.get("training_weights", {})}.items():
+        if key not in own or (_training_only(key) and stored.shape != own[key].shape):
             continue
         if key == "decoder.instance_embedding.weight" and stored.shape != own[key].shape:
             rows = min(stored.shape[0], own[key].shape[0])
