@@ -97,6 +97,18 @@ STAGES = (
         "stage14_candidate_val_fp32",
         "stage14_candidate_train480_fp32",
     ),
+    # Measured on the EPYC, so its gain is over stage 13 measured there too.
+    Stage(
+        "15 (not shipped)",
+        "EPYC",
+        "stage 13's file (dense heads fresh)",
+        268,
+        2200,
+        "1.19",
+        "stage15_candidate_val_fp32",
+        "stage15_candidate_train480_fp32",
+        baseline="stage13_epyc_val_fp32",
+    ),
 )
 
 HEADER = (
