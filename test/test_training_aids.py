@@ -12,6 +12,7 @@ from maptr_ros.model import build_model, get_config
 from maptr_ros.model.aux_heads import num_depth_bins
 from maptr_ros.model.decoder import DecoderLayer
 from maptr_ros.model.losses import build_criterion, depth_classes
+from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 from maptr_ros.model.summary import example_inputs
 from maptr_ros.predictor import Predictor
 from maptr_ros.training.release import release_payload
@@ -145,7 +146,7 @@ def test_release_drops_the_training_only_parts(tmp_path: Path) -> None:
     path = save_checkpoint(tmp_path / "run.pt", model_payload(model, config))
     released = release_payload(load_checkpoint(path))
     assert released["config"]["num_one2many"] == 0 and not released["config"]["aux_depth"]
-    assert not any(k.startswith("dense_heads.") for k in released["model"])
+    assert not any(k.startswith(DENSE_HEADS_PREFIX) for k in released["model"])
     assert released["model"]["decoder.instance_embedding.weight"].shape[0] == 6
     lean = release_payload(load_checkpoint(path), keep_training_weights=False)
     assert "training_weights" not in lean and lean["model"].keys() == released["model"].keys()
@@ -172,7 +173,7 @@ def test_released_model_carries_the_training_weights_on(tmp_path: Path) -> None:
     target = build_model(config)
     _load_initial_weights(target, config, str(model_file))
     want, got = trained.state_dict(), target.state_dict()
-    heads = [k for k in want if k.startswith("dense_heads.")]
+    heads = [k for k in want if k.startswith(DENSE_HEADS_PREFIX)]
     assert heads
     for key in [*heads, "decoder.instance_embedding.weight"]:
         torch.testing.assert_close(got[key], want[key], atol=2e-3, rtol=1e-3)  # fp16 copy

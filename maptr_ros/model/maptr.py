@@ -15,6 +15,9 @@ from maptr_ros.model.config import MapTRConfig, get_config
 from maptr_ros.model.decoder import MapDecoder
 from maptr_ros.model.neck import FPN
 
+#: Prefix of the training-only dense heads' weights in a state dict (``MapTR.dense_heads``).
+DENSE_HEADS_PREFIX = "dense_heads."
+
 
 class MapTR(nn.Module):
     """Online vectorized HD map network (MapTR with a GKT encoder).

@@ -21,6 +21,7 @@ import torch
 
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from maptr_ros.model.from_checkpoint import checkpoint_config
+from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 
 #: Keys of a training checkpoint that a released model keeps.
 KEPT_KEYS: tuple[str, ...] = ("format_version", "config", "class_names", "normalization")
@@ -48,7 +49,7 @@ def release_payload(
 
     weights, training_weights = {}, {}
     for key, value in ckpt["model"].items():
-        if key.startswith("dense_heads."):
+        if key.startswith(DENSE_HEADS_PREFIX):
             training_weights[key] = stored(value)
             continue
         kept = value

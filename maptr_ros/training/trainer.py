@@ -33,6 +33,7 @@ from maptr_ros.data.dense_targets import DenseTargetConfig
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import build_criterion
+from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 from maptr_ros.training.config import TrainConfig
 from maptr_ros.training.distributed import (
     DistInfo,
@@ -485,19 +486,15 @@ def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) 
     own = model.state_dict()
     weights = {}
     for key, stored in {**init["model"], **init.get("training_weights", {})}.items():
-        if key not in own or (_training_only(key) and stored.shape != own[key].shape):
+        if key not in own:
             continue
         if key == "decoder.instance_embedding.weight" and stored.shape != own[key].shape:
             rows = min(stored.shape[0], own[key].shape[0])
             weights[key] = torch.cat([stored[:rows].to(own[key]), own[key][rows:]])
         else:
             weights[key] = stored
-    missing = [k for k in own if k not in weights and not _training_only(k)]
+    missing = [k for k in own if k not in weights and not k.startswith(DENSE_HEADS_PREFIX)]
     if missing:
         msg = f"--init-weights {path}: lacks {', '.join(missing[:5])}"
         raise CheckpointError(msg)
     model.load_state_dict(weights, strict=False)
-
-
-def _training_only(key: str) -> bool:
-    return key.startswith("dense_heads.")
