@@ -109,6 +109,16 @@ STAGES = (
         "stage15_candidate_train480_fp32",
         baseline="stage13_epyc_val_fp32",
     ),
+    Stage(
+        "16 (not shipped)",
+        "EPYC",
+        "stage 15's file (dense heads carried)",
+        268,
+        3200,
+        "1.60",
+        "stage16_candidate_val_fp32",
+        "stage16_candidate_train480_fp32",
+    ),
 )
 
 HEADER = (
