@@ -5,7 +5,9 @@
         --out OUT [--expected docs/model]
 
 ``DATA`` is ``maptr-synth --scenes 140 --val-scenes 12 --seed 2026 --image-scale 0.2``,
-``DATA777`` ``maptr-synth --scenes 3 --val-scenes 3 --seed 777 --image-scale 0.2``. For
+``DATA777`` ``maptr-synth --scenes 15 --val-scenes 15 --seed 777 --image-scale 0.2`` (from
+stage 17 on; the stages before were measured on its first 3 scenes, ``--scenes 3
+--val-scenes 3``, which the larger set reproduces file for file). For
 each it runs what the card names: ``maptr-eval`` of the model in fp32 (the reference path,
 with its results, ground truth and, on DATA, the precision-recall plot), again with
 ``--precision auto --backend auto`` (the node's path), ``maptr-eval`` of the previous model,
