@@ -86,7 +86,9 @@ STAGES = (
     Stage(
         "12", "Xeon", "stage 11", 508, 4400, "2.34", "stage12_val_fp32", "stage12_train480_fp32"
     ),
-    Stage("13 (this file)", "Xeon", "stage 12", 508, 3600, "1.75", "val_fp32", "train480_fp32"),
+    Stage(
+        "13", "Xeon", "stage 12", 508, 3600, "1.75", "stage13_val_fp32", "stage13_train480_fp32"
+    ),
     Stage(
         "14 (not shipped)",
         "Xeon",
@@ -118,6 +120,16 @@ STAGES = (
         "1.60",
         "stage16_candidate_val_fp32",
         "stage16_candidate_train480_fp32",
+    ),
+    Stage(
+        "17 (this file)",
+        "EPYC",
+        "stage 16's file (dense heads carried)",
+        408,
+        3500,
+        "1.70",
+        "val_fp32",
+        "train480_fp32",
     ),
 )
 
