@@ -34,7 +34,7 @@ setup(
             "maptr-eval = maptr_ros.evaluation.cli:main",
             "maptr-compare = maptr_ros.evaluation.compare:main",
             "maptr-bag = maptr_ros.bag.cli:main",
-            "maptr-bench = maptr_ros.inference_bench:main",
+            "maptr-bench = maptr_ros.bench.inference:main",
             "maptr-export = maptr_ros.export:main",
             "maptr-convert = maptr_ros.convert_official:main",
         ],

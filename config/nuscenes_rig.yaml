@@ -1,4 +1,4 @@
-# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/rig_calibration.py)
+# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/camera/rig_calibration.py)
 frame_id: base_link
 bev_frame:
   translation: [0.943713, 0.0, 1.84023]

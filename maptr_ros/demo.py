@@ -28,8 +28,8 @@ from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
-from maptr_ros.predictor import default_checkpoint
 from maptr_ros.ros.graph_isolation import isolate_graph
+from maptr_ros.runtime.predictor import default_checkpoint
 
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / "test" / "data" / "sample_scene"
 

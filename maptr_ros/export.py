@@ -22,10 +22,10 @@ import torch
 
 from maptr_ros.model import build_model
 from maptr_ros.model.config import CONFIGS
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.maptr import MapTR
 from maptr_ros.model.onnx_export import export_onnx
-from maptr_ros.model.summary import example_inputs
-from maptr_ros.predictor import Predictor
+from maptr_ros.runtime.predictor import Predictor
 
 #: Largest point difference (normalised BEV units) the check accepts.
 POINTS_TOLERANCE = 1e-3

@@ -12,7 +12,7 @@ Frames used in this package:
   degrees and an offset of 0.94 m forward, 1.84 m up.
 * ``camera``: OpenCV optical frame, x right, y down, z along the optical axis.
 * ``image``: pixels of the (scaled, padded) network input image; ``lidar2img`` matrices map
-  BEV points to them (the one rule: ``maptr_ros.model.preprocess.lidar2img_matrix``).
+  BEV points to them (the one rule: ``maptr_ros.camera.preprocess.lidar2img_matrix``).
 
 Transforms are 4x4 homogeneous matrices named ``T_<to>_from_<from>``, so that
 ``p_to = T_to_from_from @ p_from`` and names chain: ``T_a_from_c = T_a_from_b @ T_b_from_c``.

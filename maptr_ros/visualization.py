@@ -15,10 +15,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, GROUND_Z_BEV
 from maptr_ros.classes import CLASS_COLORS, CLASS_NAMES
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, project_polyline
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, GROUND_Z_BEV
 
 #: Six-camera layout: front row left to right, back row as nuScenes shows it.
 MOSAIC_LAYOUT: tuple[tuple[str, ...], ...] = (
@@ -178,7 +178,7 @@ def draw_elements_on_image(
         image: ``(H, W, 3)`` uint8 RGB.
         elements: map elements, BEV metres.
         lidar2img: ``(4, 4)`` BEV points to pixels of this image
-            (``maptr_ros.model.preprocess.lidar2img_matrix``).
+            (``maptr_ros.camera.preprocess.lidar2img_matrix``).
         T_ego_from_bev: the LiDAR mounting, to put the elements on the ego's ground plane.
         thickness: line width, pixels.
         score_threshold: elements scoring below it are left out.

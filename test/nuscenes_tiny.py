@@ -6,7 +6,7 @@ divider along y = 0, road dividers along y = +-9 m, a rectangular ped crossing a
 [20, 24] m, y in [-8, 8] m, and an island (a hole in the road segment and the lane) at
 x in [-14, -6] m, y in [-4, -2] m. One scene of ``num_samples`` key frames ``step`` metres
 apart, the ego starting at the origin and heading ``yaw`` radians from east (the road stays
-east-west), with the nuScenes rig (``maptr_ros.nuscenes_rig``).
+east-west), with the nuScenes rig (``maptr_ros.camera.nuscenes_rig``).
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.nuscenes_rig import (
+from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
 )
+from maptr_ros.frames import matrix_to_quaternion
 
 LOCATION = "singapore-onenorth"
 VERSION = "v1.0-tiny"

@@ -17,8 +17,8 @@ from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.bag.offline import run_offline
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
-from maptr_ros.predictor import Predictor
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.runtime.predictor import Predictor
 
 SYNTH_VERSION = "v1.0-synth"
 NUM_SAMPLES = 6  # a 3 s scene at 2 Hz
@@ -326,7 +326,7 @@ def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: P
     """CI's release check: the shipped model in the live node, at rate 1 in lockstep (every
     set answered however loaded the machine), against the golden outputs committed with it
     (``scripts/make_sample_bag.sh``); then a perturbed node fails."""
-    from maptr_ros.predictor import default_checkpoint
+    from maptr_ros.runtime.predictor import default_checkpoint
 
     model = default_checkpoint()
     assert model.is_file() and GOLDEN_BAG.is_dir(), "the shipped model and its golden bag"

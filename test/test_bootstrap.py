@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from nuscenes_tiny import VERSION, write_dataset
 
+from maptr_ros.bench.evaluator import random_dataset
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import EvalError, evaluate, save_gt_json, save_results_json
 from maptr_ros.evaluation.bootstrap import replicate_class_ap, scene_bootstrap
 from maptr_ros.evaluation.compare import main, sample_scenes
 from maptr_ros.evaluation.evaluator import match_detections
-from maptr_ros.evaluation.evaluator_bench import random_dataset
 
 
 @pytest.fixture(scope="module")

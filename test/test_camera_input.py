@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
+from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.camera.preprocess import CameraView, camera_set_inputs
+from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.model.config import get_config
-from maptr_ros.model.preprocess import CameraView, camera_set_inputs
-from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSynchronizer
 from maptr_ros.ros.images import InvalidMessageError

@@ -11,8 +11,8 @@ from maptr_msgs.msg import MapElementArray
 from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import MarkerArray
 
+from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.elements import MapElement
-from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.messages import elements_msg_to_markers, output_map, output_map_to_msg
 

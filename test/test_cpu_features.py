@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features, parse_cpuinfo
-from maptr_ros.model.execution_path import ExecutionPath, choose_path
-from maptr_ros.model.quantize import int8_available
-from maptr_ros.predictor import resolve_path
+from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features, parse_cpuinfo
+from maptr_ros.runtime.execution_path import ExecutionPath, choose_path
+from maptr_ros.runtime.predictor import resolve_path
+from maptr_ros.runtime.quantize import int8_available
 
 BASE = "fpu sse sse2 avx avx2 fma avx512f avx512bw avx512vl"
 #: A Sapphire Rapids Xeon (AMX), a Zen 4 EPYC (AVX-512-BF16 and VNNI, no AMX), an Alder Lake

@@ -8,6 +8,7 @@ import pytest
 import torch
 from nuscenes_tiny import VERSION, write_dataset
 
+from maptr_ros.camera.preprocess import lidar2img_matrix, prepare_inputs, scale_image
 from maptr_ros.classes import MapClass
 from maptr_ros.data.augment import (
     AugmentConfig,
@@ -20,7 +21,6 @@ from maptr_ros.data.image_cache import ImageCache, read_rgb
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, denormalize_bev
 from maptr_ros.geometry import PERMUTATION_FILL, max_permutations
-from maptr_ros.model.preprocess import lidar2img_matrix, prepare_inputs, scale_image
 
 NO_AUG = AugmentConfig(photometric=False, gridmask=False)
 
@@ -256,7 +256,7 @@ def test_cache_checks_the_recorded_image_size(tiny_root, tmp_path):
 
 
 def test_fast_jpeg_decode_is_close_and_cached_apart(tmp_path):
-    from maptr_ros.model.preprocess import jpeg_reduction
+    from maptr_ros.camera.preprocess import jpeg_reduction
 
     assert jpeg_reduction((1600, 900), (320, 180)) == 4
     assert jpeg_reduction((1600, 900), (800, 450)) == 2

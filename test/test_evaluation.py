@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from maptr_ros.bench.evaluator import random_dataset
 from maptr_ros.classes import MapClass
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import EvalError, evaluate
@@ -17,7 +18,6 @@ from maptr_ros.evaluation.chamfer import (
     decisive_chamfer,
     shapely_buffers_intersect,
 )
-from maptr_ros.evaluation.evaluator_bench import random_dataset
 from maptr_ros.evaluation.matching import nearest_gt
 from maptr_ros.evaluation.reference_loop import evaluate_loop
 from maptr_ros.geometry import resample_polyline, resample_polylines_batch

@@ -60,7 +60,7 @@ def test_checkpoint_route_bad_checkpoint_is_one_line(tmp_path, capsys):
 def test_checkpoint_route_feeds_the_network_its_own_image_size(tmp_path, monkeypatch, capsys):
     """A dataset stored at reduced scale (maptr-synth --image-scale 0.2) is resized to the
     checkpoint's input size, not scaled again relative to the stored files."""
-    from maptr_ros.predictor import Predictor
+    from maptr_ros.runtime.predictor import Predictor
 
     torch.manual_seed(0)
     config = get_config("small")

@@ -8,6 +8,7 @@ from decimal import ROUND_DOWN, ROUND_UP, Decimal
 import numpy as np
 import pytest
 
+from maptr_ros.bench.evaluator import random_dataset
 from maptr_ros.classes import CLASS_NAMES, MapClass
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import (
@@ -19,7 +20,6 @@ from maptr_ros.evaluation import (
     save_results_json,
 )
 from maptr_ros.evaluation.cli import main
-from maptr_ros.evaluation.evaluator_bench import random_dataset
 from maptr_ros.formats import pts_reader
 from maptr_ros.formats.pts_reader import split_point_arrays
 from maptr_ros.formats.reference_json import _fast_samples, gt_from_dict, results_from_dict

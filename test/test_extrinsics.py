@@ -7,10 +7,10 @@ import pytest
 from geometry_msgs.msg import TransformStamped
 from tf2_msgs.msg import TFMessage
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.can_bus import GRAVITY, can_bus_vector
 from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
-from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.camera_sync import CameraFrame
 from maptr_ros.ros.ego_pose import CanBusInput, fallback_can_bus
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics

@@ -6,6 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from maptr_ros.camera.nuscenes_rig import (
+    CAMERA_NAMES,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+    T_camera_from_bev,
+)
+from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.frames import (
     PC_RANGE,
     apply_transform,
@@ -19,13 +26,6 @@ from maptr_ros.frames import (
     project_polyline,
     quaternion_to_matrix,
     transform_from_pose,
-)
-from maptr_ros.model.preprocess import lidar2img_matrix
-from maptr_ros.nuscenes_rig import (
-    CAMERA_NAMES,
-    NUSCENES_CAMERAS,
-    NUSCENES_LIDAR,
-    T_camera_from_bev,
 )
 
 

@@ -24,20 +24,20 @@ from test_cpu_features import ARM, AVX2, XEON_AMX
 from torch.profiler import ProfilerActivity, profile
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from maptr_ros.bench.inference import available_paths, benchmark_inputs
+from maptr_ros.bench.inference import main as bench_main
+from maptr_ros.camera.preprocess import CameraView, camera_set_inputs
 from maptr_ros.checkpoint import model_payload, save_checkpoint
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES, render_calibration_images
 from maptr_ros.export import main as export_main
-from maptr_ros.inference_bench import available_paths, benchmark_inputs
-from maptr_ros.inference_bench import main as bench_main
-from maptr_ros.int8_calibration import render_calibration_images
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.attention import DeformableAttention
-from maptr_ros.model.inference import InferenceModel, fold_batchnorm
-from maptr_ros.model.preprocess import CameraView, camera_set_inputs
-from maptr_ros.model.quantize import int8_available
-from maptr_ros.model.stage_timer import StageTimer
-from maptr_ros.model.summary import example_inputs
-from maptr_ros.predictor import Predictor, PredictorError
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
+from maptr_ros.runtime.inference import InferenceModel, fold_batchnorm
+from maptr_ros.runtime.predictor import Predictor, PredictorError
+from maptr_ros.runtime.quantize import int8_available
+from maptr_ros.runtime.stage_timer import StageTimer
 
 EXACT_PTS = 1e-4
 BF16_PTS = 2e-2
@@ -77,7 +77,13 @@ def _inputs(config):
 
 @pytest.fixture(scope="module")
 def predictor_fp32(small_checkpoint) -> Predictor:
-    return Predictor(small_checkpoint, device="cpu", precision="fp32", backend="reference")
+    return Predictor(
+        small_checkpoint,
+        device="cpu",
+        precision="fp32",
+        backend="reference",
+        calibration_frames=RENDERED_FRAMES,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -255,26 +261,40 @@ def test_stages_timed_inside_one_call_add_up_to_the_call(small_checkpoint):
 
 @needs_int8
 def test_predictor_auto_path_follows_the_given_cpu_features(small_checkpoint, synthetic_inputs):
-    plain = Predictor(small_checkpoint, device="cpu", cpu_features=ARM)
+    plain = Predictor(
+        small_checkpoint, device="cpu", cpu_features=ARM, calibration_frames=RENDERED_FRAMES
+    )
     assert (plain.backend, plain.precision) == ("eager", "fp32")
     assert plain.runner.backend == "eager"
-    avx2 = Predictor(small_checkpoint, device="cpu", cpu_features=AVX2)
+    avx2 = Predictor(
+        small_checkpoint, device="cpu", cpu_features=AVX2, calibration_frames=RENDERED_FRAMES
+    )
     assert (avx2.runner.backend, avx2.runner.precision) == ("int8", "fp32")
     # 7-bit activations for AVX2's 16-bit sums: within the int8 tolerance of fp32
     int8_pts = avx2.forward(*synthetic_inputs)[1] - plain.forward(*synthetic_inputs)[1]
     assert int8_pts.abs().max().item() <= INT8_PTS
-    amx = Predictor(small_checkpoint, device="cpu", cpu_features=XEON_AMX)
+    amx = Predictor(
+        small_checkpoint, device="cpu", cpu_features=XEON_AMX, calibration_frames=RENDERED_FRAMES
+    )
     assert (amx.backend, amx.precision) == ("int8", "bf16")
     assert amx.runner.backend == "int8" and amx.runner.precision == "bf16"
     want = plain.forward(*synthetic_inputs)[1]
     got = amx.forward(*synthetic_inputs)[1]
     assert (got - want).abs().max().item() <= BF16_PTS
     # An explicit precision is kept: fp32 means the eager fp32 path, whatever the CPU.
-    exact = Predictor(small_checkpoint, device="cpu", precision="fp32", cpu_features=XEON_AMX)
+    exact = Predictor(
+        small_checkpoint,
+        device="cpu",
+        precision="fp32",
+        cpu_features=XEON_AMX,
+        calibration_frames=RENDERED_FRAMES,
+    )
     assert exact.backend == "eager"
     assert (exact.forward(*synthetic_inputs)[1] - want).abs().max().item() <= EXACT_PTS
     with pytest.raises(PredictorError, match="CPU only"):
-        Predictor(small_checkpoint, device="cuda", backend="int8")
+        Predictor(
+            small_checkpoint, device="cuda", backend="int8", calibration_frames=RENDERED_FRAMES
+        )
 
 
 def test_bench_offers_the_paths_the_cpu_features_allow():
@@ -433,14 +453,26 @@ def test_int8_calibration_is_cached_per_model_and_read_back_as_data(
     small_checkpoint, tmp_path, monkeypatch
 ):
     monkeypatch.setenv("MAPTR_ROS_CACHE", str(tmp_path / "cache"))
-    first = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    first = Predictor(
+        small_checkpoint,
+        device="cpu",
+        precision="fp32",
+        backend="int8",
+        calibration_frames=RENDERED_FRAMES,
+    )
     assert first.int8_calibration.startswith("calibrated on 4 rendered frames")
     [cached] = list((tmp_path / "cache" / "int8").glob("*.pt"))
     assert str(cached) in first.int8_calibration
     stored = torch.load(cached, weights_only=True)  # tensors and a key: data only
     assert set(stored) == {"key", "observers"}
 
-    second = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    second = Predictor(
+        small_checkpoint,
+        device="cpu",
+        precision="fp32",
+        backend="int8",
+        calibration_frames=RENDERED_FRAMES,
+    )
     assert second.int8_calibration == f"cached in {cached}"
     images, lidar2img, mask = _inputs(first.config)
     want, got = first.forward(images, lidar2img, mask), second.forward(images, lidar2img, mask)
@@ -453,11 +485,19 @@ def test_int8_calibration_is_cached_per_model_and_read_back_as_data(
     key = next(k for k in payload["model"] if k.endswith("conv1.weight"))
     payload["model"][key] = payload["model"][key] * 1.01
     torch.save(payload, other)
-    Predictor(other, device="cpu", precision="fp32", backend="int8")
+    Predictor(
+        other, device="cpu", precision="fp32", backend="int8", calibration_frames=RENDERED_FRAMES
+    )
     assert len(list((tmp_path / "cache" / "int8").glob("*.pt"))) == 2
 
     cached.write_bytes(b"damaged")
-    damaged = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="int8")
+    damaged = Predictor(
+        small_checkpoint,
+        device="cpu",
+        precision="fp32",
+        backend="int8",
+        calibration_frames=RENDERED_FRAMES,
+    )
     assert damaged.int8_calibration.startswith("calibrated on 4 rendered frames")
     assert f"unreadable cache {cached}" in damaged.int8_calibration
     assert torch.load(cached, weights_only=True)["key"] == stored["key"]  # rewritten

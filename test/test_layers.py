@@ -1,19 +1,20 @@
 """The import contract of the package: every module imports only from its own layer or the
 layers below it, and no module takes part in an import cycle.
 
-Layers, bottom to top (README, Layout):
+Layers, bottom to top (docs/layout.md):
 
-0. ``core``: classes, elements, frames, geometry, the nuScenes rig, rig calibration files,
-   can_bus, checkpoint files, the reference's JSON formats, the CPU's features.
-1. ``model``: the network and its one camera preprocessing.
-2. ``drawing``: the pictures of map elements (``visualization``).
-3. ``data``: dataset reading, ground truth, synthetic data, the PyTorch dataset, the
-   rendered frames that calibrate the int8 path.
-4. ``predictor``: the ``Predictor`` (above data: its int8 path calibrates on rendered
-   synthetic frames).
+0. ``core``: classes, elements, frames, geometry, camera geometry and preprocessing
+   (``camera``), can_bus, checkpoint files, the reference's JSON formats, the error base.
+1. ``drawing``: the pictures of map elements (``visualization``).
+2. ``model``: the network, its configs, its losses and matcher.
+3. ``runtime``: the ``Predictor``, its execution paths, the int8 path, the CPU's features.
+4. ``data``: dataset reading, ground truth, synthetic data, the PyTorch dataset, the
+   rendered frames the applications calibrate the int8 path on.
 5. ``evaluation``: Chamfer AP and its reports.
 6. ``training``: the training loop.
-7. ``applications``: the ROS node, the bag tools and the command lines.
+7. ``ros``: the mapper node.
+8. ``bag``: the bag tools (they replay through the node).
+9. ``tools``: the command lines and benchmarks, on top of everything.
 
 The checker reads the sources with ``ast`` (nothing is imported), so it sees every import,
 also those inside functions and under ``TYPE_CHECKING``. Each module gets its layer from
@@ -41,13 +42,15 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / PACKAGE
 
 LAYERS: tuple[str, ...] = (
     "core",
-    "model",
     "drawing",
+    "model",
+    "runtime",
     "data",
-    "predictor",
     "evaluation",
     "training",
-    "applications",
+    "ros",
+    "bag",
+    "tools",
 )
 
 #: Module-name prefixes (without ``maptr_ros.``) to layers; the longest matching prefix wins.
@@ -55,34 +58,30 @@ LAYER_OF: dict[str, str] = {
     "": "core",  # the package's own __init__
     "classes": "core",
     "elements": "core",
+    "errors": "core",
     "frames": "core",
     "geometry": "core",
-    "nuscenes_rig": "core",
-    "rig_calibration": "core",
+    "camera": "core",
     "can_bus": "core",
     "checkpoint": "core",
     "formats": "core",
-    "cpu_features": "core",
-    "model": "model",
-    "predictor": "predictor",
     "visualization": "drawing",
+    "model": "model",
+    "runtime": "runtime",
     "data": "data",
-    "int8_calibration": "data",
-    "data.cli": "applications",
+    "data.cli": "tools",
     "evaluation": "evaluation",
-    "evaluation.cli": "applications",
-    "evaluation.compare": "applications",
-    "evaluation.evaluator_bench": "applications",
+    "evaluation.cli": "tools",
+    "evaluation.compare": "tools",
     "training": "training",
-    "training.cli": "applications",
-    "ros": "applications",
-    "bag": "applications",
-    "inference_bench": "applications",
-    "machine_peaks": "applications",
-    "roofline": "applications",
-    "export": "applications",
-    "convert_official": "applications",
-    "demo": "applications",
+    "training.cli": "tools",
+    "ros": "ros",
+    "bag": "bag",
+    "bag.cli": "tools",
+    "bench": "tools",
+    "export": "tools",
+    "convert_official": "tools",
+    "demo": "tools",
 }
 
 
@@ -93,14 +92,12 @@ LATE_IMPORTS: dict[tuple[str, str], str] = {
     ("maptr_ros.evaluation.cli", "maptr_ros.evaluation.split_inference"): (
         "only maptr-eval --checkpoint runs the network"
     ),
-    ("maptr_ros.model", "maptr_ros.model.maptr"): "model.preprocess and model.config need none",
-    ("maptr_ros.model", "maptr_ros.model.config"): "loaded with the package's other names",
 }
 
 #: Modules that import neither torch nor rclpy, for the commands and tools that need neither.
 LIGHT_MODULES: tuple[str, ...] = (
-    "maptr_ros.model.preprocess",
-    "maptr_ros.model.config",
+    "maptr_ros.camera.preprocess",
+    "maptr_ros.camera.rig_calibration",
     "maptr_ros.formats.reference_json",
     "maptr_ros.visualization",
     "maptr_ros.data.cli",
@@ -247,7 +244,7 @@ def test_every_module_has_a_layer() -> None:
     for module in read_sources(PACKAGE_DIR):
         try:
             layer_of(module)
-        except KeyError as exc:
+        except LookupError as exc:
             unplaced.append(str(exc))
     assert not unplaced, "\n".join(unplaced)
 
@@ -285,8 +282,8 @@ def test_the_light_modules_import_neither_torch_nor_rclpy() -> None:
 
 def test_the_checker_sees_a_lower_layer_importing_a_higher_one() -> None:
     sources = {
-        f"{PACKAGE}.frames": "def f():\n    from maptr_ros.predictor import Predictor\n",
-        f"{PACKAGE}.predictor": "from maptr_ros import frames\n",
+        f"{PACKAGE}.frames": "def f():\n    from maptr_ros.runtime.predictor import Predictor\n",
+        f"{PACKAGE}.runtime.predictor": "from maptr_ros import frames\n",
         f"{PACKAGE}.model.maptr": "from ..training import trainer\n",
         f"{PACKAGE}.training.trainer": "import maptr_ros.model.maptr\n",
     }
@@ -294,11 +291,52 @@ def test_the_checker_sees_a_lower_layer_importing_a_higher_one() -> None:
     assert [e.late for e in edges] == [True, False, False, False]
     problems = upward_imports(edges)
     assert problems == [
-        f"{PACKAGE}.frames (core) imports {PACKAGE}.predictor (predictor), line 2",
+        f"{PACKAGE}.frames (core) imports {PACKAGE}.runtime.predictor (runtime), line 2",
         f"{PACKAGE}.model.maptr (model) imports {PACKAGE}.training.trainer (training), line 1",
     ]
-    assert upward_imports(package_imports({f"{PACKAGE}.predictor": sources[
-        f"{PACKAGE}.predictor"]})) == []  # fmt: skip
+    assert upward_imports(package_imports({f"{PACKAGE}.runtime.predictor": sources[
+        f"{PACKAGE}.runtime.predictor"]})) == []  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("importer", "imported", "layers"),
+    [
+        # the camera geometry is core: it may not reach into the network
+        ("camera.preprocess", "model.config", "(core) imports maptr_ros.model.config (model)"),
+        # the runtime is given its int8 calibration frames; it does not render them
+        ("runtime.predictor", "data.calibration_frames", "(runtime) imports"),
+        # the node knows nothing of bags, and the bag tools nothing of the command lines
+        ("ros.node", "bag.replay", "(ros) imports maptr_ros.bag.replay (bag)"),
+        ("bag.replay", "bag.cli", "(bag) imports maptr_ros.bag.cli (tools)"),
+        ("ros.map_inference", "bench.inference", "(ros) imports maptr_ros.bench.inference"),
+        ("model.maptr", "runtime.quantize", "(model) imports maptr_ros.runtime.quantize"),
+    ],
+)
+def test_the_checker_refuses_each_planted_violation(
+    importer: str, imported: str, layers: str
+) -> None:
+    sources = {
+        f"{PACKAGE}.{importer}": f"from {PACKAGE}.{imported} import thing\n",
+        f"{PACKAGE}.{imported}": "thing = 1\n",
+    }
+    [problem] = upward_imports(package_imports(sources))
+    assert problem.startswith(f"{PACKAGE}.{importer} ")
+    assert layers in problem
+    # the other way round is allowed
+    flipped = {
+        f"{PACKAGE}.{imported}": f"from {PACKAGE}.{importer} import thing\n",
+        f"{PACKAGE}.{importer}": "thing = 1\n",
+    }
+    assert upward_imports(package_imports(flipped)) == []
+
+
+def test_the_unplaced_module_collection_runs(monkeypatch) -> None:
+    """``test_every_module_has_a_layer`` collects what ``layer_of`` raises."""
+    monkeypatch.setattr(
+        sys.modules[__name__], "read_sources", lambda _root: {f"{PACKAGE}.newpackage.x": ""}
+    )
+    with pytest.raises(AssertionError, match=r"maptr_ros\.newpackage\.x has no layer"):
+        test_every_module_has_a_layer()
 
 
 def test_the_checker_sees_an_import_cycle_inside_a_layer() -> None:

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from maptr_ros import machine_peaks
-from maptr_ros.machine_peaks import (
+from maptr_ros.bench import machine_peaks
+from maptr_ros.bench.machine_peaks import (
     KINDS,
     PRECISIONS,
     Peak,
@@ -16,7 +16,7 @@ from maptr_ros.machine_peaks import (
     format_peaks,
     measure_peaks,
 )
-from maptr_ros.roofline import format_rates, rates_header, stage_precisions, stage_rates
+from maptr_ros.bench.roofline import format_rates, rates_header, stage_precisions, stage_rates
 
 
 def test_every_peak_is_measured_here():

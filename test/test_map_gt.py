@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 from nuscenes_tiny import ISLAND_BOX, LOCATION, PED_BOX, ROAD_HALF_WIDTH, VERSION, write_dataset
 
-from maptr_ros.classes import MapClass
-from maptr_ros.data.map_gt import CLIP_MARGIN, MapLayers, extract_map_elements
-from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
-from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
-from maptr_ros.geometry import signed_area
-from maptr_ros.nuscenes_rig import (
+from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
     T_camera_from_bev,
 )
+from maptr_ros.classes import MapClass
+from maptr_ros.data.map_gt import CLIP_MARGIN, MapLayers, extract_map_elements
+from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
+from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
+from maptr_ros.geometry import signed_area
 
 
 def _flat_pose(x: float, y: float, yaw: float) -> np.ndarray:

@@ -10,10 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from maptr_ros.model import MapTRConfig, build_model, get_config
-from maptr_ros.model.backbone import ResNet, load_torchvision_resnet
-from maptr_ros.model.preprocess import lidar2img_matrix
-from maptr_ros.nuscenes_rig import (
+from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
@@ -21,6 +18,9 @@ from maptr_ros.nuscenes_rig import (
     NUSCENES_LIDAR,
     T_camera_from_bev,
 )
+from maptr_ros.camera.preprocess import lidar2img_matrix
+from maptr_ros.model import MapTRConfig, build_model, get_config
+from maptr_ros.model.backbone import ResNet, load_torchvision_resnet
 
 
 def nuscenes_lidar2img(image_size: tuple[int, int], batch: int = 1) -> torch.Tensor:
@@ -304,7 +304,7 @@ def test_torch_export_follows_inputs(micro: torch.nn.Module) -> None:
 
 
 def test_summary_counts(capsys: pytest.CaptureFixture[str]) -> None:
-    from maptr_ros.model.summary import count_flops, count_parameters, main
+    from maptr_ros.bench.flops import count_flops, count_parameters, main
 
     flops = count_flops(get_config("small"))
     parts = flops["backbone+neck"] + flops["encoder"] + flops["decoder"]

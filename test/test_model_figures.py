@@ -13,7 +13,7 @@ import pytest
 
 from maptr_ros.data.synth import SynthConfig, generate_dataset
 from maptr_ros.evaluation import evaluate, load_gt_json, load_results_json
-from maptr_ros.predictor import default_checkpoint
+from maptr_ros.runtime.predictor import default_checkpoint
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "model_figures.py"
 

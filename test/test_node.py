@@ -20,12 +20,12 @@ from ros_harness import console_script, launched, wait_until
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import Marker, MarkerArray
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
-from maptr_ros.predictor import CameraView, Predictor
-from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.messages import msg_to_elements, ns_to_stamp
+from maptr_ros.runtime.predictor import CameraView, Predictor
 
 SET_PERIOD_NS = 83_333_333  # 12 Hz cameras
 #: How close the node's element points must be to the test process's Predictor's, metres.

@@ -32,10 +32,10 @@ from test_node import (
 from test_official import OFFICIAL, needs_fixture
 from tf2_msgs.msg import TFMessage
 
+from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.can_bus import EgoMotion
 from maptr_ros.convert_official import convert
 from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.rig_calibration import nuscenes_rig
 from maptr_ros.ros.ego_pose import fallback_can_bus
 from maptr_ros.ros.messages import msg_to_elements
 

@@ -29,7 +29,7 @@ from rclpy.qos import ReliabilityPolicy
 from ros_harness import console_script, launched, process_env, stop_process, wait_until
 from test_node import RELIABLE, stamp_of
 
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.ros.qos_match import reliability_for_offers
 
 DRIVER = Path(__file__).parent / "ros_scripts" / "camera_driver.py"

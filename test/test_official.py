@@ -14,6 +14,7 @@ import torch
 
 from maptr_ros.can_bus import can_bus_vector
 from maptr_ros.convert_official import check, convert, main, run_reference_inputs
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.model.config import LEGACY, MapTRConfig, get_config
 from maptr_ros.model.official import (
     OfficialCheckpointError,
@@ -23,8 +24,8 @@ from maptr_ros.model.official import (
     official_to_maptr,
     read_official,
 )
-from maptr_ros.model.quantize import int8_available
-from maptr_ros.predictor import Predictor
+from maptr_ros.runtime.predictor import Predictor
+from maptr_ros.runtime.quantize import int8_available
 
 REPO = Path(__file__).resolve().parents[1]
 #: The shared fixture beside the repository (CI lays ``shared/`` next to the clone).
@@ -130,7 +131,13 @@ INT8_LOGITS = 2e-2
 @pytest.mark.skipif(not int8_available(), reason="no oneDNN quantised engine")
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_converted_checkpoint_agrees_through_the_int8_path(converted: Path, precision: str):
-    predictor = Predictor(converted, device="cpu", precision=precision, backend="int8")
+    predictor = Predictor(
+        converted,
+        device="cpu",
+        precision=precision,
+        backend="int8",
+        calibration_frames=RENDERED_FRAMES,
+    )
     assert predictor.runner.backend == "int8"
     _, point_error, logit_error = _run_fixture(predictor)
     print(f"int8 + {precision} vs reference: points {point_error:.2e}, logits {logit_error:.2e}")

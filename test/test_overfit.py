@@ -28,7 +28,7 @@ from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.evaluation.chamfer import chamfer_distance
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.model import get_config
-from maptr_ros.predictor import Predictor
+from maptr_ros.runtime.predictor import Predictor
 from maptr_ros.training.config import TrainConfig
 from maptr_ros.training.trainer import fit
 

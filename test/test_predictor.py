@@ -13,7 +13,7 @@ from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.model import build_model, get_config
-from maptr_ros.predictor import CameraView, CheckpointError, Predictor, PredictorError
+from maptr_ros.runtime.predictor import CameraView, CheckpointError, Predictor, PredictorError
 
 
 @pytest.fixture(scope="module")

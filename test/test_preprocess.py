@@ -9,9 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from maptr_ros.model.config import MapTRConfig, get_config
-from maptr_ros.model.from_checkpoint import checkpoint_config
-from maptr_ros.model.preprocess import (
+from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.camera.preprocess import (
     PIXEL_MEAN,
     PIXEL_STD,
     CameraView,
@@ -22,7 +21,8 @@ from maptr_ros.model.preprocess import (
     pad_images,
     resize_image,
 )
-from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.model.config import MapTRConfig, get_config
+from maptr_ros.model.from_checkpoint import checkpoint_config
 
 
 def test_pad_normalize_and_projection_helpers() -> None:

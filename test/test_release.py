@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from maptr_ros.checkpoint import load_checkpoint
-from maptr_ros.predictor import Predictor
+from maptr_ros.runtime.predictor import Predictor
 from maptr_ros.training.release import main as release_main
 
 
@@ -25,7 +25,7 @@ def test_release_strips_training_state_and_halves_the_weights(small_checkpoint, 
         predictor = Predictor(path, device="cpu", precision="fp32")
         if inputs is None:
             torch.manual_seed(0)
-            from maptr_ros.model.summary import example_inputs
+            from maptr_ros.model.example_inputs import example_inputs
 
             images, lidar2img = example_inputs(predictor.config, 1)
             inputs = (images, lidar2img, None)

@@ -9,13 +9,13 @@ import pytest
 import yaml
 from visualization_msgs.msg import Marker
 
-from maptr_ros.elements import MapElement
-from maptr_ros.rig_calibration import (
+from maptr_ros.camera.rig_calibration import (
     CalibrationError,
     load_calibration,
     nuscenes_rig,
     save_calibration,
 )
+from maptr_ros.elements import MapElement
 from maptr_ros.ros.messages import (
     elements_msg_to_markers,
     msg_to_elements,

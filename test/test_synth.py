@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from shapely.geometry import Point
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, NUSCENES_CAMERAS
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig
 from maptr_ros.data.synth.writer import generate_dataset, plan_scene
 from maptr_ros.frames import transform_from_pose
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, NUSCENES_CAMERAS
 
 TABLE_NAMES = (
     "attribute",
@@ -105,7 +105,7 @@ def _truth_layers(world) -> dict:
 
 
 def _T_global_from_bev(pose) -> np.ndarray:
-    from maptr_ros.nuscenes_rig import NUSCENES_LIDAR
+    from maptr_ros.camera.nuscenes_rig import NUSCENES_LIDAR
 
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
     T_global_from_ego = np.eye(4)

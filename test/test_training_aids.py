@@ -11,10 +11,10 @@ from maptr_ros.checkpoint import load_checkpoint, model_payload, save_checkpoint
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.aux_heads import num_depth_bins
 from maptr_ros.model.decoder import DecoderLayer
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.losses import build_criterion, depth_classes
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
-from maptr_ros.model.summary import example_inputs
-from maptr_ros.predictor import Predictor
+from maptr_ros.runtime.predictor import Predictor
 from maptr_ros.training.release import release_payload
 
 AIDS = {"num_one2many": 12, "aux_bev_seg": True, "aux_pv_seg": True, "aux_depth": True}

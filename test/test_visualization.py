@@ -5,15 +5,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from maptr_ros.classes import MapClass
-from maptr_ros.elements import MapElement
-from maptr_ros.model.preprocess import lidar2img_matrix
-from maptr_ros.nuscenes_rig import (
+from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
     T_camera_from_bev,
 )
+from maptr_ros.camera.preprocess import lidar2img_matrix
+from maptr_ros.classes import MapClass
+from maptr_ros.elements import MapElement
 from maptr_ros.visualization import (
     GROUND_Z_BEV,
     camera_mosaic,

@@ -14,7 +14,7 @@ from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
-from maptr_ros.rig_calibration import CalibrationError, save_calibration
+from maptr_ros.camera.rig_calibration import CalibrationError, save_calibration
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -29,10 +29,10 @@ from tqdm import tqdm
 
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter
+from maptr_ros.camera.nuscenes_rig import LIDAR_NAME
 from maptr_ros.data.ego_track import EgoPose, ego_track
 from maptr_ros.data.nuscenes import NuScenesReader
 from maptr_ros.frames import invert_transform, matrix_to_quaternion
-from maptr_ros.nuscenes_rig import LIDAR_NAME
 from maptr_ros.ros.cdr import map_elements_cdr
 from maptr_ros.ros.messages import ns_to_stamp, output_map
 from maptr_ros.ros.topics import (

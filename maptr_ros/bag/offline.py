@@ -20,7 +20,7 @@ from tqdm import tqdm
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
-from maptr_ros.predictor import CheckpointError, Predictor, PredictorError, default_checkpoint
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
@@ -37,13 +37,24 @@ from maptr_ros.ros.topics import (
     TF_TOPIC,
     parse_camera_topic,
 )
+from maptr_ros.runtime.predictor import (
+    CheckpointError,
+    Predictor,
+    PredictorError,
+    default_checkpoint,
+)
 
 
 def load_predictor(checkpoint: str | Path | None, device: str, precision: str) -> Predictor:
     """The ``Predictor`` of a checkpoint (None: the shipped model); BagError, with the reason,
     for a checkpoint or settings it cannot run."""
     try:
-        return Predictor(checkpoint or default_checkpoint(), device=device, precision=precision)
+        return Predictor(
+            checkpoint or default_checkpoint(),
+            device=device,
+            precision=precision,
+            calibration_frames=RENDERED_FRAMES,
+        )
     except (CheckpointError, PredictorError) as exc:
         raise BagError(str(exc)) from None
 

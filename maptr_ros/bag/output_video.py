@@ -18,11 +18,11 @@ from maptr_ros import visualization as vis
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.preprocess import lidar2img_matrix
+from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.plots import bev_picture
-from maptr_ros.model.preprocess import lidar2img_matrix
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
-from maptr_ros.rig_calibration import RigCalibration
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns

@@ -8,9 +8,9 @@ import numpy as np
 
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import read_bag
+from maptr_ros.camera.nuscenes_rig import LIDAR_NAME, SensorCalibration
+from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.frames import make_transform, matrix_to_quaternion, quaternion_to_matrix
-from maptr_ros.nuscenes_rig import LIDAR_NAME, SensorCalibration
-from maptr_ros.rig_calibration import RigCalibration
 from maptr_ros.ros.topics import CAMERA_INFO_TOPIC, TF_STATIC_TOPIC
 
 

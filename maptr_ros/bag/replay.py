@@ -32,7 +32,7 @@ from tqdm import tqdm
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter, ReadReport, message_class, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
-from maptr_ros.rig_calibration import save_calibration
+from maptr_ros.camera.rig_calibration import save_calibration
 from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.topics import (
     CLOCK_TOPIC,

@@ -7,7 +7,7 @@
 * ``dense_targets``: MapTRv2's BEV/PV segmentation and depth targets (``dense_preview``:
   their picture).
 * ``augment``: the random augmentations of training (the deterministic preprocessing is the
-  network's, ``maptr_ros.model.preprocess``).
+  network's, ``maptr_ros.camera.preprocess``).
 * ``image_cache``: the disk cache of scaled images.
 * ``synth``: the synthetic nuScenes-format generator.
 * ``cli``: ``maptr-gt`` and ``maptr-synth``.

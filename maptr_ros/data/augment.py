@@ -3,7 +3,7 @@
 The reference's (``photometric_distortion`` as in mmdet's ``PhotoMetricDistortion``,
 ``grid_mask`` as MapTR's ``GridMask``) and two of this project's (``perturb_extrinsics``,
 camera dropout in the dataset). The deterministic preprocessing they follow is the
-network's own, in ``maptr_ros.model.preprocess``.
+network's own, in ``maptr_ros.camera.preprocess``.
 """
 
 from __future__ import annotations

@@ -39,6 +39,14 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.preprocess import (
+    PIXEL_MEAN,
+    PIXEL_STD,
+    lidar2img_matrix,
+    normalized_batch,
+    scaled_size,
+)
 from maptr_ros.can_bus import can_bus_of_track
 from maptr_ros.data.augment import (
     AugmentConfig,
@@ -59,14 +67,6 @@ from maptr_ros.geometry import (
     padded_permutation_group,
     resample_polyline,
 )
-from maptr_ros.model.preprocess import (
-    PIXEL_MEAN,
-    PIXEL_STD,
-    lidar2img_matrix,
-    normalized_batch,
-    scaled_size,
-)
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
 
 
 def element_targets(
@@ -106,7 +106,7 @@ class MapDataset(Dataset):
             images (a synthetic dataset written at scale 0.2 needs 1.0, or ``image_size``).
         image_size: ``(width, height)`` every image is resized to, whatever its stored size
             (overrides ``image_scale``; the projections follow per axis).
-        resize_filter: how images are scaled (``maptr_ros.model.preprocess.resize_image``;
+        resize_filter: how images are scaled (``maptr_ros.camera.preprocess.resize_image``;
             pass the network config's).
         pad_divisor: images are padded to multiples of this.
         pixel_mean: normalisation mean, RGB, 0-255.

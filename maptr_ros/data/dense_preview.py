@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from maptr_ros.camera.preprocess import resize_image, scaled_size
 from maptr_ros.data.augment import AugmentConfig
 from maptr_ros.data.dataset import MapDataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
@@ -33,7 +34,6 @@ from maptr_ros.data.synth.writer import generate_dataset
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.model.config import get_config
-from maptr_ros.model.preprocess import resize_image, scaled_size
 from maptr_ros.visualization import camera_mosaic, class_color, save_png, side_by_side
 
 _TILE_WIDTH = 400

@@ -28,13 +28,13 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from maptr_ros.camera.nuscenes_rig import GROUND_Z_BEV
 from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.data.map_gt import ground_points
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, project_polyline
 from maptr_ros.geometry import polyline_length, resample_polyline
 from maptr_ros.model.aux_heads import DEPTH_BINS
-from maptr_ros.nuscenes_rig import GROUND_Z_BEV
 
 #: Width of the BEV segmentation lines, metres (MapTRv2 means 3 cells of 0.3 m; OpenCV draws
 #: its ``thickness=3`` 5 cells wide, see ``_cv2_thickness``).

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 from maptr_ros.frames import transform_from_pose
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Decoding 1600x900 JPEGs every epoch is the bottleneck of training on few cores, and the network
 only sees them scaled (0.2 by default: 320x180). Each image is decoded once, resized with
-``maptr_ros.model.preprocess.resize_image`` and stored as a lossless PNG (or ``.npy``) under
+``maptr_ros.camera.preprocess.resize_image`` and stored as a lossless PNG (or ``.npy``) under
 the cache folder, keyed by the source file's path, size and modification time and the
 target size.
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.model.preprocess import RESIZE_VERSION, jpeg_reduction, resize_image
+from maptr_ros.camera.preprocess import RESIZE_VERSION, jpeg_reduction, resize_image
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
@@ -65,7 +65,7 @@ def read_scaled(
     resize_filter: str = "area",
 ) -> np.ndarray:
     """Decode an image and resize it to ``size`` (w, h) with ``resize_filter``
-    (``maptr_ros.model.preprocess.resize_image``): RGB uint8 ``(h, w, 3)``.
+    (``maptr_ros.camera.preprocess.resize_image``): RGB uint8 ``(h, w, 3)``.
 
     With ``source_size`` (w, h, as recorded) the decoded size is checked against the record
     (projections are scaled from it): a mismatch raises ``ValueError``. With ``fast_jpeg``

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 from maptr_ros.data.map_gt import MapLayers, extract_map_elements
 from maptr_ros.data.records_cache import (
     RECORD_TABLES,
@@ -33,7 +34,6 @@ from maptr_ros.data.records_cache import (
 from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 ALL_SPLIT = "all"
 #: Values per point of a nuScenes ``.pcd.bin`` file: x, y, z, intensity, ring (float32).

@@ -18,7 +18,7 @@ class SampleRecord:
         scene_name: name of the sample's scene.
         location: map location (the map expansion file's name).
         timestamp: LiDAR key-frame timestamp, microseconds.
-        camera_names: the cameras, in ``maptr_ros.nuscenes_rig.CAMERA_NAMES`` order.
+        camera_names: the cameras, in ``maptr_ros.camera.nuscenes_rig.CAMERA_NAMES`` order.
         image_paths: absolute image paths, one per camera.
         image_sizes: ``(width, height)`` per camera, pixels.
         intrinsics: ``(N_cam, 3, 3)`` camera matrices of the full-resolution images.

@@ -5,7 +5,7 @@ Two routes:
 - ``maptr-eval --pred results.json --gt gt.json``: both files in the reference layouts
   (``maptr_ros.formats.reference_json``), paired by ``sample_token``.
 - ``maptr-eval --checkpoint C --dataroot D --version V --split val``: runs the network
-  (``maptr_ros.predictor.Predictor``) over the split's key frames, with a progress bar, and
+  (``maptr_ros.runtime.predictor.Predictor``) over the split's key frames, with a progress bar, and
   evaluates against the split's ground truth; ``--save-results`` / ``--save-gt`` keep the
   JSON files for the reference's tools.
 

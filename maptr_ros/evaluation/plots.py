@@ -13,12 +13,12 @@ import cv2
 import numpy as np
 
 from maptr_ros import visualization as vis
+from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.classes import CLASS_COLORS
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.evaluator import EvalResult
-from maptr_ros.model.preprocess import lidar2img_matrix
 
 
 def save_pr_curves(path: str | Path, result: EvalResult) -> Path:

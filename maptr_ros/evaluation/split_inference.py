@@ -15,12 +15,13 @@ from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from maptr_ros.checkpoint import CheckpointError
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.data.dataset import MapDataset, collate
 from maptr_ros.data.nuscenes import DatasetError
 from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation.evaluator import EvalError
-from maptr_ros.predictor import Predictor, PredictorError
+from maptr_ros.runtime.predictor import Predictor, PredictorError
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ def _predict_split(
         device=settings.device,
         precision=settings.precision,
         backend=settings.backend,
+        calibration_frames=RENDERED_FRAMES,
     )
     cfg = predictor.config
     dataset = MapDataset(

@@ -11,11 +11,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, IMAGE_HEIGHT, IMAGE_WIDTH
+from maptr_ros.camera.preprocess import PIXEL_MEAN, PIXEL_STD, RESIZE_FILTERS
 from maptr_ros.classes import NUM_CLASSES
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
-from maptr_ros.model.preprocess import PIXEL_MEAN, PIXEL_STD, RESIZE_FILTERS
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, IMAGE_HEIGHT, IMAGE_WIDTH
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class MapTRConfig:
         input_size: padded network input ``(H, W)`` in pixels, multiples of 32.
         pixel_mean, pixel_std: RGB normalisation on the 0-255 scale.
         resize_filter: how camera images are scaled to the network's size
-            (``maptr_ros.model.preprocess.resize_image``): ``bilinear``, the reference's,
+            (``maptr_ros.camera.preprocess.resize_image``): ``bilinear``, the reference's,
             or ``area``, what ``small`` and the older maptr_ros models were trained on.
         camera_names: the trained cameras; the network's camera dimension follows this order.
         pc_range: BEV range ``(x_min, y_min, z_min, x_max, y_max, z_max)`` in metres.

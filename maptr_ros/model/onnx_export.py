@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.maptr import MapTR
-from maptr_ros.model.summary import example_inputs
 
 INPUT_NAMES = ("images", "lidar2img", "camera_mask")
 OUTPUT_NAMES = ("cls_logits", "pts")

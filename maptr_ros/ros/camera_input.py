@@ -7,7 +7,7 @@ then, a ``CameraSet`` comes out. Free of rclpy, so the offline runner forms exac
 the node forms.
 
 Intrinsics are never rescaled here: a frame keeps its camera's calibrated matrix and size,
-and the network's one projection rule (``maptr_ros.model.preprocess.lidar2img_matrix``)
+and the network's one projection rule (``maptr_ros.camera.preprocess.lidar2img_matrix``)
 maps them to the network's image. A camera sent raw or compressed (a JPEG decoded at a
 reduced size) therefore reaches the network with the same ``lidar2img``.
 """
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from maptr_ros.model.preprocess import jpeg_reduction, network_image_size
-from maptr_ros.rig_calibration import RigCalibration
+from maptr_ros.camera.preprocess import jpeg_reduction, network_image_size
+from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.ros.camera_sync import CameraFrame, CameraSet, CameraSynchronizer
 from maptr_ros.ros.images import (
     InvalidMessageError,

@@ -1,14 +1,14 @@
 """Where the cameras and the BEV frame are, for each camera set: from TF or from a calibration.
 
-``TfExtrinsics`` (the node's default) looks up every image's ``header.frame_id`` and the BEV
-frame relative to the output frame in TF, at the newest transforms (camera mounts are taken
-as rigid; a shifted ``/tf_static`` takes effect with the next set). A camera or BEV frame
-that TF does not have falls back to the nuScenes rig (``maptr_ros.rig_calibration.nuscenes_rig``,
-relative to ``base_link``), said once through ``report`` and kept in ``status`` for
-``/diagnostics``; it switches to TF as soon as TF has it. ``RigExtrinsics`` uses a
-calibration file (or the rig) alone; an image whose ``frame_id`` is not the file's is a
-warning (once per camera and frame id), not a reason to drop it: which camera a topic
-carries is set by the topic.
+``TfExtrinsics`` (the node's default) looks up every image's ``header.frame_id`` and the
+BEV frame relative to the output frame in TF, at the newest transforms (camera mounts are
+taken as rigid; a shifted ``/tf_static`` takes effect with the next set). A camera or BEV
+frame that TF does not have falls back to the nuScenes rig
+(``maptr_ros.camera.rig_calibration.nuscenes_rig``, relative to ``base_link``), said once
+through ``report`` and kept in ``status`` for ``/diagnostics``; it switches to TF as soon
+as TF has it. ``RigExtrinsics`` uses a calibration file (or the rig) alone; an image whose
+``frame_id`` is not the file's is a warning (once per camera and frame id), not a reason to
+drop it: which camera a topic carries is set by the topic.
 
 Both are free of rclpy; ``TfExtrinsics`` takes any object with the ``lookup`` of
 ``maptr_ros.ros.tf_buffer.TransformBuffer``.
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.frames import invert_transform
-from maptr_ros.rig_calibration import RigCalibration
 from maptr_ros.ros.camera_sync import CameraFrame
 from maptr_ros.ros.tf_buffer import TransformError
 

@@ -11,12 +11,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from maptr_ros.camera.rig_calibration import CalibrationError, RigCalibration
 from maptr_ros.elements import MapElement
-from maptr_ros.predictor import CameraView, Predictor
-from maptr_ros.rig_calibration import CalibrationError, RigCalibration
 from maptr_ros.ros.camera_sync import CameraSet
 from maptr_ros.ros.extrinsics import SetExtrinsics
 from maptr_ros.ros.messages import OutputMap, output_map
+from maptr_ros.runtime.predictor import CameraView, Predictor
 
 
 class MapInference:

@@ -29,8 +29,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
-from maptr_ros.predictor import Predictor, default_checkpoint
-from maptr_ros.rig_calibration import default_calibration_path, load_calibration
+from maptr_ros.camera.rig_calibration import default_calibration_path, load_calibration
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.ros.camera_health import CameraHealth
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
@@ -47,6 +47,7 @@ from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
+from maptr_ros.runtime.predictor import Predictor, default_checkpoint
 
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
@@ -84,7 +85,11 @@ class MapperNode(Node):
         checkpoint = p("checkpoint") or str(default_checkpoint())
         factory = predictor_factory or Predictor
         self.predictor = factory(
-            checkpoint, device=p("device"), precision=p("precision"), backend=p("backend")
+            checkpoint,
+            device=p("device"),
+            precision=p("precision"),
+            backend=p("backend"),
+            calibration_frames=RENDERED_FRAMES,
         )
         self.inference = MapInference(
             self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")

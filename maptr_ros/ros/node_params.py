@@ -14,7 +14,7 @@ from typing import NamedTuple
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 
-from maptr_ros.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.ros.qos_match import INPUT_QOS_CHOICES
 from maptr_ros.ros.topics import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, IMAGE_TOPIC
 

@@ -20,9 +20,9 @@ from tqdm import tqdm
 
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import evaluate
-from maptr_ros.model.inference import cpu_supports_bf16
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
+from maptr_ros.runtime.inference import cpu_supports_bf16
 from maptr_ros.training.distributed import all_gather_objects
 from maptr_ros.training.optim import lr_factor, set_learning_rate
 

@@ -33,8 +33,13 @@ from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
 from tf2_msgs.msg import TFMessage
 
+from maptr_ros.camera.nuscenes_rig import (
+    CAMERA_NAMES,
+    IMAGE_WIDTH,
+    NUSCENES_CAMERAS,
+    NUSCENES_LIDAR,
+)
 from maptr_ros.frames import matrix_to_quaternion
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, IMAGE_WIDTH, NUSCENES_CAMERAS, NUSCENES_LIDAR
 
 WIDTH, HEIGHT = 640, 360
 BEV_FRAME = "lidar_top"

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
-from maptr_ros.model.preprocess import lidar2img_matrix
 from maptr_ros.visualization import (
     camera_mosaic,
     draw_bev,

@@ -6,14 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maptr_ros.frames import matrix_to_quaternion, quaternion_to_matrix, transform_from_pose
-from maptr_ros.nuscenes_rig import (
+from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
 )
+from maptr_ros.frames import matrix_to_quaternion, quaternion_to_matrix, transform_from_pose
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 from maptr_ros.data.synth.mapexp import make_token
 from maptr_ros.data.synth.sensors import CameraModel
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 TABLES: tuple[str, ...] = (
     "attribute",

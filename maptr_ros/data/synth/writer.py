@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 from maptr_ros.data.synth.camera_renderer import SceneRenderer
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
 from maptr_ros.data.synth.lidar import LidarPattern, LidarScanner
@@ -39,7 +40,6 @@ from maptr_ros.data.synth.trajectory import MARGIN_AHEAD, MARGIN_BEHIND, EgoPose
 from maptr_ros.data.synth.truth import save_truth, truth_path
 from maptr_ros.data.synth.world import World, build_world
 from maptr_ros.frames import matrix_to_quaternion, transform_from_pose
-from maptr_ros.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
 
 #: Spacing of the scenes' worlds inside a location's map, metres.
 SLOT = 2500.0

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch.ao.nn import quantized as nnq
 
-from maptr_ros.model.quantize import ENGINE
+from maptr_ros.runtime.quantize import ENGINE
 
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "int8")
 KINDS: tuple[str, ...] = ("gemm", "conv")

@@ -1,11 +1,11 @@
 """How close each stage of a path comes to what the machine itself can do: its achieved
 rate (the stage's FLOPs over its time) and that rate as a fraction of the matching peak of
-``maptr_ros.machine_peaks`` measured in the same run.
+``maptr_ros.bench.machine_peaks`` measured in the same run.
 
 The matching peak is the kernel kind the stage's FLOPs are mostly made of (convolutions in
 the backbone and neck, matrix products in the encoder and decoder) in the precision the path
 runs that stage in (the ``int8`` path: int8 backbone and neck, its float precision for the
-rest). FLOPs come from ``maptr_ros.model.summary.count_flops`` (matmuls, convolutions and
+rest). FLOPs come from ``maptr_ros.bench.flops.count_flops`` (matmuls, convolutions and
 attention as 2 x multiply-accumulates; elementwise work, ``grid_sample`` and scatters are
 not counted, so a stage dominated by them shows a low fraction).
 """
@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from maptr_ros.machine_peaks import Peak
+from maptr_ros.bench.machine_peaks import Peak
 
 #: The network stages with FLOPs, and the kernel kind that dominates each.
 STAGE_KIND: dict[str, str] = {

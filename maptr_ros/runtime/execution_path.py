@@ -1,5 +1,5 @@
 """Which execution path ``backend="auto"`` runs: the fastest path that is accurate, from the
-device and, on the CPU, from its matrix extensions (``maptr_ros.cpu_features``).
+device and, on the CPU, from its matrix extensions (``maptr_ros.runtime.cpu_features``).
 
 On the CPU, with the precision left to ``auto``:
 
@@ -18,14 +18,14 @@ On the CPU, with the precision left to ``auto``:
 
 An explicit precision (``fp32``, ``bf16``) asks for that arithmetic: the eager path in it
 (int8 is not fp32). On CUDA: eager in bf16 where the device has it, else fp16. The
-accuracy of each path against fp32 is stated in ``maptr_ros.model.inference``.
+accuracy of each path against fp32 is stated in ``maptr_ros.runtime.inference``.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-from maptr_ros.cpu_features import CpuFeatures
+from maptr_ros.runtime.cpu_features import CpuFeatures
 
 
 class ExecutionPath(NamedTuple):

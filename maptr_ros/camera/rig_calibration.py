@@ -19,7 +19,7 @@ The node takes intrinsics from ``CameraInfo`` and uses the file's only where a c
 not sent one. With a file, the node takes the extrinsics from it, not from TF; an image
 whose header ``frame_id`` is neither empty nor the camera's ``frame_id`` (default: the
 camera's name) is a warning (once), and the image is used: the topic says which camera it
-is. ``config/nuscenes_rig.yaml`` holds the nuScenes rig of ``maptr_ros.nuscenes_rig``, the
+is. ``config/nuscenes_rig.yaml`` holds the nuScenes rig of ``maptr_ros.camera.nuscenes_rig``, the
 fallback for frames TF does not have.
 """
 
@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
 from maptr_ros.frames import invert_transform
-from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
 
 
 class CalibrationError(ValueError):
@@ -68,7 +68,7 @@ class RigCalibration:
 
 
 def nuscenes_rig() -> RigCalibration:
-    """The nuScenes rig of ``maptr_ros.nuscenes_rig`` (the node's default calibration)."""
+    """The nuScenes rig of ``maptr_ros.camera.nuscenes_rig`` (the node's default calibration)."""
     return RigCalibration("base_link", replace(NUSCENES_LIDAR, name="bev"), dict(NUSCENES_CAMERAS))
 
 
@@ -168,16 +168,14 @@ def save_calibration(path: str | Path, rig: RigCalibration) -> None:
             for name, cam in rig.cameras.items()
         },
     }
-    header = (
-        "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/rig_calibration.py)\n"
-    )
+    header = "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/camera/rig_calibration.py)\n"  # noqa: E501
     Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
 def default_calibration_path() -> Path:
     """The shipped nuScenes rig file (in the source tree or the installed share folder)."""
     here = Path(__file__).resolve().parent
-    candidates = [here.parent / "config" / "nuscenes_rig.yaml"]
+    candidates = [here.parents[1] / "config" / "nuscenes_rig.yaml"]
     try:
         from ament_index_python.packages import get_package_share_directory
 

@@ -2,7 +2,7 @@
 optimised paths the ``Predictor`` and ``maptr-bench`` use.
 
 The network runs as three stages, so that every path can be timed per stage inside one call
-(``maptr_ros.model.stage_timer``): ``features`` (backbone + neck), ``bev`` (GKT encoder) and
+(``maptr_ros.runtime.stage_timer``): ``features`` (backbone + neck), ``bev`` (GKT encoder) and
 ``decode`` (map decoder).
 
 Paths (``backend``) and their accuracy against eager fp32 (final points, normalised BEV
@@ -13,7 +13,7 @@ check them):
   channels-last convolutions, the chosen autocast precision, and under bf16 / fp16 the
   convolution and linear weights cast once ahead of time (autocast would cast them on every
   call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
-- ``int8``: the backbone and neck quantised to int8 (``maptr_ros.model.quantize``, oneDNN
+- ``int8``: the backbone and neck quantised to int8 (``maptr_ros.runtime.quantize``, oneDNN
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
   ``eager`` in the chosen precision. CPU only. int8 + fp32: within 5e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
@@ -42,12 +42,12 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from maptr_ros.can_bus import fallback_can_bus
-from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.maptr import MapTR
-from maptr_ros.model.quantize import quantize_backbone_neck, use_int8_engine
-from maptr_ros.model.stage_timer import StageTimer, stage
-from maptr_ros.model.summary import example_inputs
+from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.runtime.quantize import quantize_backbone_neck, use_int8_engine
+from maptr_ros.runtime.stage_timer import StageTimer, stage
 
 BACKENDS: tuple[str, ...] = ("eager", "int8", "compile", "onnxruntime")
 PRECISION_DTYPES: dict[str, torch.dtype | None] = {
@@ -171,7 +171,7 @@ class InferenceModel:
             backends always start from the optimised network.
         calibration: ``int8`` only: calibration images, each ``(N_cam, 3, H, W)`` as the
             ``Predictor`` prepares them, or their observer state
-            (``maptr_ros.model.quantize.observe_activations``).
+            (``maptr_ros.runtime.quantize.observe_activations``).
         features: ``int8`` only: the CPU features the quantisation is set up for (default:
             this machine's).
 

@@ -8,7 +8,7 @@ plus the mapper node's own overhead.
     maptr-bench --json bench.json         # the figures for machines as well
 
 Method. The CPU model and its matrix extensions come from ``/proc/cpuinfo``. The machine's
-peaks (fp32, bf16 and int8 GEMM and convolution, ``maptr_ros.machine_peaks``) are measured
+peaks (fp32, bf16 and int8 GEMM and convolution, ``maptr_ros.bench.machine_peaks``) are measured
 first, in this process, on the threads the network uses. Each path then runs ``--warmup``
 untimed calls and ``--repeats`` timed calls of ``Predictor.predict`` with a ``StageTimer``:
 sequential timers around the stages of the same call (synchronised on CUDA), so the stages
@@ -17,8 +17,8 @@ are timed in interleaved rounds (one call of each per round), so that load from 
 work falls on all of them alike. The table
 gives per-stage medians and the median total; speed-ups are ratios to the reference measured
 in the same run (the only figures worth comparing on a shared machine). The roofline table
-divides each network stage's FLOPs (``maptr_ros.model.summary.count_flops``) by its median
-time and by the matching peak (``maptr_ros.roofline``).
+divides each network stage's FLOPs (``maptr_ros.bench.flops.count_flops``) by its median
+time and by the matching peak (``maptr_ros.bench.roofline``).
 """
 
 from __future__ import annotations
@@ -39,28 +39,29 @@ import torch
 from tqdm import tqdm
 
 from maptr_ros.bag.replay import replay
-from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
-from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
-from maptr_ros.machine_peaks import Peak, format_peaks, measure_peaks
-from maptr_ros.model import build_model, get_config
-from maptr_ros.model.config import CONFIGS
-from maptr_ros.model.quantize import int8_available
-from maptr_ros.model.stage_timer import StageTimer
-from maptr_ros.model.summary import count_flops
-from maptr_ros.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-from maptr_ros.predictor import CameraView, Predictor, PredictorError, resolve_path
-from maptr_ros.roofline import (
+from maptr_ros.bench.flops import count_flops
+from maptr_ros.bench.machine_peaks import Peak, format_peaks, measure_peaks
+from maptr_ros.bench.roofline import (
     StageRate,
     format_rates,
     rates_header,
     stage_precisions,
     stage_rates,
 )
+from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
+from maptr_ros.data.calibration_frames import RENDERED_FRAMES
+from maptr_ros.model import build_model, get_config
+from maptr_ros.model.config import CONFIGS
 from maptr_ros.ros.graph_isolation import isolate_graph
+from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.runtime.predictor import CameraView, Predictor, PredictorError, resolve_path
+from maptr_ros.runtime.quantize import int8_available
+from maptr_ros.runtime.stage_timer import StageTimer
 
 STAGES: tuple[str, ...] = ("preprocess", "backbone+neck", "encoder", "decoder", "postprocess")
 #: The sample bag the node overhead is measured with (source tree only).
-SAMPLE_BAG = Path(__file__).resolve().parents[1] / "test" / "data" / "sample_scene"
+SAMPLE_BAG = Path(__file__).resolve().parents[2] / "test" / "data" / "sample_scene"
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,11 @@ def prepare_path(checkpoint: Path, spec: PathSpec, warmup: int) -> PreparedPath:
     ``compile`` path compiles, the ``int8`` path is calibrated when it is built)."""
     start = time.perf_counter()
     predictor = Predictor(
-        checkpoint, device=spec.device, precision=spec.precision, backend=spec.backend
+        checkpoint,
+        device=spec.device,
+        precision=spec.precision,
+        backend=spec.backend,
+        calibration_frames=RENDERED_FRAMES,
     )
     views = benchmark_inputs(predictor)
     for _ in range(max(warmup, 1)):  # the same call as the timed ones, timer included

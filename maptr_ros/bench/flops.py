@@ -1,6 +1,6 @@
 """Print each network config's size, parameter count and FLOPs per frame; optionally time it.
 
-Usage: ``python -m maptr_ros.model.summary [--configs nano tiny small] [--time]``.
+Usage: ``python -m maptr_ros.bench.flops [--configs nano tiny small] [--time]``.
 
 FLOPs are counted with ``torch.utils.flop_counter.FlopCounterMode`` on a meta-device model
 (no memory, no compute) for one frame of all cameras: matmuls, convolutions and attention,
@@ -12,38 +12,12 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from maptr_ros.model.config import CONFIGS, MapTRConfig, get_config
+from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.maptr import MapTR, build_model
-from maptr_ros.model.preprocess import lidar2img_matrix
-from maptr_ros.nuscenes_rig import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    NUSCENES_CAMERAS,
-    NUSCENES_LIDAR,
-    T_camera_from_bev,
-)
-
-
-def example_inputs(
-    config: MapTRConfig, batch: int = 1, device: str | torch.device = "cpu"
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random images and the nuScenes rig's ``lidar2img`` for a config, on ``device``."""
-    mats = [
-        lidar2img_matrix(
-            NUSCENES_CAMERAS[name].camera_matrix,
-            T_camera_from_bev(NUSCENES_CAMERAS[name], NUSCENES_LIDAR),
-            (IMAGE_WIDTH, IMAGE_HEIGHT),
-            config.image_size,
-        )
-        for name in config.camera_names
-    ]
-    lidar2img = torch.tensor(np.stack(mats), dtype=torch.float32)[None].repeat(batch, 1, 1, 1)
-    images = torch.randn(batch, config.num_cameras, 3, *config.input_size)
-    return images.to(device), lidar2img.to(device)
 
 
 def count_parameters(model: torch.nn.Module) -> dict[str, int]:

@@ -4,7 +4,7 @@
 A camera set comes in as ``CameraView`` s keyed by camera name (the cameras that have an
 image). Each image, of any resolution, is fitted into the network input, normalised and
 zero-padded (bottom, right) to ``config.input_size`` by the network's one camera
-preprocessing (``maptr_ros.model.preprocess``), exactly as the dataset prepares training
+preprocessing (``maptr_ros.camera.preprocess``), exactly as the dataset prepares training
 images; its ``lidar2img`` follows from its calibrated size alone.
 """
 
@@ -17,18 +17,23 @@ from typing import Any
 import numpy as np
 import torch
 
+from maptr_ros.camera.preprocess import CameraView, camera_set_inputs
 from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.checkpoint import CheckpointError
-from maptr_ros.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.elements import MapElement
-from maptr_ros.int8_calibration import calibration_frames, file_sha256, int8_observers
-from maptr_ros.model.execution_path import ExecutionPath, auto_precision, choose_path
 from maptr_ros.model.from_checkpoint import load_network
-from maptr_ros.model.inference import BACKENDS, PRECISION_DTYPES, InferenceModel
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
-from maptr_ros.model.preprocess import CameraView, camera_set_inputs
-from maptr_ros.model.quantize import int8_available
-from maptr_ros.model.stage_timer import StageTimer, stage
+from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.runtime.execution_path import ExecutionPath, auto_precision, choose_path
+from maptr_ros.runtime.inference import BACKENDS, PRECISION_DTYPES, InferenceModel
+from maptr_ros.runtime.int8_calibration import (
+    CALIBRATION_SEED,
+    CalibrationFrames,
+    file_sha256,
+    int8_observers,
+)
+from maptr_ros.runtime.quantize import int8_available
+from maptr_ros.runtime.stage_timer import StageTimer, stage
 
 __all__ = ["CameraView", "CheckpointError", "Predictor", "PredictorError"]
 
@@ -38,7 +43,7 @@ DEFAULT_CHECKPOINT_NAME = "maptr_default.pt"
 
 def default_checkpoint() -> Path:
     """The shipped model: ``models/`` of the source tree, else the installed share folder."""
-    source = Path(__file__).resolve().parents[1] / "models" / DEFAULT_CHECKPOINT_NAME
+    source = Path(__file__).resolve().parents[2] / "models" / DEFAULT_CHECKPOINT_NAME
     if source.exists():
         return source
     try:
@@ -57,22 +62,24 @@ def resolve_path(
     precision: str,
     device: torch.device,
     features: CpuFeatures | None = None,
+    int8_calibrated: bool = True,
 ) -> ExecutionPath:
     """The backend and precision a ``Predictor`` runs.
 
-    ``backend="auto"``: ``maptr_ros.model.execution_path.choose_path`` from the device and
+    ``backend="auto"``: ``maptr_ros.runtime.execution_path.choose_path`` from the device and
     the CPU's features (``features``, default this machine's): int8 backbone and neck where
     the CPU has int8 kernels (VNNI, AMX-INT8 or AVX2) and the precision is left to ``auto``,
     else eager.
     ``precision="auto"`` with an explicit backend: bf16 on CUDA devices with bf16 and on
     CPUs that compute it natively (AVX-512-BF16 or AMX), fp16 on other CUDA devices, else
-    fp32. Explicit values pass through unchanged.
+    fp32. Explicit values pass through unchanged. ``int8_calibrated=False`` (no
+    calibration frames at hand) keeps ``auto`` off the int8 path.
     """
     features = features or detect_cpu_features()
     cuda_bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
     if backend == "auto":
         path = choose_path(device.type, precision, features, cuda_bf16)
-        if path.backend == "int8" and not int8_available():
+        if path.backend == "int8" and not (int8_available() and int8_calibrated):
             path = ExecutionPath("eager", path.precision)
         return path
     if precision == "auto":
@@ -106,7 +113,10 @@ class Predictor:
         config: if given, the config name the checkpoint must have been trained with.
         top_k: elements kept per sample before the score threshold (reference 50).
         cpu_features: the CPU features the ``auto`` choices follow (default: this
-            machine's, ``maptr_ros.cpu_features.detect_cpu_features``).
+            machine's, ``maptr_ros.runtime.cpu_features.detect_cpu_features``).
+        calibration_frames: the images the ``int8`` path calibrates on (the applications
+            pass ``maptr_ros.data.calibration_frames.RENDERED_FRAMES``); without them
+            ``auto`` does not choose ``int8`` and ``backend="int8"`` is refused.
 
     Raises:
         CheckpointError: the file is missing or unreadable, is not a maptr_ros checkpoint,
@@ -124,16 +134,22 @@ class Predictor:
         top_k: int = DEFAULT_TOP_K,
         backend: str = "auto",
         cpu_features: CpuFeatures | None = None,
+        calibration_frames: CalibrationFrames | None = None,
     ) -> None:
         self.device = _device(device)
         cpu_features = cpu_features or detect_cpu_features()
-        backend, precision = resolve_path(backend, precision, self.device, cpu_features)
+        backend, precision = resolve_path(
+            backend, precision, self.device, cpu_features, calibration_frames is not None
+        )
         if backend not in (*BACKENDS, "reference"):
             choices = ", ".join(["auto", *BACKENDS, "reference"])
             msg = f"backend must be one of {choices}, got {backend!r}"
             raise PredictorError(msg)
         if backend in ("onnxruntime", "int8") and self.device.type != "cpu":
             msg = f"the {backend} backend runs on the CPU only"
+            raise PredictorError(msg)
+        if backend == "int8" and calibration_frames is None:
+            msg = "the int8 backend calibrates on camera frames: pass calibration_frames"
             raise PredictorError(msg)
         if backend == "onnxruntime":
             precision = "fp32"
@@ -151,11 +167,14 @@ class Predictor:
         self.config = self.model.config
         self.model.to(self.device).eval()
         self.backend = backend
+        self._calibration_frames = calibration_frames
         calibration = None
         #: Where the int8 path's calibration came from (None for the other paths).
         self.int8_calibration: str | None = None
         if backend == "int8":
-            found = int8_observers(self.model, file_sha256(self.checkpoint_path), cpu_features)
+            found = int8_observers(
+                self.model, file_sha256(self.checkpoint_path), cpu_features, calibration_frames
+            )
             calibration, self.int8_calibration = found.observers, found.source
         self.runner = InferenceModel(
             self.model,
@@ -205,7 +224,7 @@ class Predictor:
         Args:
             views: the cameras that have an image, by camera name (any subset of
                 ``camera_names``); each image of any size, fitted into the network input
-                (``maptr_ros.model.preprocess.camera_set_inputs``).
+                (``maptr_ros.camera.preprocess.camera_set_inputs``).
 
         Returns:
             images ``(1, N_cam, 3, H, W)``, lidar2img ``(1, N_cam, 4, 4)``, camera_mask
@@ -241,10 +260,13 @@ class Predictor:
         )
 
     def calibration_frames(self, count: int = 4) -> list[torch.Tensor]:
-        """Network input images ``(N_cam, 3, H, W)`` of ``count`` rendered synthetic frames
-        (``maptr_ros.int8_calibration``), prepared as ``preprocess`` prepares camera images:
-        what the ``int8`` path calibrates on."""
-        return calibration_frames(self.config, count)
+        """Network input images ``(N_cam, 3, H, W)`` of ``count`` frames of the predictor's
+        calibration source, prepared as ``preprocess`` prepares camera images: what the
+        ``int8`` path calibrates on. PredictorError without a source."""
+        if self._calibration_frames is None:
+            msg = "this predictor was made without calibration_frames"
+            raise PredictorError(msg)
+        return self._calibration_frames(self.config, count, CALIBRATION_SEED)
 
     @torch.inference_mode()
     def forward(

@@ -6,7 +6,7 @@ elsewhere).
 with oneDNN's backend config, the residual Add + ReLU into the convolution before it (an
 int8 add alone requantises both inputs: fused, the backbone runs about 1.5x faster),
 calibrates the activation ranges on real-looking frames (``observe_activations``: rendered
-synthetic frames, ``maptr_ros.int8_calibration``, whose result the Predictor caches) and
+synthetic frames, ``maptr_ros.runtime.int8_calibration``, whose result the Predictor caches) and
 converts to int8: per-channel
 symmetric int8 weights, per-tensor uint8 activations (full 8-bit range on CPUs with int8
 dot-product instructions; 7 bits without them, where the AVX2 kernels would saturate).
@@ -30,8 +30,8 @@ from torch.ao.quantization.backend_config import get_onednn_backend_config
 from torch.ao.quantization.observer import HistogramObserver, PerChannelMinMaxObserver
 from torch.ao.quantization.quantize_fx import convert_fx, prepare_fx
 
-from maptr_ros.cpu_features import CpuFeatures
 from maptr_ros.model.maptr import MapTR
+from maptr_ros.runtime.cpu_features import CpuFeatures
 
 #: The quantised engine the int8 path packs its weights for and runs on.
 ENGINE = "onednn"

@@ -5,7 +5,7 @@
 model-like predictions (noisy copies of most GT elements with high scores, weaker duplicates,
 low-score clutter; 20 points each). The tests use it for the fast-versus-loop comparison.
 
-Run ``python -m maptr_ros.evaluation.evaluator_bench`` to time ``maptr-eval --pred --gt`` on
+Run ``python -m maptr_ros.bench.evaluator`` to time ``maptr-eval --pred --gt`` on
 nuScenes val size (6019 samples x 50 predictions) and the loop reference on a subset.
 """
 
