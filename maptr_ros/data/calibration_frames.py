@@ -73,6 +73,8 @@ class RenderedCalibrationFrames:
     """Rendered synthetic frames as network inputs: a ``CalibrationFrames`` source
     (``maptr_ros.runtime.int8_calibration``)."""
 
+    kind = "rendered frames"
+
     def __call__(self, config: MapTRConfig, count: int, seed: int) -> list[torch.Tensor]:
         """Network input images ``(N_cam, 3, H, W)`` of ``count`` rendered frames, prepared
         as the ``Predictor`` prepares camera images (fitted, normalised, padded)."""

@@ -38,6 +38,9 @@ CALIBRATION_SEED = 20260101
 class CalibrationFrames(Protocol):
     """A source of calibration images for the int8 path."""
 
+    #: What the frames are, for the calibration's report (``rendered frames``).
+    kind: str
+
     def __call__(self, config: MapTRConfig, count: int, seed: int) -> list[torch.Tensor]:
         """``count`` network input images ``(N_cam, 3, H, W)``, prepared as the
         ``Predictor`` prepares camera images (fitted, normalised, padded)."""
@@ -117,7 +120,7 @@ def int8_observers(
             problem = f"; unreadable cache {path} ({type(exc).__name__}: {exc})"
     start = time.perf_counter()
     observers = observe_activations(network, frames(config, count, seed), features)
-    source = f"calibrated on {count} frames in {time.perf_counter() - start:.1f} s"
+    source = f"calibrated on {count} {frames.kind} in {time.perf_counter() - start:.1f} s"
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
