@@ -32,7 +32,7 @@ from maptr_ros.data import dataset as map_dataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
-from maptr_ros.model.losses import build_criterion
+from maptr_ros.model.losses import SetCriterion, build_criterion
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 from maptr_ros.training.config import TrainConfig
 from maptr_ros.training.distributed import (
@@ -46,6 +46,7 @@ from maptr_ros.training.distributed import (
     resolve_device,
 )
 from maptr_ros.training.engine import (
+    AmpSettings,
     StepSettings,
     TrainState,
     evaluate_map,
@@ -257,6 +258,45 @@ def fit(
         cleanup_distributed()
 
 
+@dataclasses.dataclass
+class _Run:
+    """The parts of a training run that its epochs, steps, validation and saving share."""
+
+    cfg: TrainConfig
+    mcfg: MapTRConfig
+    info: DistInfo
+    run_dir: Path
+    #: The bare network (saved and validated); ``ddp_model`` is what trains: the same
+    #: network, wrapped in ``DistributedDataParallel`` when distributed.
+    model: torch.nn.Module
+    ddp_model: torch.nn.Module
+    criterion: SetCriterion
+    optimizer: torch.optim.Optimizer
+    scaler: torch.amp.GradScaler | None
+    state: TrainState
+    train_set: SeededDataset
+    sampler: ResumableBatchSampler
+    val_set: Dataset | None
+    collate: Callable[[list[dict]], dict]
+    settings: StepSettings
+    log: MetricsLog
+    num_epochs: int
+
+    def save(self, path_name: str, rng_states: list[dict[str, Any]]) -> None:
+        """Write a checkpoint ``<run_dir>/<path_name>`` (main process only)."""
+        if not self.info.is_main:
+            return
+        payload = model_payload(self.model, self.mcfg)
+        payload.update(
+            train_config=self.cfg.to_dict(),
+            optimizer=self.optimizer.state_dict(),
+            scaler=self.scaler.state_dict() if self.scaler is not None else None,
+            state=dataclasses.asdict(self.state),
+            rng=rng_states,
+        )
+        save_checkpoint(self.run_dir / path_name, payload)
+
+
 def _fit(
     cfg: TrainConfig,
     resume: bool,
@@ -267,95 +307,74 @@ def _fit(
     device: torch.device,
     info: DistInfo,
 ) -> Path:
+    run = _set_up(cfg, resume, train_set, val_set, model_config, collate, device, info)
+    with _StopFlag() as stop_flag:
+        _train_epochs(run, _AfterStep(run, stop_flag))
+    if info.is_main:
+        plot_loss_curve(run.run_dir)
+    barrier()
+    return run.run_dir
+
+
+def _set_up(
+    cfg: TrainConfig,
+    resume: bool,
+    train_set: Dataset | None,
+    val_set: Dataset | None,
+    model_config: MapTRConfig | None,
+    collate: Callable[[list[dict]], dict] | None,
+    device: torch.device,
+    info: DistInfo,
+) -> _Run:
+    """Build (or resume) every part of a run, the metrics log opened on every rank."""
     run_dir = Path(cfg.out)
     ckpt = load_checkpoint(run_dir / LAST) if resume else None
     mcfg = resolve_model_config(cfg, model_config, ckpt)
     if train_set is None:
         train_set, val_set = build_datasets(cfg, mcfg)
-    collate = collate or map_dataset.collate
     amp = resolve_amp(cfg.precision, device)
-
-    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-    model = build_model(mcfg)
-    sync_bn = cfg.sync_bn and not mcfg.freeze_backbone_bn
-    if info.distributed and device.type == "cuda" and sync_bn:
-        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    model = model.to(device)
-    criterion = build_criterion(
-        mcfg.num_classes,
-        mcfg.pc_range,
-        cfg.cls_weight,
-        cfg.pts_weight,
-        cfg.dir_weight,
-        one2many_weight=cfg.one2many_weight if mcfg.num_one2many else 0.0,
-        one2many_k=cfg.one2many_k,
-        dense_weights=cfg.dense_weights,
-    )
+    model = _build_network(cfg, mcfg, info, device)
+    criterion = _build_run_criterion(cfg, mcfg)
     optimizer = build_optimizer(model, cfg.base_lr, cfg.weight_decay, cfg.backbone_lr_mult)
     scaler = torch.amp.GradScaler(device.type) if amp.use_scaler else None
-    state = TrainState()
-
     seeded_train = SeededDataset(train_set, cfg.seed)
     sampler = ResumableBatchSampler(
         len(seeded_train), cfg.batch_size, info.rank, info.world_size, cfg.seed
     )
-    steps_per_epoch = sampler.num_batches() // cfg.accum
-    if steps_per_epoch < 1:
-        msg = (
-            f"{len(seeded_train)} training samples cannot fill one step of "
-            f"{cfg.batch_size} x {cfg.accum} x {info.world_size} processes"
-        )
-        raise ValueError(msg)
-    # ``max_steps`` sets the schedule's length in steps (for budgets measured in steps or
-    # time); the epochs are then as many as those steps need, the last one cut short.
-    total_steps = cfg.max_steps or steps_per_epoch * cfg.epochs
-    num_epochs = math.ceil(total_steps / steps_per_epoch)
-
-    if ckpt is None and cfg.init_weights:
-        _load_initial_weights(model, mcfg, cfg.init_weights)
-    if ckpt is not None:
-        load_weights(model, ckpt, run_dir / LAST)
-        optimizer.load_state_dict(ckpt["optimizer"])
-        if scaler is not None and ckpt.get("scaler"):
-            scaler.load_state_dict(ckpt["scaler"])
-        state = TrainState(**ckpt["state"])
-        rng = ckpt.get("rng", [])
-        if len(rng) == info.world_size:
-            restore_rng_state(rng[info.rank])
-        else:
-            torch.manual_seed(cfg.seed + 1 + info.rank + state.step)
-    else:
-        torch.manual_seed(cfg.seed + 1 + info.rank)  # dropout stream of this rank
-
+    total_steps, num_epochs = _schedule_length(cfg, sampler, len(seeded_train), info.world_size)
+    state = _start_state(cfg, mcfg, info, ckpt, model, optimizer, scaler)
     ddp_model: torch.nn.Module = model
     if info.distributed:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None
         )
+    log = _open_log(run_dir, cfg, mcfg, info, state, fresh=ckpt is None)
+    return _Run(
+        cfg=cfg,
+        mcfg=mcfg,
+        info=info,
+        run_dir=run_dir,
+        model=model,
+        ddp_model=ddp_model,
+        criterion=criterion,
+        optimizer=optimizer,
+        scaler=scaler,
+        state=state,
+        train_set=seeded_train,
+        sampler=sampler,
+        val_set=val_set,
+        collate=collate or map_dataset.collate,
+        settings=_step_settings(cfg, total_steps, amp, device, info),
+        log=log,
+        num_epochs=num_epochs,
+    )
 
-    log = MetricsLog(run_dir)
-    if info.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if ckpt is None and log.path.exists():
-            log.path.unlink()
-        log.truncate_after(state.step)
-        log.write("config", step=state.step, train=cfg.to_dict(), model=dataclasses.asdict(mcfg))
-    barrier()
 
-    def save(path_name: str, rng_states: list[dict[str, Any]]) -> None:
-        if not info.is_main:
-            return
-        payload = model_payload(model, mcfg)
-        payload.update(
-            train_config=cfg.to_dict(),
-            optimizer=optimizer.state_dict(),
-            scaler=scaler.state_dict() if scaler is not None else None,
-            state=dataclasses.asdict(state),
-            rng=rng_states,
-        )
-        save_checkpoint(run_dir / path_name, payload)
-
-    settings = StepSettings(
+def _step_settings(
+    cfg: TrainConfig, total_steps: int, amp: AmpSettings, device: torch.device, info: DistInfo
+) -> StepSettings:
+    """What every training step of the run needs besides the model and the data."""
+    return StepSettings(
         base_lr=cfg.base_lr,
         total_steps=total_steps,
         warmup_steps=cfg.warmup_steps,
@@ -368,96 +387,219 @@ def _fit(
         distributed=info.distributed,
         show_progress=info.is_main,
     )
-    window: dict[str, list[float]] = {}
-    stopped = False
-    clock = _StepClock()  # for state.train_seconds
-    window_start = state.train_seconds
-
-    with _StopFlag() as stop_flag:
-
-        def after_step(metrics: dict[str, float]) -> bool:
-            nonlocal window_start
-            state.train_seconds += clock.lap(stop_flag.take_continued())
-            for key, value in metrics.items():
-                window.setdefault(key, []).append(value)
-            if state.step % cfg.log_every == 0:
-                keys = sorted(window)
-                means = torch.tensor([float(np.mean(window[k])) for k in keys], device=device)
-                means = all_reduce_sum(means) / info.world_size
-                if info.is_main:
-                    record = dict(zip(keys, means.tolist(), strict=True))
-                    record["lr"] = metrics["lr"]
-                    window_s = state.train_seconds - window_start
-                    record["sec_per_step"] = window_s / len(window["loss"])
-                    record["train_hours"] = state.train_seconds / 3600.0
-                    log.write("train", step=state.step, epoch=state.epoch, **record)
-                window.clear()
-                window_start = state.train_seconds
-            want_stop = (
-                stop_flag.requested
-                or (cfg.stop_after is not None and state.step >= cfg.stop_after)
-                or state.step >= total_steps
-            )
-            flag = all_reduce_sum(torch.tensor(float(want_stop), device=device))
-            periodic = cfg.ckpt_every > 0 and state.step % cfg.ckpt_every == 0
-            if flag.item() > 0 or periodic:
-                save(LAST, all_gather_objects(capture_rng_state()))
-            clock.restart()  # saving is not training
-            return flag.item() > 0
-
-        while state.epoch < num_epochs and state.step < total_steps and not stopped:
-            seeded_train.epoch = state.epoch
-            sampler.set_epoch(state.epoch, state.batch_in_epoch)
-            loader = _loader(seeded_train, sampler, cfg, collate)
-            clock.restart()  # validation and saving before this are not training
-            stopped = train_one_epoch(
-                ddp_model, criterion, loader, optimizer, scaler, state, settings, after_step
-            )
-            finished = state.step >= total_steps
-            if stopped and not finished:
-                break
-            state.epoch += 1
-            state.batch_in_epoch = 0
-            if val_set is not None and (
-                state.epoch % cfg.val_every == 0 or state.epoch == num_epochs or finished
-            ):
-                _validate(model, val_set, cfg, mcfg, collate, state, info, device, amp, log, save)
-            rng_states = all_gather_objects(capture_rng_state())
-            save(LAST, rng_states)
-            if cfg.keep_every > 0 and state.epoch % cfg.keep_every == 0:
-                save(f"epoch_{state.epoch:03d}.pt", rng_states)
-            if info.is_main:
-                plot_loss_curve(run_dir)
-    if info.is_main:
-        plot_loss_curve(run_dir)
-    barrier()
-    return run_dir
 
 
-def _validate(
-    model: torch.nn.Module,
-    val_set: Dataset,
+def _build_network(
+    cfg: TrainConfig, mcfg: MapTRConfig, info: DistInfo, device: torch.device
+) -> torch.nn.Module:
+    """The network on ``device``, its initial weights identical on every rank."""
+    torch.manual_seed(cfg.seed)
+    model = build_model(mcfg)
+    sync_bn = cfg.sync_bn and not mcfg.freeze_backbone_bn
+    if info.distributed and device.type == "cuda" and sync_bn:
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    return model.to(device)
+
+
+def _build_run_criterion(cfg: TrainConfig, mcfg: MapTRConfig) -> SetCriterion:
+    """The criterion with the run's loss weights (one-to-many only if the network has it)."""
+    return build_criterion(
+        mcfg.num_classes,
+        mcfg.pc_range,
+        cfg.cls_weight,
+        cfg.pts_weight,
+        cfg.dir_weight,
+        one2many_weight=cfg.one2many_weight if mcfg.num_one2many else 0.0,
+        one2many_k=cfg.one2many_k,
+        dense_weights=cfg.dense_weights,
+    )
+
+
+def _schedule_length(
+    cfg: TrainConfig, sampler: ResumableBatchSampler, num_samples: int, world_size: int
+) -> tuple[int, int]:
+    """``(total_steps, num_epochs)`` of the run; ValueError if not even one step fits."""
+    steps_per_epoch = sampler.num_batches() // cfg.accum
+    if steps_per_epoch < 1:
+        msg = (
+            f"{num_samples} training samples cannot fill one step of "
+            f"{cfg.batch_size} x {cfg.accum} x {world_size} processes"
+        )
+        raise ValueError(msg)
+    # ``max_steps`` sets the schedule's length in steps (for budgets measured in steps or
+    # time); the epochs are then as many as those steps need, the last one cut short.
+    total_steps = cfg.max_steps or steps_per_epoch * cfg.epochs
+    return total_steps, math.ceil(total_steps / steps_per_epoch)
+
+
+def _start_state(
     cfg: TrainConfig,
     mcfg: MapTRConfig,
-    collate: Callable,
-    state: TrainState,
     info: DistInfo,
-    device: torch.device,
-    amp: Any,
-    log: MetricsLog,
-    save: Callable[[str, list[dict[str, Any]]], None],
-) -> None:
+    ckpt: dict[str, Any] | None,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler | None,
+) -> TrainState:
+    """The run's progress at its start: fresh (weights from ``--init-weights`` if given) or
+    ``ckpt``'s, with the model, optimiser, scaler and this rank's dropout stream restored."""
+    if ckpt is None:
+        if cfg.init_weights:
+            _load_initial_weights(model, mcfg, cfg.init_weights)
+        torch.manual_seed(cfg.seed + 1 + info.rank)  # dropout stream of this rank
+        return TrainState()
+    load_weights(model, ckpt, Path(cfg.out) / LAST)
+    optimizer.load_state_dict(ckpt["optimizer"])
+    if scaler is not None and ckpt.get("scaler"):
+        scaler.load_state_dict(ckpt["scaler"])
+    state = TrainState(**ckpt["state"])
+    rng = ckpt.get("rng", [])
+    if len(rng) == info.world_size:
+        restore_rng_state(rng[info.rank])
+    else:
+        torch.manual_seed(cfg.seed + 1 + info.rank + state.step)
+    return state
+
+
+def _open_log(
+    run_dir: Path,
+    cfg: TrainConfig,
+    mcfg: MapTRConfig,
+    info: DistInfo,
+    state: TrainState,
+    fresh: bool,
+) -> MetricsLog:
+    """The run's metrics log, cut back to ``state.step`` (emptied on a ``fresh`` run) and
+    given the run's configs; all ranks wait until the main one has done so."""
+    log = MetricsLog(run_dir)
+    if info.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if fresh and log.path.exists():
+            log.path.unlink()
+        log.truncate_after(state.step)
+        log.write("config", step=state.step, train=cfg.to_dict(), model=dataclasses.asdict(mcfg))
+    barrier()
+    return log
+
+
+class _AfterStep:
+    """``train_one_epoch``'s ``after_step`` hook: counts the step's training time, logs the
+    window's mean metrics every ``log_every`` steps, and saves ``last.pt`` periodically and
+    when the run stops (a signal, ``stop_after`` or the schedule's end on any rank)."""
+
+    def __init__(self, run: _Run, stop_flag: _StopFlag) -> None:
+        self.run = run
+        self.stop_flag = stop_flag
+        self.clock = _StepClock()  # for state.train_seconds
+        self.window: dict[str, list[float]] = {}
+        self.window_start = run.state.train_seconds
+
+    def __call__(self, metrics: dict[str, float]) -> bool:
+        """Handle the step just taken; whether the run stops now."""
+        run, state = self.run, self.run.state
+        state.train_seconds += self.clock.lap(self.stop_flag.take_continued())
+        for key, value in metrics.items():
+            self.window.setdefault(key, []).append(value)
+        if state.step % run.cfg.log_every == 0:
+            self._log_window(metrics["lr"])
+        stop = self._any_rank_stops()
+        periodic = run.cfg.ckpt_every > 0 and state.step % run.cfg.ckpt_every == 0
+        if stop or periodic:
+            run.save(LAST, all_gather_objects(capture_rng_state()))
+        self.clock.restart()  # saving is not training
+        return stop
+
+    def _log_window(self, lr: float) -> None:
+        """One ``train`` record of the window's means over steps and ranks; a new window."""
+        run, state = self.run, self.run.state
+        keys = sorted(self.window)
+        means = torch.tensor(
+            [float(np.mean(self.window[k])) for k in keys], device=run.settings.device
+        )
+        means = all_reduce_sum(means) / run.info.world_size
+        if run.info.is_main:
+            record = dict(zip(keys, means.tolist(), strict=True))
+            record["lr"] = lr
+            window_s = state.train_seconds - self.window_start
+            record["sec_per_step"] = window_s / len(self.window["loss"])
+            record["train_hours"] = state.train_seconds / 3600.0
+            run.log.write("train", step=state.step, epoch=state.epoch, **record)
+        self.window.clear()
+        self.window_start = state.train_seconds
+
+    def _any_rank_stops(self) -> bool:
+        """Whether some rank was asked to stop or has reached ``stop_after`` or the end."""
+        run, state = self.run, self.run.state
+        want_stop = (
+            self.stop_flag.requested
+            or (run.cfg.stop_after is not None and state.step >= run.cfg.stop_after)
+            or state.step >= run.settings.total_steps
+        )
+        flag = all_reduce_sum(torch.tensor(float(want_stop), device=run.settings.device))
+        return flag.item() > 0
+
+
+def _train_epochs(run: _Run, after_step: _AfterStep) -> None:
+    """Train epoch after epoch until the schedule ends or ``after_step`` stops the run."""
+    state = run.state
+    total_steps = run.settings.total_steps
+    stopped = False
+    while state.epoch < run.num_epochs and state.step < total_steps and not stopped:
+        run.train_set.epoch = state.epoch
+        run.sampler.set_epoch(state.epoch, state.batch_in_epoch)
+        loader = _loader(run.train_set, run.sampler, run.cfg, run.collate)
+        after_step.clock.restart()  # validation and saving before this are not training
+        stopped = train_one_epoch(
+            run.ddp_model,
+            run.criterion,
+            loader,
+            run.optimizer,
+            run.scaler,
+            state,
+            run.settings,
+            after_step,
+        )
+        finished = state.step >= total_steps
+        if stopped and not finished:
+            break
+        _end_epoch(run, finished)
+
+
+def _end_epoch(run: _Run, finished: bool) -> None:
+    """Close an epoch: validate when due, save ``last.pt`` (and every ``keep_every``-th
+    epoch's checkpoint), redraw the loss curve."""
+    state, cfg = run.state, run.cfg
+    state.epoch += 1
+    state.batch_in_epoch = 0
+    if run.val_set is not None and (
+        state.epoch % cfg.val_every == 0 or state.epoch == run.num_epochs or finished
+    ):
+        _validate(run, run.val_set)
+    rng_states = all_gather_objects(capture_rng_state())
+    run.save(LAST, rng_states)
+    if cfg.keep_every > 0 and state.epoch % cfg.keep_every == 0:
+        run.save(f"epoch_{state.epoch:03d}.pt", rng_states)
+    if run.info.is_main:
+        plot_loss_curve(run.run_dir)
+
+
+def _validate(run: _Run, val_set: Dataset) -> None:
+    """Validation mAP of the run's network, logged; ``best.pt`` saved when it is the best."""
+    cfg, info, state = run.cfg, run.info, run.state
     sampler = ResumableBatchSampler(
         len(val_set), cfg.batch_size, info.rank, info.world_size, shuffle=False, drop_last=False
     )
     loader = DataLoader(
-        val_set, batch_sampler=sampler, num_workers=cfg.num_workers, collate_fn=collate
+        val_set, batch_sampler=sampler, num_workers=cfg.num_workers, collate_fn=run.collate
     )
-    preds, gts = predict_loader(model, loader, device, amp, mcfg.pc_range, info.is_main)
+    settings = run.settings
+    preds, gts = predict_loader(
+        run.model, loader, settings.device, settings.amp, run.mcfg.pc_range, info.is_main
+    )
     if not info.is_main:
         return
     m_ap, per_class = evaluate_map(preds, gts)
-    log.write(
+    run.log.write(
         "val",
         step=state.step,
         epoch=state.epoch,
@@ -468,7 +610,7 @@ def _validate(
     print(f"epoch {state.epoch}: val mAP {m_ap:.2f}", file=sys.stderr)
     if state.best_map is None or m_ap > state.best_map:
         state.best_map = m_ap
-        save(BEST, [])
+        run.save(BEST, [])
 
 
 def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) -> None:
