@@ -14,6 +14,8 @@ slow the machine, so a regression check through the live node compares every fra
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import os
 import shutil
 import signal
@@ -23,6 +25,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -97,12 +100,6 @@ def replay(
     With ``lockstep``, a camera set is published only once the node has answered the one
     before (``/hd_map/elements``), waiting at most ``lockstep_timeout_s`` per set.
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from rosgraph_msgs.msg import Clock
-
     if rate <= 0:
         msg = f"rate must be positive, not {rate}"
         raise BagError(msg)
@@ -110,129 +107,276 @@ def replay(
     summary = ReplaySummary()
     report = ReadReport(bag)
     topics = _topic_types(bag)
-    compressed = any(t.endswith("/compressed") for t in topics.counts)
+    lock = threading.Lock()  # the summary and the output bag, shared with the executor
+    timeline = _Timeline(rate)
+    process = None
+    # Unwinds in reverse: the mapper stops, then ROS, then the output bag closes.
+    with contextlib.ExitStack() as stack:
+        tmpdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="maptr-replay-")))
+        writer = stack.enter_context(_output_bag(record, lock))
+        node = stack.enter_context(_replay_node())
+        _Recorder(summary, writer, timeline, lock).subscribe(node)
+        if start_node:
+            process = stack.enter_context(
+                _mapper_process(bag, topics, rate, checkpoint, node_params, tmpdir, node_log)
+            )
+            cameras = topics.camera_topics()
+            _wait_for_subscriber(node, cameras[0] if cameras else None, process, wait_for_node_s)
+        publishers = _create_publishers(node, topics)
+        _wait_for_matches(node, publishers, timeout_s=10.0 if start_node else 2.0)
+        pacer = None
+        if lockstep:
+            pacer = _Lockstep(summary, lock, _camera_period_s(topics), lockstep_timeout_s)
+        _play(node, bag, report, topics, publishers, timeline, summary, pacer, progress)
+        if pacer is not None:
+            pacer.wait_for_last_set()
+        time.sleep(linger_s)  # the node answers the last sets and reports its diagnostics
+    if process is not None:
+        summary.node_exit_code = process.returncode
+    summary.problems = [*report.problems, *summary.problems]
+    return summary
+
+
+class _Timeline:
+    """The bag's time as the replay plays it: ``bag0`` (ns) at the monotonic wall time
+    ``wall0`` (ns), running ``rate`` times as fast as the wall clock."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.wall0 = time.monotonic_ns()
+        self.bag0 = 0
+
+    def start(self, bag_ns: int) -> None:
+        """The bag's time ``bag_ns`` is now."""
+        self.wall0, self.bag0 = time.monotonic_ns(), bag_ns
+
+    def now_ns(self) -> int:
+        """The bag's time now."""
+        return self.bag0 + int((time.monotonic_ns() - self.wall0) * self.rate)
+
+    def hold(self, waited_ns: int) -> None:
+        """The bag's time stood still for ``waited_ns`` of wall time."""
+        self.wall0 += waited_ns
+
+    def sleep_until(self, bag_ns: int) -> None:
+        """Sleep until the bag's time ``bag_ns`` (at once if it has passed)."""
+        due_ns = (bag_ns - self.bag0) / self.rate
+        delay = due_ns - (time.monotonic_ns() - self.wall0)
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+
+
+@contextlib.contextmanager
+def _output_bag(record: str | Path | None, lock: threading.Lock) -> Iterator[BagWriter | None]:
+    """The bag the outputs are recorded into (None without ``record``); it closes holding
+    ``lock``, under which the executor's thread writes into it."""
+    if not record:
+        yield None
+        return
+    closing = contextlib.ExitStack()
+    writer = closing.enter_context(BagWriter(record))
+    try:
+        yield writer
+    finally:
+        with lock:
+            closing.close()
+
+
+@contextlib.contextmanager
+def _replay_node() -> Iterator[Any]:
+    """A node in an rclpy context of its own, spun by an executor on a daemon thread."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
     context = Context()
     rclpy.init(args=[], context=context)  # not sys.argv: its NAME:=VALUE are ours
     node = rclpy.create_node("maptr_bag_replay", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    writer = BagWriter(record) if record else None
-    lock = threading.Lock()
-    process = None
-    log = None
-    tmpdir = tempfile.TemporaryDirectory(prefix="maptr-replay-")
-    timeline = {"wall0": time.monotonic_ns(), "bag0": 0}
-
-    def bag_now() -> int:
-        return timeline["bag0"] + int((time.monotonic_ns() - timeline["wall0"]) * rate)
-
-    def on_output(topic: str, msgtype: str, data: bytes) -> None:
-        with lock:
-            summary.recorded[topic] += 1
-            if writer is not None:
-                writer.write_cdr(topic, msgtype, data, bag_now())
-            if topic == DIAGNOSTICS_TOPIC:
-                decoded = _decode(msgtype, data)
-                for status in decoded.status:
-                    summary.diagnostics = {kv.key: kv.value for kv in status.values}
-
+    threading.Thread(target=executor.spin, daemon=True).start()
     try:
-        if writer is not None:
-            writer.__enter__()
+        yield node
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        shutdown_rclpy(context)
+
+
+class _Recorder:
+    """The node's outputs as they arrive (on the executor's thread): counted in ``summary``,
+    written into ``writer`` (if any) at the bag's time, the last diagnostics kept."""
+
+    def __init__(
+        self,
+        summary: ReplaySummary,
+        writer: BagWriter | None,
+        timeline: _Timeline,
+        lock: threading.Lock,
+    ) -> None:
+        self.summary = summary
+        self.writer = writer
+        self.timeline = timeline
+        self.lock = lock
+
+    def subscribe(self, node: Any) -> None:
+        """Subscribe ``node`` to the ``RECORDED_TOPICS`` (raw CDR)."""
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
         for topic, msgtype in RECORDED_TOPICS:
             node.create_subscription(
                 message_class(msgtype),
                 topic,
-                lambda data, t=topic, m=msgtype: on_output(t, m, data),
+                functools.partial(self.on_output, topic, msgtype),
                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
                 raw=True,
             )
-        if start_node:
-            calibration = Path(tmpdir.name) / "rig.yaml"
-            save_calibration(calibration, rig_from_bag(bag))
-            # a camera counts as silent after three of the bag's camera periods
-            timeout = max(0.5, 3.0 * _camera_period_s(topics) / rate)
-            params = {"camera_timeout": round(timeout, 3), **(node_params or {})}
-            command = _mapper_command(checkpoint, calibration, compressed, params)
-            log = open(node_log or Path(tmpdir.name) / "mapper.log", "wb")  # noqa: SIM115
-            process = subprocess.Popen(
-                command, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ)
+
+    def on_output(self, topic: str, msgtype: str, data: bytes) -> None:
+        """Record one output message (``data``: its CDR bytes)."""
+        with self.lock:
+            self.summary.recorded[topic] += 1
+            if self.writer is not None:
+                self.writer.write_cdr(topic, msgtype, data, self.timeline.now_ns())
+            if topic == DIAGNOSTICS_TOPIC:
+                decoded = _decode(msgtype, data)
+                for status in decoded.status:
+                    self.summary.diagnostics = {kv.key: kv.value for kv in status.values}
+
+
+@contextlib.contextmanager
+def _mapper_process(
+    bag: Path,
+    topics: _BagTopics,
+    rate: float,
+    checkpoint: str | None,
+    node_params: dict[str, Any] | None,
+    tmpdir: Path,
+    node_log: str | Path | None,
+) -> Iterator[subprocess.Popen]:
+    """The ``mapper`` node launched with the bag's calibration, its output written to
+    ``node_log`` (by default a file in ``tmpdir``); stopped on exit."""
+    calibration = tmpdir / "rig.yaml"
+    save_calibration(calibration, rig_from_bag(bag))
+    # a camera counts as silent after three of the bag's camera periods
+    timeout = max(0.5, 3.0 * _camera_period_s(topics) / rate)
+    params = {"camera_timeout": round(timeout, 3), **(node_params or {})}
+    compressed = any(t.endswith("/compressed") for t in topics.counts)
+    command = _mapper_command(checkpoint, calibration, compressed, params)
+    with open(node_log or tmpdir / "mapper.log", "wb") as log:
+        process = subprocess.Popen(
+            command, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ)
+        )
+        try:
+            yield process
+        finally:
+            _stop_process(process)
+
+
+def _stop_process(process: subprocess.Popen) -> None:
+    """SIGINT a running ``process`` and wait for it; kill it after 10 s."""
+    if process.poll() is not None:
+        return
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def _create_publishers(node: Any, topics: _BagTopics) -> dict[str, Any]:
+    """A publisher of each of the bag's topics (``/tf_static`` latched), by topic."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    publishers: dict[str, Any] = {}
+    for topic, msgtype in topics.types.items():
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        if topic == TF_STATIC_TOPIC:
+            qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        publishers[topic] = node.create_publisher(message_class(msgtype), topic, qos)
+    return publishers
+
+
+def _play(
+    node: Any,
+    bag: Path,
+    report: ReadReport,
+    topics: _BagTopics,
+    publishers: dict[str, Any],
+    timeline: _Timeline,
+    summary: ReplaySummary,
+    pacer: _Lockstep | None,
+    progress: bool,
+) -> None:
+    """Publish every message of ``bag`` at its time on ``timeline`` (held back by ``pacer``
+    in lockstep), and ``/clock`` at least every 10 ms of the bag's time."""
+    from rosgraph_msgs.msg import Clock
+
+    clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
+    messages = read_bag(bag, report=report)
+    first = True
+    last_clock = -1
+    total = sum(topics.counts.values())
+    bar = tqdm(total=total, desc=f"replay x{timeline.rate:g}", unit="msg", disable=not progress)
+    for message in messages:
+        if first:
+            timeline.start(message.log_time_ns)
+            first = False
+        if pacer is not None:
+            pacer.wait_before(message, timeline)
+        timeline.sleep_until(message.log_time_ns)
+        publishers[message.topic].publish(message.data)
+        summary.published[message.topic] += 1
+        if message.log_time_ns - last_clock >= 10_000_000:
+            stamp = Clock()
+            stamp.clock.sec, stamp.clock.nanosec = divmod(message.log_time_ns, 1_000_000_000)
+            clock_pub.publish(stamp)
+            last_clock = message.log_time_ns
+        bar.update()
+    bar.close()
+
+
+class _Lockstep:
+    """Holds each camera set back until the node has answered the sets before it, at most
+    ``timeout_s`` per set (a set left unanswered is reported in ``summary.problems``)."""
+
+    def __init__(
+        self,
+        summary: ReplaySummary,
+        lock: threading.Lock,
+        camera_period_s: float,
+        timeout_s: float,
+    ) -> None:
+        self.summary = summary
+        self.lock = lock
+        self.timeout_s = timeout_s
+        self.sets = _SetCounter(camera_period_s)
+        self.given_up = 0
+
+    def wait_before(self, message: Any, timeline: _Timeline) -> None:
+        """Before ``message`` is published: if it starts a set, wait for the answer to the
+        set before, the bag's time standing still meanwhile."""
+        if not self.sets.starts_set(message):
+            return
+        waited_ns, answered = _wait_for_answers(
+            self.summary, self.lock, self.sets.count - 1 - self.given_up, self.timeout_s
+        )
+        timeline.hold(waited_ns)
+        if not answered:
+            self.given_up += 1
+            self.summary.problems.append(
+                f"lockstep: no answer to camera set {self.sets.count - 2} within "
+                f"{self.timeout_s:g} s; went on"
             )
-            cameras = [t for t in topics.counts if t.endswith(("/image_raw", "/compressed"))]
-            first_camera = cameras[0] if cameras else None
-            _wait_for_subscriber(node, first_camera, process, wait_for_node_s)
-        publishers: dict[str, Any] = {}
-        for topic, msgtype in topics.types.items():
-            qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-            if topic == TF_STATIC_TOPIC:
-                qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            publishers[topic] = node.create_publisher(message_class(msgtype), topic, qos)
-        _wait_for_matches(node, publishers, timeout_s=10.0 if start_node else 2.0)
-        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
-        messages = read_bag(bag, report=report)
-        first = True
-        last_clock = -1
-        sets = _SetCounter(_camera_period_s(topics))
-        given_up = 0
-        total = sum(topics.counts.values())
-        bar = tqdm(total=total, desc=f"replay x{rate:g}", unit="msg", disable=not progress)
-        for message in messages:
-            if first:
-                timeline["wall0"], timeline["bag0"] = time.monotonic_ns(), message.log_time_ns
-                first = False
-            if lockstep and sets.starts_set(message):
-                waited_ns, answered = _wait_for_answers(
-                    summary, lock, sets.count - 1 - given_up, lockstep_timeout_s
-                )
-                timeline["wall0"] += waited_ns  # the bag's time stands still meanwhile
-                if not answered:
-                    given_up += 1
-                    summary.problems.append(
-                        f"lockstep: no answer to camera set {sets.count - 2} within "
-                        f"{lockstep_timeout_s:g} s; went on"
-                    )
-            due_ns = (message.log_time_ns - timeline["bag0"]) / rate
-            delay = due_ns - (time.monotonic_ns() - timeline["wall0"])
-            if delay > 0:
-                time.sleep(delay * 1e-9)
-            publishers[message.topic].publish(message.data)
-            summary.published[message.topic] += 1
-            if message.log_time_ns - last_clock >= 10_000_000:
-                stamp = Clock()
-                stamp.clock.sec, stamp.clock.nanosec = divmod(message.log_time_ns, 1_000_000_000)
-                clock_pub.publish(stamp)
-                last_clock = message.log_time_ns
-            bar.update()
-        bar.close()
-        if (
-            lockstep
-            and not _wait_for_answers(summary, lock, sets.count - given_up, lockstep_timeout_s)[1]
-        ):
-            summary.problems.append(f"lockstep: no answer to the last camera set {sets.count - 1}")
-        time.sleep(linger_s)  # the node answers the last sets and reports its diagnostics
-    finally:
-        if process is not None:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-                try:
-                    process.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait()
-            summary.node_exit_code = process.returncode
-        if log is not None:
-            log.close()
-        executor.shutdown(timeout_sec=2.0)
-        node.destroy_node()
-        shutdown_rclpy(context)
-        with lock:
-            if writer is not None:
-                writer.__exit__(None, None, None)
-        tmpdir.cleanup()
-    summary.problems = [*report.problems, *summary.problems]
-    return summary
+
+    def wait_for_last_set(self) -> None:
+        """After the last message: wait for the answer to the last set."""
+        wanted = self.sets.count - self.given_up
+        if not _wait_for_answers(self.summary, self.lock, wanted, self.timeout_s)[1]:
+            self.summary.problems.append(
+                f"lockstep: no answer to the last camera set {self.sets.count - 1}"
+            )
 
 
 class _SetCounter:
@@ -278,9 +422,15 @@ def _decode(msgtype: str, data: bytes) -> Any:
 
 @dataclass(frozen=True)
 class _BagTopics:
+    """Message counts and types by topic, and the bag's duration."""
+
     counts: Counter[str]
     types: dict[str, str]
     duration_s: float
+
+    def camera_topics(self) -> list[str]:
+        """The image topics (raw or compressed), in the bag's order."""
+        return [t for t in self.counts if t.endswith(("/image_raw", "/compressed"))]
 
 
 def _topic_types(bag: Path) -> _BagTopics:
