@@ -279,49 +279,55 @@ def publish_stream(
     return stamp_ns
 
 
-def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, cameras):
-    publisher = cameras
-    stamp = publisher.next_stamp()
+def _bad_inputs(publisher):
+    """``(send, counter)`` pairs: each ``send(stamp)`` publishes one bad message about the
+    camera set of ``stamp``, which the node counts under ``counter``."""
 
-    def bad_encoding():
+    def bad_encoding(stamp):
         msg = publisher.image_msg(0, stamp + 1000)
         msg.encoding = "yuv422"
         publisher.image_pubs["CAM_FRONT"].publish(msg)
 
-    def bad_step():
+    def bad_step(stamp):
         msg = publisher.image_msg(1, stamp + 1000)
         msg.step = msg.step + 16  # claims padding the data does not have
         publisher.image_pubs["CAM_FRONT_RIGHT"].publish(msg)
 
-    def zero_camera_info():
+    def zero_camera_info(stamp):
         info = publisher.info_msg(2, stamp)
         info.k = [0.0] * 9
         publisher.info_pubs["CAM_FRONT_LEFT"].publish(info)
 
-    def nan_camera_info():
+    def nan_camera_info(stamp):
         info = publisher.info_msg(3, stamp)
         info.k = [float("nan")] * 9
         publisher.info_pubs["CAM_BACK"].publish(info)
 
-    def stamp_backwards():
+    def stamp_backwards(stamp):
         publisher.image_pubs["CAM_FRONT"].publish(publisher.image_msg(0, stamp - 10**9))
 
-    def stamp_far_away():
+    def stamp_far_away(stamp):
         publisher.image_pubs["CAM_BACK"].publish(publisher.image_msg(3, stamp + 100 * 10**9))
 
-    def wrong_size():
+    def wrong_size(stamp):
         msg = publisher.image_msg(5, stamp + 1000)
         h, w = 100, 300  # not the aspect of its CameraInfo
         msg.height, msg.width, msg.step = h, w, w * 3
         msg.data = bytes(h * w * 3)
         publisher.image_pubs["CAM_BACK_RIGHT"].publish(msg)
 
-    cases = [
+    return [
         (bad_encoding, "bad_encoding"), (bad_step, "bad_size"),
         (zero_camera_info, "bad_camera_info"), (nan_camera_info, "bad_camera_info"),
         (stamp_backwards, "stamp_backwards"),
         (stamp_far_away, "stamp_skew"), (wrong_size, "bad_size"),
     ]  # fmt: skip
+
+
+def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, cameras):
+    publisher = cameras
+    stamp = publisher.next_stamp()
+    cases = _bad_inputs(publisher)
     wait_until(lambda: bool(raw_node["diagnostics"].messages), 10.0, "diagnostics")
     before = {kind: counter(raw_node, kind) for _, kind in cases}
     # A warm-up set: after a pause longer than the camera timeout the first set may be
@@ -333,7 +339,7 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
     publisher.publish_set(stamp)
     wait_for_stamp(raw_node, stamp)
     for send_bad, _ in cases:
-        send_bad()
+        send_bad(stamp)
         time.sleep(0.1)
         stamp += SET_PERIOD_NS
         publisher.publish_set(stamp)

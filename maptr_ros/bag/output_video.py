@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -62,86 +63,144 @@ def render_outputs(
 ) -> RenderSummary:
     """Write ``out_dir/<video_name>`` (MP4, every output frame) and ``pictures`` PNGs spread
     over the drive (``frame_<i>.png``). Returns what was written."""
-    import imageio.v2 as imageio
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rig = rig_from_bag(input_bag)
     summary = RenderSummary()
     reports = [ReadReport(Path(output_bag)), ReadReport(Path(input_bag))]
+    outputs = _read_outputs(output_bag, rig, reports[0])
+    out_stamps = np.array([s for s, _ in outputs], dtype=np.int64)
+    inputs = _NearestInputs(rig, out_stamps, int(window_s * 1e9))
+    for message in tqdm(
+        read_bag(input_bag, report=reports[1]), desc="render: read", disable=not progress
+    ):
+        inputs.add(message)
+    summary.problems.extend(inputs.problems)
+    video = out_dir / video_name
+    summary.pictures = _write_video(
+        out_dir, video, outputs, inputs, pictures, fps, score_threshold, progress
+    )
+    summary.frames, summary.video = len(outputs), video
+    for report in reports:
+        summary.problems.extend(report.problems)
+    return summary
+
+
+def _read_outputs(
+    output_bag: str | Path, rig: RigCalibration, report: ReadReport
+) -> list[tuple[int, list[MapElement]]]:
+    """The output bag's ``(stamp ns, elements)``, in stamp order; BagError if it has none."""
     outputs: list[tuple[int, list[MapElement]]] = []
-    for message in read_bag(output_bag, [ELEMENTS_TOPIC], report=reports[0]):
+    for message in read_bag(output_bag, [ELEMENTS_TOPIC], report=report):
         msg = message.decode()
         outputs.append((stamp_to_ns(msg.header.stamp), msg_to_elements(msg, rig.T_base_from_bev)))
     if not outputs:
         msg = f"bag {output_bag} has no {ELEMENTS_TOPIC} messages: nothing to render"
         raise BagError(msg)
     outputs.sort(key=lambda item: item[0])
-    out_stamps = np.array([s for s, _ in outputs], dtype=np.int64)
-    window = int(window_s * 1e9)
-    camera_names = [c for c in CAMERA_NAMES if c in rig.cameras]
-    camera_input = CameraInput(rig, (900, 1600))  # full resolution: pictures, not the network
-    frames: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]] = {
-        i: {} for i in range(len(outputs))
-    }
-    best: dict[tuple[int, str], int] = {}
-    gts: dict[int, tuple[int, list[MapElement]]] = {}
-    for message in tqdm(
-        read_bag(input_bag, report=reports[1]), desc="render: read", disable=not progress
-    ):
+    return outputs
+
+
+class _NearestInputs:
+    """What the input bag holds for each output frame: every camera's image nearest in stamp
+    (within ``window_ns``) with its ``lidar2img``, and the ground truth nearest in stamp.
+
+    ``frames[i][camera]`` is ``(image, lidar2img)`` and ``gts[i]`` is ``(stamp ns,
+    elements)`` of output frame ``i``; ``problems`` names the input messages skipped.
+    """
+
+    def __init__(self, rig: RigCalibration, out_stamps: np.ndarray, window_ns: int) -> None:
+        self.rig = rig
+        self.out_stamps = out_stamps
+        self.window_ns = window_ns
+        self.camera_names = [c for c in CAMERA_NAMES if c in rig.cameras]
+        # full resolution: pictures, not the network
+        self.camera_input = CameraInput(rig, (900, 1600))
+        self.frames: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]] = {
+            i: {} for i in range(len(out_stamps))
+        }
+        self.gts: dict[int, tuple[int, list[MapElement]]] = {}
+        self.problems: list[str] = []
+        self._best_gap: dict[tuple[int, str], int] = {}
+
+    def add(self, message: Any) -> None:
+        """Take one input bag message into account."""
         if message.topic == GT_TOPIC:
-            msg = message.decode()
-            stamp = stamp_to_ns(msg.header.stamp)
-            i = _nearest(out_stamps, stamp, window)
-            if i is None:
-                continue
-            gap = abs(stamp - int(out_stamps[i]))
-            if i not in gts or abs(gts[i][0] - int(out_stamps[i])) > gap:
-                gts[i] = (stamp, msg_to_elements(msg, rig.T_base_from_bev))
-            continue
-        found = parse_camera_topic(message.topic, camera_names)
+            self._add_gt(message)
+            return
+        found = parse_camera_topic(message.topic, self.camera_names)
         if found is None:
-            continue
+            return
         camera, kind = found
         try:
-            decoded = message.decode()
-            if kind == "info":
-                camera_input.on_camera_info(camera, decoded)
-                continue
-            stamp = stamp_to_ns(decoded.header.stamp)
-            i = _nearest(out_stamps, stamp, window)
-            if i is None:
-                continue
-            gap = abs(stamp - int(out_stamps[i]))
-            if best.get((i, camera), window + 1) <= gap:
-                continue
-            frame = camera_input.frame(camera, decoded, message.log_time_ns)
+            nearer = self._nearer_frame(message, camera, kind)
         except InvalidMessageError as exc:
-            summary.problems.append(f"{message.topic}: {exc}")
-            continue
-        best[(i, camera)] = gap
+            self.problems.append(f"{message.topic}: {exc}")
+            return
+        if nearer is None:
+            return
+        i, gap, frame = nearer
+        self._best_gap[(i, camera)] = gap
         image_size = (frame.image.shape[1], frame.image.shape[0])
         lidar2img = lidar2img_matrix(
-            frame.intrinsics, rig.T_camera_from_bev(camera), frame.camera_size, image_size
+            frame.intrinsics, self.rig.T_camera_from_bev(camera), frame.camera_size, image_size
         )
-        frames[i][camera] = (frame.image, lidar2img)
+        self.frames[i][camera] = (frame.image, lidar2img)
+
+    def _add_gt(self, message: Any) -> None:
+        msg = message.decode()
+        stamp = stamp_to_ns(msg.header.stamp)
+        i = _nearest(self.out_stamps, stamp, self.window_ns)
+        if i is None:
+            return
+        gap = abs(stamp - int(self.out_stamps[i]))
+        if i not in self.gts or abs(self.gts[i][0] - int(self.out_stamps[i])) > gap:
+            self.gts[i] = (stamp, msg_to_elements(msg, self.rig.T_base_from_bev))
+
+    def _nearer_frame(self, message: Any, camera: str, kind: str) -> tuple[int, int, Any] | None:
+        """``(frame index, stamp gap ns, camera frame)`` if ``message`` is an image nearer to
+        an output frame than that camera's image so far (camera infos are taken in)."""
+        decoded = message.decode()
+        if kind == "info":
+            self.camera_input.on_camera_info(camera, decoded)
+            return None
+        stamp = stamp_to_ns(decoded.header.stamp)
+        i = _nearest(self.out_stamps, stamp, self.window_ns)
+        if i is None:
+            return None
+        gap = abs(stamp - int(self.out_stamps[i]))
+        if self._best_gap.get((i, camera), self.window_ns + 1) <= gap:
+            return None
+        return i, gap, self.camera_input.frame(camera, decoded, message.log_time_ns)
+
+
+def _write_video(
+    out_dir: Path,
+    video: Path,
+    outputs: list[tuple[int, list[MapElement]]],
+    inputs: _NearestInputs,
+    pictures: int,
+    fps: float,
+    score_threshold: float,
+    progress: bool,
+) -> list[Path]:
+    """Draw every output frame into ``video``, and ``pictures`` of them, spread over the
+    drive, as PNGs into ``out_dir``; returns the PNGs' paths."""
+    import imageio.v2 as imageio
+
     spread = np.linspace(0, len(outputs) - 1, pictures) if pictures else np.zeros(0)
     chosen = set(spread.round().astype(int).tolist())
-    video = out_dir / video_name
+    written = []
     with imageio.get_writer(video, fps=fps, codec="libx264", macro_block_size=1) as writer:
         for i, (_, preds) in enumerate(tqdm(outputs, desc="render: draw", disable=not progress)):
-            picture = _frame_picture(
-                preds, gts.get(i, (0, []))[1], frames[i], rig, score_threshold
-            )
+            gts = inputs.gts.get(i, (0, []))[1]
+            picture = _frame_picture(preds, gts, inputs.frames[i], inputs.rig, score_threshold)
             writer.append_data(vis.pad_to_even(picture))
             if i in chosen:
                 path = out_dir / f"frame_{i:03d}.png"
                 vis.save_png(path, picture)
-                summary.pictures.append(path)
-    summary.frames, summary.video = len(outputs), video
-    for report in reports:
-        summary.problems.extend(report.problems)
-    return summary
+                written.append(path)
+    return written
 
 
 def _frame_picture(

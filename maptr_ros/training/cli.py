@@ -34,7 +34,22 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train MapTR. Run under torchrun for several processes (DDP).",
         argument_default=argparse.SUPPRESS,
     )
-    run = p.add_argument_group("run")
+    _add_run_flags(p.add_argument_group("run"))
+    _add_data_flags(p.add_argument_group("data"))
+    opt = p.add_argument_group("optimisation")
+    _add_optimisation_flags(opt)
+    _add_loss_flags(p.add_argument_group("losses"))
+    _add_aid_flags(p.add_argument_group("training aids (MapTRv2)"))
+    _add_logging_flags(p.add_argument_group("logging and checkpoints"))
+    # added last, so that it comes last in the usage line
+    opt.add_argument(
+        "--max-steps", type=int, help="schedule length in steps, instead of whole epochs"
+    )
+    return p
+
+
+def _add_run_flags(run: argparse._ArgumentGroup) -> None:
+    """The run: data roots, run directory, resume, device, seed."""
     run.add_argument("--config", help="model config: nano, tiny or small (default nano)")
     run.add_argument("--dataroot", help="dataset root in the nuScenes layout")
     run.add_argument(
@@ -65,7 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
     run.add_argument("--seed", type=int, help="seed of weights, data order, dropout (0)")
 
-    data = p.add_argument_group("data")
+
+def _add_data_flags(data: argparse._ArgumentGroup) -> None:
+    """Data loading and augmentation."""
     data.add_argument("--version", help="dataset version folder (default v1.0-trainval)")
     data.add_argument("--train-split", help="training split (default train)")
     data.add_argument("--val-split", help="validation split (default val; '' disables)")
@@ -81,7 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="GT orders of polygons: full (paper, default), v2 (reference), fixed (ablation)",
     )
 
-    opt = p.add_argument_group("optimisation")
+
+def _add_optimisation_flags(opt: argparse._ArgumentGroup) -> None:
+    """Optimisation: schedule, batch, learning rate, precision, BatchNorm."""
     opt.add_argument("--epochs", type=int, help="epochs (default 24)")
     opt.add_argument("--batch-size", type=int, help="samples per process and micro-batch (2)")
     opt.add_argument("--accum", type=int, help="micro-batches per optimiser step (1)")
@@ -104,12 +123,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="SyncBatchNorm across CUDA ranks under DDP (default on)",
     )
 
-    loss = p.add_argument_group("losses")
+
+def _add_loss_flags(loss: argparse._ArgumentGroup) -> None:
+    """Loss weights."""
     loss.add_argument("--cls-weight", type=float, help="focal class weight (2)")
     loss.add_argument("--pts-weight", type=float, help="point L1 weight (5)")
     loss.add_argument("--dir-weight", type=float, help="edge direction weight (0.005)")
 
-    aids = p.add_argument_group("training aids (MapTRv2)")
+
+def _add_aid_flags(aids: argparse._ArgumentGroup) -> None:
+    """MapTRv2's training aids."""
     aids.add_argument(
         "--one2many", type=int, help="extra one-to-many instance queries (0 = off; v2: 300)"
     )
@@ -124,16 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
     aids.add_argument("--pv-seg-weight", type=float, help="camera-view segmentation (0; v2: 2)")
     aids.add_argument("--depth-weight", type=float, help="depth loss (0; v2: 3)")
 
-    out = p.add_argument_group("logging and checkpoints")
+
+def _add_logging_flags(out: argparse._ArgumentGroup) -> None:
+    """Logging, checkpoints and validation."""
     out.add_argument("--log-every", type=int, help="steps per metrics line (10)")
     out.add_argument("--ckpt-every", type=int, help="steps between last.pt saves (500)")
     out.add_argument("--keep-every", type=int, help="epochs between kept copies (0: none)")
     out.add_argument("--val-every", type=int, help="epochs between validations (1)")
     out.add_argument("--stop-after", type=int, help="stop after this many steps in total")
-    opt.add_argument(
-        "--max-steps", type=int, help="schedule length in steps, instead of whole epochs"
-    )
-    return p
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:

@@ -159,49 +159,48 @@ class SceneRenderer:
             for i in np.nonzero(seen)[0]
         ]
         order.sort(reverse=True)
-        light = self.light
         for dist, i in order:
-            p = prisms[i]
-            fp = p.footprint
-            k = len(fp)
-            bottom = np.concatenate([fp, np.full((k, 1), p.z0)], 1)
-            top = np.concatenate([fp, np.full((k, 1), p.z1)], 1)
-            cb, ct = bottom @ T[:3, :3].T + T[:3, 3], top @ T[:3, :3].T + T[:3, 3]
-            if max(cb[:, 2].max(), ct[:, 2].max()) < _NEAR:
-                continue
-            haze = 1.0 - np.exp(-dist / light.fog)
-            base = np.asarray(p.color, np.float64)
-            faces = []
-            for j in range(k):
-                a, b = fp[j], fp[(j + 1) % k]
-                normal = np.array([b[1] - a[1], a[0] - b[0]])
-                if normal @ (cam_pos[:2] - a) <= 0:
-                    continue
-                normal = normal / max(np.linalg.norm(normal), 1e-9)
-                faces.append(
-                    (np.array([cb[j], cb[(j + 1) % k], ct[(j + 1) % k], ct[j]]), normal, j)
-                )
-            if cam_pos[2] > p.z1:
-                faces.append((ct, None, -1))
-            if cam_pos[2] < p.z0:
-                faces.append((cb, None, -2))
-            for poly, normal, j in faces:
-                if normal is None:
-                    shade = 0.75 + 0.35 * max(light.sun[2], 0.0) if j == -1 else 0.45
-                else:
-                    shade = 0.62 + 0.45 * max(0.0, float(normal @ light.sun[:2]))
-                color = base * (0.9 if p.kind != "cabin" or j == -1 else 0.3)
-                if p.kind == "cabin" and j != -1:
-                    color = np.array([35.0, 42.0, 50.0])
-                color = color * shade * (light.ambient * 1.5 if light.night else 1.0)
-                color = color * (1 - haze) + light.haze * haze
-                pts = _project(poly, K)
-                if pts is not None:
-                    cv2.fillPoly(img, [pts], tuple(float(v) for v in color), cv2.LINE_AA, 3)
-                if p.kind == "building" and normal is not None and dist < 110.0:
-                    self._windows(img, K, T, p, j, normal, haze, shade)
-            if light.night and p.kind == "body":
-                self._lamps(img, K, T, p, cam_pos)
+            self._prism(img, K, T, prisms[i], dist, cam_pos)
+
+    def _prism(
+        self,
+        img: np.ndarray,
+        K: np.ndarray,
+        T: np.ndarray,
+        p: Prism,
+        dist: float,
+        cam_pos: np.ndarray,
+    ) -> None:
+        """Draw the faces of ``p`` that face the camera, ``dist`` metres away, shaded and
+        hazed (building windows and night lamps on them)."""
+        light = self.light
+        fp = p.footprint
+        k = len(fp)
+        bottom = np.concatenate([fp, np.full((k, 1), p.z0)], 1)
+        top = np.concatenate([fp, np.full((k, 1), p.z1)], 1)
+        cb, ct = bottom @ T[:3, :3].T + T[:3, 3], top @ T[:3, :3].T + T[:3, 3]
+        if max(cb[:, 2].max(), ct[:, 2].max()) < _NEAR:
+            return
+        haze = 1.0 - np.exp(-dist / light.fog)
+        base = np.asarray(p.color, np.float64)
+        faces = _facing_faces(p, cb, ct, cam_pos)
+        for poly, normal, j in faces:
+            if normal is None:
+                shade = 0.75 + 0.35 * max(light.sun[2], 0.0) if j == -1 else 0.45
+            else:
+                shade = 0.62 + 0.45 * max(0.0, float(normal @ light.sun[:2]))
+            color = base * (0.9 if p.kind != "cabin" or j == -1 else 0.3)
+            if p.kind == "cabin" and j != -1:
+                color = np.array([35.0, 42.0, 50.0])
+            color = color * shade * (light.ambient * 1.5 if light.night else 1.0)
+            color = color * (1 - haze) + light.haze * haze
+            pts = _project(poly, K)
+            if pts is not None:
+                cv2.fillPoly(img, [pts], tuple(float(v) for v in color), cv2.LINE_AA, 3)
+            if p.kind == "building" and normal is not None and dist < 110.0:
+                self._windows(img, K, T, p, j, normal, haze, shade)
+        if light.night and p.kind == "body":
+            self._lamps(img, K, T, p, cam_pos)
 
     def _windows(self, img, K, T, p: Prism, j: int, normal, haze: float, shade: float) -> None:
         a, b = p.footprint[j], p.footprint[(j + 1) % len(p.footprint)]
@@ -320,3 +319,25 @@ def _project(poly_cam: np.ndarray, K: np.ndarray) -> np.ndarray | None:
     uv = p[:, :2] / p[:, 2:3] * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
     uv = np.clip(uv, -1e5, 1e5)
     return np.round(uv * 8).astype(np.int32)
+
+
+def _facing_faces(p: Prism, cb: np.ndarray, ct: np.ndarray, cam_pos: np.ndarray) -> list:
+    """The faces of prism ``p`` that face the camera at ``cam_pos`` (world): ``(corners in
+    the camera frame (4 or k, 3), outward normal (2,) or None, index)``, the side faces by
+    footprint edge ``j``, the top ``-1``, the bottom ``-2``; ``cb``/``ct`` are the bottom and
+    top footprint corners in the camera frame."""
+    fp = p.footprint
+    k = len(fp)
+    faces = []
+    for j in range(k):
+        a, b = fp[j], fp[(j + 1) % k]
+        normal = np.array([b[1] - a[1], a[0] - b[0]])
+        if normal @ (cam_pos[:2] - a) <= 0:
+            continue
+        normal = normal / max(np.linalg.norm(normal), 1e-9)
+        faces.append((np.array([cb[j], cb[(j + 1) % k], ct[(j + 1) % k], ct[j]]), normal, j))
+    if cam_pos[2] > p.z1:
+        faces.append((ct, None, -1))
+    if cam_pos[2] < p.z0:
+        faces.append((cb, None, -2))
+    return faces

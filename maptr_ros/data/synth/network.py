@@ -238,82 +238,117 @@ def build_network(rng: np.random.Generator, route_length: float, drive_left: boo
     """Grow a network along a route of at least ``route_length`` metres from the origin."""
     roads: list[Road] = []
     junctions: list[Junction] = []
-    placed: list[tuple[LineString, float]] = []
-
-    def add_road(pts: np.ndarray, prof: dict) -> Road:
-        road = Road(index=len(roads), line=Centerline.from_points(pts), **prof)
-        roads.append(road)
-        placed.append((LineString(road.line.pts), road.half_width))
-        return road
-
+    placed: list[tuple[LineString, float]] = []  # every road's centreline and half width
     heading = float(rng.uniform(-np.pi, np.pi))
     start = np.zeros(2)
     first_len = float(rng.uniform(100.0, 150.0))
-    road = add_road(
-        _road_points(rng, start, heading, first_len, 0.5), _profile(rng, drive_left, True)
+    road = _add_road(
+        roads,
+        placed,
+        _road_points(rng, start, heading, first_len, 0.5),
+        _profile(rng, drive_left, True),
     )
     route = [road.index]
     total = road.line.length
     while total < route_length:
-        end = road.line.pts[-1]
-        h_in = road.line.heading_at(road.line.length)
-        kind = "four" if rng.random() < 0.55 else "tee"
-        rel = {"straight": 0.0, "left": np.pi / 2, "right": -np.pi / 2}
-        names = list(rel) if kind == "four" else list(rng.choice(list(rel), 2, replace=False))
-        arm_h = {
-            n: h_in
-            + rel[n]
-            + np.deg2rad(rng.uniform(-8, 8) if n == "straight" else rng.uniform(-14, 14))
-            for n in names
-        }
-        order = [n for n in ("straight", "left", "right") if n in names]
-        probs = np.array([0.6 if n == "straight" else 0.2 for n in order])
-        go = str(rng.choice(order, p=probs / probs.sum()))
-        j = Junction(
-            len(junctions),
-            end.copy(),
-            [(road.index, False, h_in + np.pi)],
-            float(rng.uniform(3.0, 8.0)),
-        )
-        junctions.append(j)
-        road.end_junction = j.index
-        # Route continuation first, then the side streets (truncated or dropped if they collide).
-        for n in [go] + [m for m in order if m != go]:
-            is_route = n == go
-            length = (
-                float(rng.uniform(45.0, 100.0)) if is_route else float(rng.uniform(80.0, 150.0))
-            )
-            prof = _profile(rng, drive_left, is_route or rng.random() < 0.6)
-            pts = _road_points(rng, end, float(arm_h[n]), length, 0.45 if is_route else 0.25)
-            line = Centerline.from_points(pts)
-            hw = (
-                prof["half_median"] + prof["shoulder"] + max(sum(prof["right"]), sum(prof["left"]))
-            )
-            others = [p for i, p in enumerate(placed) if i != road.index]
-            clear = _clear_length(line, hw, 45.0, others)
-            if clear < line.length:
-                keep = clear - 20.0
-                if keep < 50.0:
-                    if is_route:
-                        break
-                    continue
-                pts = pts[line.s <= keep]
-            new = add_road(pts, prof)
-            new.start_junction = j.index
-            j.arms.append((new.index, True, float(arm_h[n])))
-            if is_route:
-                route.append(new.index)
-        if roads[route[-1]].start_junction != j.index:
-            # The route could not go on: it ends on this junction's incoming road.
-            if len(j.arms) == 1:
-                junctions.pop()
-                road.end_junction = None
+        if not _grow_junction(rng, road, roads, junctions, placed, route, drive_left):
             break
         road = roads[route[-1]]
         total += road.line.length
     _finish_junctions(roads, junctions)
     _place_crossings_and_bays(rng, roads, junctions)
     return Network(roads, junctions, route, drive_left)
+
+
+def _add_road(
+    roads: list[Road], placed: list[tuple[LineString, float]], pts: np.ndarray, prof: dict
+) -> Road:
+    """A new road along ``pts`` with the profile ``prof``, appended to ``roads``/``placed``."""
+    road = Road(index=len(roads), line=Centerline.from_points(pts), **prof)
+    roads.append(road)
+    placed.append((LineString(road.line.pts), road.half_width))
+    return road
+
+
+def _grow_junction(
+    rng: np.random.Generator,
+    road: Road,
+    roads: list[Road],
+    junctions: list[Junction],
+    placed: list[tuple[LineString, float]],
+    route: list[int],
+    drive_left: bool,
+) -> bool:
+    """A junction (four-way or tee) at the end of the route's last ``road``, with its arms;
+    whether the route goes on through it (if not, a junction without arms is removed)."""
+    end = road.line.pts[-1]
+    h_in = road.line.heading_at(road.line.length)
+    kind = "four" if rng.random() < 0.55 else "tee"
+    rel = {"straight": 0.0, "left": np.pi / 2, "right": -np.pi / 2}
+    names = list(rel) if kind == "four" else list(rng.choice(list(rel), 2, replace=False))
+    arm_h = {
+        n: h_in
+        + rel[n]
+        + np.deg2rad(rng.uniform(-8, 8) if n == "straight" else rng.uniform(-14, 14))
+        for n in names
+    }
+    order = [n for n in ("straight", "left", "right") if n in names]
+    probs = np.array([0.6 if n == "straight" else 0.2 for n in order])
+    go = str(rng.choice(order, p=probs / probs.sum()))
+    j = Junction(
+        len(junctions),
+        end.copy(),
+        [(road.index, False, h_in + np.pi)],
+        float(rng.uniform(3.0, 8.0)),
+    )
+    junctions.append(j)
+    road.end_junction = j.index
+    # Route continuation first, then the side streets (truncated or dropped if they collide).
+    for n in [go] + [m for m in order if m != go]:
+        if not _add_arm(rng, road, j, float(arm_h[n]), n == go, roads, placed, route, drive_left):
+            break
+    if roads[route[-1]].start_junction != j.index:
+        # The route could not go on: it ends on this junction's incoming road.
+        if len(j.arms) == 1:
+            junctions.pop()
+            road.end_junction = None
+        return False
+    return True
+
+
+def _add_arm(
+    rng: np.random.Generator,
+    road: Road,
+    j: Junction,
+    heading: float,
+    is_route: bool,
+    roads: list[Road],
+    placed: list[tuple[LineString, float]],
+    route: list[int],
+    drive_left: bool,
+) -> bool:
+    """A road leaving junction ``j`` (at the end of ``road``) towards ``heading``, cut short
+    where it would collide with another road, or dropped if too little is left; False when
+    the route's own arm is dropped (the junction then gets no further arms)."""
+    end = road.line.pts[-1]
+    length = float(rng.uniform(45.0, 100.0)) if is_route else float(rng.uniform(80.0, 150.0))
+    prof = _profile(rng, drive_left, is_route or rng.random() < 0.6)
+    pts = _road_points(rng, end, heading, length, 0.45 if is_route else 0.25)
+    line = Centerline.from_points(pts)
+    hw = prof["half_median"] + prof["shoulder"] + max(sum(prof["right"]), sum(prof["left"]))
+    others = [p for i, p in enumerate(placed) if i != road.index]
+    clear = _clear_length(line, hw, 45.0, others)
+    if clear < line.length:
+        keep = clear - 20.0
+        if keep < 50.0:
+            return not is_route
+        pts = pts[line.s <= keep]
+    new = _add_road(roads, placed, pts, prof)
+    new.start_junction = j.index
+    j.arms.append((new.index, True, heading))
+    if is_route:
+        route.append(new.index)
+    return True
 
 
 def _finish_junctions(roads: list[Road], junctions: list[Junction]) -> None:
