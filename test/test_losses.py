@@ -17,6 +17,7 @@ from maptr_ros.geometry import (
     resample_polyline,
 )
 from maptr_ros.model.losses import DEFAULT_LOSS_WEIGHTS, build_criterion, sigmoid_focal_loss
+from maptr_ros.model.targets import Targets
 
 
 def _elements(rng: np.random.Generator, m: int):
@@ -62,9 +63,7 @@ def _outputs(seed: int, b: int = 2, n: int = 12, layers: int = 2):
 
 def _total(criterion, outputs, samples, group="full"):
     targets = [_targets(s, group) for s in samples]
-    losses = criterion(
-        *outputs, [t[0] for t in targets], [t[1] for t in targets], [t[2] for t in targets]
-    )
+    losses = criterion(*outputs, [Targets(*t) for t in targets])
     return criterion.weighted_total(losses), losses
 
 
@@ -130,10 +129,10 @@ def test_edge_weight_zero_drops_direction_loss_and_perfect_match_is_zero():
     cls_logits = torch.full((1, 1, 4, 3), -20.0)
     pts = torch.rand(1, 1, 4, NUM_POINTS, 2)
     pts[0, 0, :2] = gt_pts[:, 0]
-    losses = criterion(cls_logits, pts, [labels], [gt_pts], [gt_mask])
+    losses = criterion(cls_logits, pts, [Targets(labels, gt_pts, gt_mask)])
     assert "loss_dir" not in losses
     assert losses["loss_pts"].item() < 1e-6
     full = build_criterion(3).layer_losses(
-        cls_logits[0], pts[0], [labels], [gt_pts], [gt_mask], num_pos=2.0
+        cls_logits[0], pts[0], [Targets(labels, gt_pts, gt_mask)], num_pos=2.0
     )
     assert full["loss_dir"].item() < 1e-5

@@ -9,6 +9,7 @@ import torch
 
 from maptr_ros.geometry import padded_permutation_group, resample_polyline
 from maptr_ros.model.matcher import HungarianMatcher, focal_class_cost
+from maptr_ros.model.targets import Targets
 
 NUM_PTS = 6  # small elements keep the permutation groups small for the brute force
 
@@ -62,9 +63,7 @@ def test_matcher_equals_brute_force():
         gts = [_random_gt(rng, int(m)) for m in rng.integers(1, 4, size=b)]
         cls_logits = torch.randn(b, n, 3)
         pts = torch.rand(b, n, NUM_PTS, 2)
-        matches = matcher(
-            cls_logits, pts, [g[0] for g in gts], [g[1] for g in gts], [g[2] for g in gts]
-        )
+        matches = matcher(cls_logits, pts, [Targets(*g) for g in gts])
         for s, (labels, gt_pts, gt_mask) in enumerate(gts):
             match = matches[s]
             assert len(match.pred_idx) == len(labels)
@@ -93,7 +92,7 @@ def test_matcher_picks_the_matching_permutation():
     pts[0, queries] = gt_pts[torch.arange(3), perm]
     cls_logits = torch.full((1, 6, 3), -5.0)
     cls_logits[0, queries, labels] = 5.0
-    (match,) = HungarianMatcher()(cls_logits, pts, [labels], [gt_pts], [gt_mask])
+    (match,) = HungarianMatcher()(cls_logits, pts, [Targets(labels, gt_pts, gt_mask)])
     got = {int(j): (int(q), int(g)) for q, j, g in zip(*match, strict=True)}
     for j in range(3):
         q, g = got[j]
@@ -111,7 +110,7 @@ def test_matcher_never_picks_padded_permutations_and_handles_empty_gt():
     )
     pts = torch.full((2, 4, NUM_PTS, 2), -10000.0)  # right on the fill value
     matches = HungarianMatcher()(
-        torch.randn(2, 4, 3), pts, [labels, empty[0]], [gt_pts, empty[1]], [gt_mask, empty[2]]
+        torch.randn(2, 4, 3), pts, [Targets(labels, gt_pts, gt_mask), Targets(*empty)]
     )
     assert bool(gt_mask[matches[0].gt_idx, matches[0].perm_idx].all())
     assert len(matches[1].pred_idx) == 0

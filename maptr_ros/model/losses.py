@@ -22,6 +22,7 @@ from torch.nn import functional
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.model.aux_heads import DEPTH_BINS, num_depth_bins
 from maptr_ros.model.matcher import HungarianMatcher, Match
+from maptr_ros.model.targets import Targets, batch_targets
 
 #: Reference loss weights: classification, point L1, edge direction.
 DEFAULT_LOSS_WEIGHTS: dict[str, float] = {"loss_cls": 2.0, "loss_pts": 5.0, "loss_dir": 0.005}
@@ -44,13 +45,13 @@ def sigmoid_focal_loss(
     return alpha_t * (1 - p_t).pow(gamma) * ce
 
 
-def count_positives(gt_labels: Sequence[Tensor], device: torch.device) -> float:
+def count_positives(targets: Sequence[Targets], device: torch.device) -> float:
     """Number of GT elements, averaged over the ranks of a process group, at least 1.
 
     Each rank divides its loss sum by this; DDP then averages the gradients over the ranks,
     so the result equals one process normalising the global batch by its global count.
     """
-    num = torch.tensor(float(sum(len(lab) for lab in gt_labels)), device=device)
+    num = torch.tensor(float(sum(t.num_elements for t in targets)), device=device)
     if dist.is_available() and dist.is_initialized():
         dist.all_reduce(num)
         num = num / dist.get_world_size()
@@ -92,12 +93,12 @@ class SetCriterion(nn.Module):
         self.weights = dict(DEFAULT_LOSS_WEIGHTS if weights is None else weights)
 
     def loss_cls(
-        self, cls_logits: Tensor, gt_labels: Sequence[Tensor], matches: list[Match], num_pos: float
+        self, cls_logits: Tensor, targets: Sequence[Targets], matches: list[Match], num_pos: float
     ) -> dict[str, Tensor]:
         """Focal loss over all queries and classes, summed / positives."""
         target = torch.zeros_like(cls_logits)  # (B, N, C): unmatched queries are background
         for b, match in enumerate(matches):
-            target[b, match.pred_idx, gt_labels[b][match.gt_idx]] = 1.0
+            target[b, match.pred_idx, targets[b].labels[match.gt_idx]] = 1.0
         loss = sigmoid_focal_loss(cls_logits, target, self.alpha, self.gamma)
         return {"loss_cls": loss.sum() / num_pos}
 
@@ -119,23 +120,21 @@ class SetCriterion(nn.Module):
         self,
         cls_logits: Tensor,
         pts_pred: Tensor,
-        gt_labels: Sequence[Tensor],
-        gt_pts: Sequence[Tensor],
-        gt_perm_mask: Sequence[Tensor],
+        targets: Sequence[Targets],
         num_pos: float,
     ) -> dict[str, Tensor]:
         """Match one layer (``(B, N, C)``, ``(B, N, P, 2)``) and compute its losses."""
         cls_logits, pts_pred = cls_logits.float(), pts_pred.float()
-        matches = self.matcher(cls_logits, pts_pred, gt_labels, gt_pts, gt_perm_mask)
+        matches = self.matcher(cls_logits, pts_pred, targets)
         batch_idx = torch.cat(
             [torch.full_like(m.pred_idx, b) for b, m in enumerate(matches)]
         )  # (K,)
         pred_idx = torch.cat([m.pred_idx for m in matches])
         src_pts = pts_pred[batch_idx, pred_idx]  # (K, P, 2)
-        tgt_pts = torch.cat([gt_pts[b][m.gt_idx, m.perm_idx] for b, m in enumerate(matches)]).to(
-            src_pts
-        )  # (K, P, 2): each GT in the permutation it was matched with
-        losses = self.loss_cls(cls_logits, gt_labels, matches, num_pos)
+        tgt_pts = torch.cat(
+            [targets[b].pts[m.gt_idx, m.perm_idx] for b, m in enumerate(matches)]
+        ).to(src_pts)  # (K, P, 2): each GT in the permutation it was matched with
+        losses = self.loss_cls(cls_logits, targets, matches, num_pos)
         losses.update(self.loss_pts(src_pts, tgt_pts, num_pos))
         if self.weights.get("loss_dir", 0.0) != 0.0:
             losses.update(self.loss_dir(src_pts, tgt_pts, num_pos))
@@ -145,9 +144,7 @@ class SetCriterion(nn.Module):
         self,
         cls_logits: Tensor,
         pts_pred: Tensor,
-        gt_labels: Sequence[Tensor],
-        gt_pts: Sequence[Tensor],
-        gt_perm_mask: Sequence[Tensor],
+        targets: Sequence[Targets],
         num_pos: float | None = None,
     ) -> dict[str, Tensor]:
         """Unweighted losses of every decoder layer.
@@ -155,7 +152,7 @@ class SetCriterion(nn.Module):
         Args:
             cls_logits: ``(L, B, N, C)`` logits, ``[-1]`` the final layer.
             pts_pred: ``(L, B, N, P, 2)`` normalised BEV points.
-            gt_labels, gt_pts, gt_perm_mask: per-sample GT as in the dataset contract.
+            targets: the ground truth of each sample.
             num_pos: normaliser; by default the batch's GT count averaged over the ranks
                 (pass it to normalise several accumulated micro-batches as one batch).
 
@@ -163,13 +160,11 @@ class SetCriterion(nn.Module):
             ``{"loss_cls": ..., "loss_pts": ..., "loss_dir": ..., "loss_cls_d0": ...}``.
         """
         if num_pos is None:
-            num_pos = count_positives(gt_labels, cls_logits.device)
+            num_pos = count_positives(targets, cls_logits.device)
         num_layers = cls_logits.shape[0]
         losses: dict[str, Tensor] = {}
         for layer in range(num_layers):
-            layer_out = self.layer_losses(
-                cls_logits[layer], pts_pred[layer], gt_labels, gt_pts, gt_perm_mask, num_pos
-            )
+            layer_out = self.layer_losses(cls_logits[layer], pts_pred[layer], targets, num_pos)
             suffix = "" if layer == num_layers - 1 else f"_d{layer}"
             losses.update({f"{key}{suffix}": value for key, value in layer_out.items()})
         return losses
@@ -193,20 +188,14 @@ class SetCriterion(nn.Module):
             dense_scale: factor of the dense losses (means over pixels), e.g. this
                 micro-batch's share of an accumulated batch.
         """
-        labels, pts, perm = batch["gt_labels"], batch["gt_pts"], batch["gt_perm_mask"]
+        targets = batch_targets(batch)
         if num_pos is None:
-            num_pos = count_positives(labels, outputs["cls_logits"].device)
-        losses = self(outputs["cls_logits"], outputs["pts"], labels, pts, perm, num_pos)
+            num_pos = count_positives(targets, outputs["cls_logits"].device)
+        losses = self(outputs["cls_logits"], outputs["pts"], targets, num_pos)
         if "cls_logits_one2many" in outputs:
             k = self.one2many_k
-            tiled = (
-                [lab.repeat(k) for lab in labels],
-                [p.repeat(k, 1, 1, 1) for p in pts],
-                [m.repeat(k, 1) for m in perm],
-            )
-            o2m = self(
-                outputs["cls_logits_one2many"], outputs["pts_one2many"], *tiled, num_pos * k
-            )
+            tiled = [t.repeat(k) for t in targets]
+            o2m = self(outputs["cls_logits_one2many"], outputs["pts_one2many"], tiled, num_pos * k)
             losses.update({_one2many_key(key): value for key, value in o2m.items()})
         for key, value in dense_losses(outputs, batch).items():
             losses[key] = value * dense_scale

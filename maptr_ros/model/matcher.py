@@ -17,6 +17,8 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
 
+from maptr_ros.model.targets import Targets
+
 #: Stands in for +inf in costs of padded permutations / padded GT (scipy needs finite costs).
 MASKED_COST: float = 1e8
 
@@ -100,15 +102,13 @@ class HungarianMatcher(nn.Module):
         self,
         cls_logits: Tensor,
         pts_pred: Tensor,
-        gt_labels: Sequence[Tensor],
-        gt_pts: Sequence[Tensor],
-        gt_perm_mask: Sequence[Tensor],
+        targets: Sequence[Targets],
     ) -> tuple[Tensor, Tensor]:
         """Batched costs ``(B, N, M_max)`` and best permutations ``(B, N, M_max)``.
 
         Columns past a sample's GT count hold ``MASKED_COST``.
         """
-        labels, pts, perm_mask, valid = pad_targets(gt_labels, gt_pts, gt_perm_mask)
+        labels, pts, perm_mask, valid = pad_targets(targets)
         cls_cost = focal_class_cost(cls_logits, labels, self.alpha, self.gamma)  # (B, N, M)
         pts_cost, perm = permutation_point_cost(pts_pred, pts, perm_mask)  # (B, N, M)
         cost = self.cls_weight * cls_cost + self.pts_weight * pts_cost
@@ -120,28 +120,24 @@ class HungarianMatcher(nn.Module):
         self,
         cls_logits: Tensor,
         pts_pred: Tensor,
-        gt_labels: Sequence[Tensor],
-        gt_pts: Sequence[Tensor],
-        gt_perm_mask: Sequence[Tensor],
+        targets: Sequence[Targets],
     ) -> list[Match]:
         """Match one decoder layer's predictions to the ground truth.
 
         Args:
             cls_logits: ``(B, N, C)`` class logits.
             pts_pred: ``(B, N, P, 2)`` normalised BEV points.
-            gt_labels: per sample ``(M_b,)`` int64.
-            gt_pts: per sample ``(M_b, G, P, 2)`` normalised permutations.
-            gt_perm_mask: per sample ``(M_b, G)`` bool.
+            targets: the ground truth of each sample (``M_b`` elements).
 
         Returns:
             One ``Match`` per sample (on the device of ``cls_logits``).
         """
-        cost, perm = self.cost_matrices(cls_logits, pts_pred, gt_labels, gt_pts, gt_perm_mask)
+        cost, perm = self.cost_matrices(cls_logits, pts_pred, targets)
         cost_cpu, perm_cpu = cost.cpu(), perm.cpu()
         device = cls_logits.device
         matches = []
-        for b, labels in enumerate(gt_labels):
-            m = len(labels)
+        for b, sample in enumerate(targets):
+            m = sample.num_elements
             rows, cols = linear_sum_assignment(cost_cpu[b, :, :m].numpy())
             rows_t = torch.as_tensor(rows, dtype=torch.int64)
             cols_t = torch.as_tensor(cols, dtype=torch.int64)
@@ -150,9 +146,7 @@ class HungarianMatcher(nn.Module):
         return matches
 
 
-def pad_targets(
-    gt_labels: Sequence[Tensor], gt_pts: Sequence[Tensor], gt_perm_mask: Sequence[Tensor]
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def pad_targets(targets: Sequence[Targets]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Stack per-sample GT to the batch's largest count ``M_max`` (at least 1).
 
     Returns:
@@ -160,20 +154,20 @@ def pad_targets(
         (padded GT get one valid permutation so that their costs stay finite before
         masking), valid ``(B, M_max)`` True for real GT.
     """
-    b = len(gt_labels)
-    m_max = max([1, *(len(lab) for lab in gt_labels)])
-    g, p = gt_pts[0].shape[1:3]
-    device = gt_pts[0].device
+    b = len(targets)
+    m_max = max([1, *(t.num_elements for t in targets)])
+    g, p = targets[0].pts.shape[1:3]
+    device = targets[0].pts.device
     labels = torch.zeros(b, m_max, dtype=torch.int64, device=device)
     pts = torch.zeros(b, m_max, g, p, 2, dtype=torch.float32, device=device)
     perm_mask = torch.zeros(b, m_max, g, dtype=torch.bool, device=device)
     perm_mask[..., 0] = True
     valid = torch.zeros(b, m_max, dtype=torch.bool, device=device)
-    for i, (lab, pt, pm) in enumerate(zip(gt_labels, gt_pts, gt_perm_mask, strict=True)):
-        m = len(lab)
-        labels[i, :m] = lab
-        pts[i, :m] = pt
-        perm_mask[i, :m] = pm
+    for i, sample in enumerate(targets):
+        m = sample.num_elements
+        labels[i, :m] = sample.labels
+        pts[i, :m] = sample.pts
+        perm_mask[i, :m] = sample.perm_mask
         valid[i, :m] = True
     return labels, pts, perm_mask, valid
 

@@ -22,6 +22,7 @@ from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import evaluate
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
+from maptr_ros.model.targets import batch_targets
 from maptr_ros.runtime.inference import cpu_supports_bf16
 from maptr_ros.training.distributed import all_gather_objects
 from maptr_ros.training.optim import lr_factor, set_learning_rate
@@ -143,8 +144,8 @@ def train_step(
     normalised by the whole group's positives), ``loss`` (the weighted total) and
     ``grad_norm``.
     """
-    all_labels = [lab for mb in micro_batches for lab in mb["gt_labels"]]
-    num_pos = count_positives(all_labels, settings.device)
+    all_targets = [t for mb in micro_batches for t in batch_targets(mb)]
+    num_pos = count_positives(all_targets, settings.device)
     optimizer.zero_grad(set_to_none=True)
     logged: dict[str, float] = {}
     for i, mb in enumerate(micro_batches):
