@@ -253,7 +253,7 @@ def fit(
     device = resolve_device(cfg.device, local_rank_from_env())
     info = init_distributed(device)
     try:
-        return _fit(cfg, resume, train_set, val_set, model_config, collate, device, info)
+        return _fit(_set_up(cfg, resume, train_set, val_set, model_config, collate, device, info))
     finally:
         cleanup_distributed()
 
@@ -297,20 +297,11 @@ class _Run:
         save_checkpoint(self.run_dir / path_name, payload)
 
 
-def _fit(
-    cfg: TrainConfig,
-    resume: bool,
-    train_set: Dataset | None,
-    val_set: Dataset | None,
-    model_config: MapTRConfig | None,
-    collate: Callable[[list[dict]], dict] | None,
-    device: torch.device,
-    info: DistInfo,
-) -> Path:
-    run = _set_up(cfg, resume, train_set, val_set, model_config, collate, device, info)
+def _fit(run: _Run) -> Path:
+    """Train the set-up run to its end (or until stopped); returns the run directory."""
     with _StopFlag() as stop_flag:
         _train_epochs(run, _AfterStep(run, stop_flag))
-    if info.is_main:
+    if run.info.is_main:
         plot_loss_curve(run.run_dir)
     barrier()
     return run.run_dir
