@@ -20,9 +20,9 @@ points, ``bev_embed (1, H*W, C)`` and ``final_query_index`` / ``final_labels`` /
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
+import zipfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
+from maptr_ros.checkpoint import checkpoint_sha256, model_payload, save_checkpoint
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.maptr import MapTR
 from maptr_ros.model.official import (
@@ -70,7 +71,7 @@ def convert(official: str | Path, out: str | Path, config: str | None = None) ->
     origin = {
         "official": name,
         "file": official.name,
-        "sha256": hashlib.sha256(official.read_bytes()).hexdigest(),
+        "sha256": checkpoint_sha256(official),
         "epoch": meta.get("epoch") if isinstance(meta.get("epoch"), int) else None,
     }
     payload = model_payload(model, model.config)
@@ -88,6 +89,30 @@ def _official_name(config: str) -> str:
     choices = ", ".join([*OFFICIAL_CONFIGS, *(c.name for c in OFFICIAL_CONFIGS.values())])
     msg = f"--config {config!r} is not a supported official config; choose one of {choices}"
     raise OfficialCheckpointError(msg)
+
+
+class ReferenceFileError(MaptrError, ValueError):
+    """A reference inputs or outputs file (``.npz``) is missing, unreadable or not this
+    network's."""
+
+
+def read_arrays(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` file; ReferenceFileError if it is missing or not one."""
+    try:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            msg = f"{path} holds one array, not an .npz file of named arrays"
+            raise ReferenceFileError(msg)
+        with loaded:
+            return {k: loaded[k] for k in loaded.files}
+    except ReferenceFileError:
+        raise
+    except FileNotFoundError:
+        msg = f"no such file: {path}"
+        raise ReferenceFileError(msg) from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        msg = f"cannot read {path}: not a NumPy .npz file ({type(err).__name__})"
+        raise ReferenceFileError(msg) from None
 
 
 @dataclass
@@ -177,7 +202,7 @@ def compare(
             f"reference logits are {ref_cls.shape}, the network gives "
             f"{mine['all_cls_scores'].shape}: not this network's outputs"
         )
-        raise ValueError(msg)
+        raise ReferenceFileError(msg)
     logits = [
         float(np.abs(a - b).max()) for a, b in zip(mine["all_cls_scores"], ref_cls, strict=True)
     ]
@@ -222,18 +247,16 @@ def check(
     }
     tol.update(tolerances or {})
     model = load_converted(converted)
-    with np.load(inputs) as f:
-        given = {k: f[k] for k in f.files}
+    given = read_arrays(inputs)
     missing = [k for k in ("images", "lidar2img") if k not in given]
     if missing:
         msg = f"{inputs} lacks {', '.join(missing)}"
-        raise ValueError(msg)
+        raise ReferenceFileError(msg)
     print(f"running MapTR-{model.config.name} (fp32) on {inputs} ...", file=sys.stderr)
     mine = run_reference_inputs(model, given)
     if dump is not None:
         np.savez(dump, **mine)
-    with np.load(reference) as f:
-        ref = {k: f[k] for k in f.files}
+    ref = read_arrays(reference)
     return compare(mine, ref, model.config.name, tol)
 
 
@@ -284,9 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.official is None or args.out is None:
             parser.error("give OFFICIAL.pth --out OURS.pt (or --check OURS.pt ...)")
         origin = convert(args.official, args.out, args.config)
-    except (OfficialCheckpointError, CheckpointError, ValueError, OSError) as exc:
-        print(f"maptr-convert: {exc}", file=sys.stderr)
-        return 2
+    except MaptrError as exc:
+        return report_error("maptr-convert", exc)
     print(f"{args.official} ({origin['official']}) -> {args.out}")
     return 0
 

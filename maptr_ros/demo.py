@@ -24,10 +24,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.ros.graph_isolation import isolate_graph
 from maptr_ros.runtime.predictor import default_checkpoint
 
@@ -93,9 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.monotonic()
     try:
         run_demo(args.out, checkpoint, args.bag, args.rate)
-    except BagError as exc:
-        print(f"demo: {exc}", file=sys.stderr)
-        return 1
+    except MaptrError as exc:
+        return report_error("demo", exc, status=1)
     print(f"demo took {time.monotonic() - start:.0f} s")
     return 0
 

@@ -8,6 +8,10 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES
 
+#: Default score below which predicted elements are left out of what is published and
+#: drawn (the node's ``score_threshold``, the commands' ``--score-threshold``).
+SCORE_THRESHOLD = 0.3
+
 
 @dataclass(frozen=True)
 class MapElement:

@@ -13,13 +13,13 @@ decoder layer, exactly as ``MapTR.forward``.
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.model import build_model
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.model.example_inputs import example_inputs
@@ -71,9 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         model = load_model(args.checkpoint) if args.checkpoint else build_model(args.config)
         print(f"exporting {model.config.name} to {args.onnx} ...", flush=True)
         path = export_onnx(model, args.onnx, args.batch, args.opset)
-    except (OSError, ValueError, RuntimeError) as exc:
-        print(f"maptr-export: {exc}", file=sys.stderr)
-        return 1
+    except MaptrError as exc:
+        return report_error("maptr-export", exc, status=1)
     size_mb = path.stat().st_size / 1e6
     print(f"wrote {path} ({size_mb:.1f} MB)")
     if args.no_check or args.batch != 1:

@@ -14,7 +14,9 @@ from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
-from maptr_ros.camera.rig_calibration import CalibrationError, save_calibration
+from maptr_ros.camera.rig_calibration import save_calibration
+from maptr_ros.elements import SCORE_THRESHOLD
+from maptr_ros.errors import MaptrError, report_error
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -55,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     offline.add_argument("bag", help="input bag")
     offline.add_argument("--checkpoint", help="model checkpoint (default: the shipped model)")
     offline.add_argument("--out", required=True, help="bag folder to create")
-    offline.add_argument("--score-threshold", type=float, default=0.3)
+    offline.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD, help=SCORE_HELP)
     offline.add_argument("--device", default="cpu")
     offline.add_argument("--precision", default="fp32")
     offline.add_argument("--debug-offset", type=float, default=0.0, help=argparse.SUPPRESS)
@@ -73,12 +75,15 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--bag", required=True, help="the input bag (cameras, /hd_map/gt)")
     render.add_argument("--out", required=True, help="folder for the video and pictures")
     render.add_argument("--pictures", type=int, default=3, help="PNG frames to write (3)")
-    render.add_argument("--score-threshold", type=float, default=0.3)
+    render.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD, help=SCORE_HELP)
 
     calib = verbs.add_parser("calibration", help="write a bag's rig calibration as YAML")
     calib.add_argument("bag", help="input bag")
     calib.add_argument("--out", required=True, help="calibration YAML to write")
     return parser
+
+
+SCORE_HELP = f"leave out elements scoring below this (default {SCORE_THRESHOLD})"
 
 
 def _params(pairs: Sequence[str]) -> dict[str, str]:
@@ -151,9 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _run(args)
-    except (BagError, CalibrationError) as exc:
-        print(f"maptr-bag {args.verb}: error: {exc}", file=sys.stderr)
-        return 2
+    except MaptrError as exc:
+        return report_error(f"maptr-bag {args.verb}", exc)
     except KeyboardInterrupt:
         return 130
 

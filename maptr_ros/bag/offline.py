@@ -21,6 +21,7 @@ from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import BagWriter, ReadReport, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
+from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
@@ -63,7 +64,7 @@ def run_offline(
     bag: str | Path,
     predictor: Predictor,
     out: str | Path,
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
     sync_slop: float = 0.06,
     storage: str = "mcap",
     progress: bool = True,

@@ -21,7 +21,7 @@ from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.camera.rig_calibration import RigCalibration
-from maptr_ros.elements import MapElement
+from maptr_ros.elements import SCORE_THRESHOLD, MapElement
 from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
@@ -55,7 +55,7 @@ def render_outputs(
     out_dir: str | Path,
     video_name: str = "demo.mp4",
     pictures: int = 3,
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
     fps: float = 2.0,
     window_s: float = 0.25,
     progress: bool = True,
@@ -65,7 +65,6 @@ def render_outputs(
     import imageio.v2 as imageio
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     rig = rig_from_bag(input_bag)
     summary = RenderSummary()
     reports = [ReadReport(Path(output_bag)), ReadReport(Path(input_bag))]
@@ -127,6 +126,7 @@ def render_outputs(
         frames[i][camera] = (frame.image, lidar2img)
     spread = np.linspace(0, len(outputs) - 1, pictures) if pictures else np.zeros(0)
     chosen = set(spread.round().astype(int).tolist())
+    out_dir.mkdir(parents=True, exist_ok=True)  # the inputs read: nothing half-written
     video = out_dir / video_name
     with imageio.get_writer(video, fps=fps, codec="libx264", macro_block_size=1) as writer:
         for i, (_, preds) in enumerate(tqdm(outputs, desc="render: draw", disable=not progress)):

@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -49,13 +48,14 @@ from maptr_ros.bench.roofline import (
     stage_rates,
 )
 from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
-from maptr_ros.checkpoint import CheckpointError, model_payload, save_checkpoint
+from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.ros.graph_isolation import isolate_graph
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
-from maptr_ros.runtime.predictor import CameraView, Predictor, PredictorError, resolve_path
+from maptr_ros.runtime.predictor import CameraView, Predictor, resolve_path
 from maptr_ros.runtime.quantize import int8_available
 from maptr_ros.runtime.stage_timer import StageTimer
 
@@ -319,15 +319,19 @@ def _random_checkpoint(config: str, folder: Path) -> Path:
     return checkpoint
 
 
+class BenchError(MaptrError, ValueError):
+    """A benchmark asked for something this machine does not have (an unknown path)."""
+
+
 def _select(specs: list[PathSpec], names: Sequence[str] | None) -> list[PathSpec]:
-    """The reference plus the named paths; ValueError for a name not available here."""
+    """The reference plus the named paths; BenchError for a name not available here."""
     if not names:
         return specs
     unknown = set(names) - {s.name for s in specs}
     if unknown:
         here = ", ".join(s.name for s in specs)
         msg = f"unknown path(s) {sorted(unknown)}; here: {here}"
-        raise ValueError(msg)
+        raise BenchError(msg)
     return [specs[0]] + [s for s in specs[1:] if s.name in names]
 
 
@@ -380,9 +384,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             config = Predictor(checkpoint, device="cpu", backend="reference").config
             specs = _select(available_paths(device, features), args.paths)
-        except (CheckpointError, PredictorError, ValueError) as exc:
-            print(f"maptr-bench: {exc}", file=sys.stderr)
-            return 2
+        except MaptrError as exc:
+            return report_error("maptr-bench", exc)
         threads = torch.get_num_threads()
         hardware = torch.cuda.get_device_name(device) if device.startswith("cuda") else ""
         print(f"maptr-bench: {config.name}, {threads} threads, torch {torch.__version__}")

@@ -32,10 +32,11 @@ import numpy as np
 import yaml
 
 from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
+from maptr_ros.errors import MaptrError
 from maptr_ros.frames import invert_transform
 
 
-class CalibrationError(ValueError):
+class CalibrationError(MaptrError, ValueError):
     """A calibration file is missing, unreadable or inconsistent."""
 
 

@@ -11,10 +11,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from maptr_ros.data.nuscenes import ALL_SPLIT, DatasetError, NuScenesReader
+from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.synth.config import SynthConfig
 from maptr_ros.data.synth.preview import write_previews
 from maptr_ros.data.synth.writer import generate_dataset
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.formats.reference_json import save_gt_json
 
 
@@ -48,9 +49,8 @@ def gt_main(argv: Sequence[str] | None = None) -> int:
         )
         gt = reader.ground_truth(progress=verbose)
         save_gt_json(args.out, gt)
-    except (DatasetError, FileNotFoundError, OSError) as err:
-        print(f"maptr-gt: error: {err}", file=sys.stderr)
-        return 2
+    except MaptrError as err:
+        return report_error("maptr-gt", err)
     if verbose:
         count = sum(len(v) for v in gt.values())
         print(f"wrote {len(gt)} samples, {count} elements to {args.out}")
@@ -158,9 +158,8 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
             paths = write_previews(root, args.version, args.preview, args.preview_samples)
             if not args.quiet:
                 print(f"wrote {len(paths)} previews to {args.preview}")
-    except (DatasetError, FileNotFoundError, OSError) as err:
-        print(f"{prog} {err}", file=sys.stderr)
-        return 2
+    except MaptrError as err:
+        return report_error("maptr-synth", err)
     return 0
 
 

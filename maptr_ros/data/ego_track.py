@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.data.nuscenes import open_tables
 from maptr_ros.frames import transform_from_pose
 
 
@@ -56,9 +57,7 @@ def ego_track(
 ) -> list[EgoPose]:
     """The ego poses of every camera ``sample_data`` (key frames and sweeps) and of every
     key-frame LiDAR ``sample_data`` of the named scenes, one per timestamp, in time order."""
-    from nuscenes.nuscenes import NuScenes
-
-    nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
+    nusc = open_tables(dataroot, version)
     wanted = set(scene_names)
     poses: dict[int, EgoPose] = {}
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from maptr_ros.camera.preprocess import RESIZE_VERSION, jpeg_reduction, resize_image
+from maptr_ros.data.errors import DatasetFileError
 
 CACHE_ENV = "MAPTR_CACHE"
 FORMATS = ("png", "npy")
@@ -53,7 +54,7 @@ def read_rgb(path: str | Path, reduction: int = 1) -> np.ndarray:
     img = cv2.imread(str(path), _REDUCED.get(reduction, cv2.IMREAD_COLOR))
     if img is None:
         msg = f"cannot read image {path}"
-        raise FileNotFoundError(msg)
+        raise DatasetFileError(msg)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -138,7 +139,7 @@ class ImageCache:
         path = Path(path)
         if not path.is_file():
             msg = f"image not found: {path}"
-            raise FileNotFoundError(msg)
+            raise DatasetFileError(msg)
         if not self.enabled:
             return read_scaled(path, size, source_size, self.fast_jpeg, resize_filter)
         cached = self._key_path(path, size, resize_filter)

@@ -32,6 +32,7 @@ import shapely
 from shapely.geometry import LinearRing, LineString, MultiLineString, Polygon, box
 
 from maptr_ros.classes import MapClass
+from maptr_ros.data.errors import DatasetFileError
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import is_closed
@@ -99,7 +100,7 @@ class MapLayers:
         path = Path(dataroot) / "maps" / "expansion" / f"{location}.json"
         if not path.is_file():
             msg = f"map expansion file not found: {path}"
-            raise FileNotFoundError(msg)
+            raise DatasetFileError(msg)
         if location in locations:
             return cls.from_map_api(NuScenesMap(dataroot=str(dataroot), map_name=location))
         return cls.from_map_api(JsonMap(path))

@@ -17,11 +17,13 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.data.errors import DatasetError, DatasetFileError
 from maptr_ros.data.map_gt import MapLayers, extract_map_elements
 from maptr_ros.data.records_cache import (
     RECORD_TABLES,
@@ -35,14 +37,27 @@ from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
 from maptr_ros.frames import PC_RANGE, invert_transform, transform_from_pose
 
+__all__ = ["DatasetError", "DatasetFileError", "NuScenesReader", "open_tables"]
+
 ALL_SPLIT = "all"
 #: Values per point of a nuScenes ``.pcd.bin`` file: x, y, z, intensity, ring (float32).
 PCD_BIN_FIELDS: tuple[str, ...] = ("x", "y", "z", "intensity", "ring")
 OFFICIAL_VERSIONS: tuple[str, ...] = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 
 
-class DatasetError(ValueError):
-    """A dataset is missing, incomplete, or a split is unknown."""
+def open_tables(dataroot: str | Path, version: str, verbose: bool = False) -> Any:
+    """The devkit's ``NuScenes`` of a dataset; its errors on a missing or unreadable table
+    file become ``DatasetFileError`` or ``DatasetError`` naming the file."""
+    from nuscenes.nuscenes import NuScenes
+
+    try:
+        return NuScenes(version=version, dataroot=str(dataroot), verbose=verbose)
+    except FileNotFoundError as err:
+        msg = f"missing table {err.filename or err}: not a {version} dataset in {dataroot}"
+        raise DatasetFileError(msg) from None
+    except (OSError, ValueError, AssertionError) as err:
+        msg = f"cannot read the tables of {Path(dataroot) / version}: {err}"
+        raise DatasetError(msg) from None
 
 
 def read_pcd_bin(path: str | Path) -> np.ndarray:
@@ -159,9 +174,7 @@ class NuScenesReader:
         return records
 
     def _load_records(self, verbose: bool) -> list[SampleRecord]:
-        from nuscenes.nuscenes import NuScenes
-
-        nusc = NuScenes(version=self.version, dataroot=str(self.dataroot), verbose=verbose)
+        nusc = open_tables(self.dataroot, self.version, verbose)
         wanted = split_scene_names(self.dataroot, self.version, self.split)
         scenes = sorted(nusc.scene, key=lambda s: s["name"])
         if wanted is not None:

@@ -23,11 +23,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maptr_ros.data.sample_record import SampleRecord
-from maptr_ros.elements import MapElement
+from maptr_ros.elements import SCORE_THRESHOLD, MapElement
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.evaluation import plots
 from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
 from maptr_ros.formats.reference_json import (
-    EvalFormatError,
     load_gt_json,
     load_results_json,
     save_gt_json,
@@ -68,9 +68,6 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("--batch-size", type=int, default=1, help="samples per forward pass")
     model.add_argument("--workers", type=int, default=2, help="data-loader worker processes")
     model.add_argument("--limit", type=int, help="evaluate only the first N samples")
-    model.add_argument(
-        "--score-threshold", type=float, default=0.0, help="drop predictions below this score"
-    )
     model.add_argument("--save-results", type=Path, help="write the predictions as results JSON")
     model.add_argument("--save-gt", type=Path, help="write the split's ground truth as GT JSON")
 
@@ -83,6 +80,12 @@ def _parser() -> argparse.ArgumentParser:
         help="Chamfer thresholds in metres (default: 0.5 1.0 1.5)",
     )
     ev.add_argument("--json", type=Path, help="write the table as JSON here")
+    ev.add_argument(
+        "--score-threshold",
+        type=float,
+        help="leave out predictions scoring below this: from the pictures (default "
+        f"{SCORE_THRESHOLD}) and, when given, from the evaluation (default: none left out)",
+    )
 
     pics = parser.add_argument_group("pictures")
     pics.add_argument("--pr-plot", type=Path, help="precision-recall plot per class (PNG)")
@@ -94,9 +97,6 @@ def _parser() -> argparse.ArgumentParser:
         nargs="+",
         default=["4"],
         help="which samples to draw: tokens, or one number N for the first N (default: 4)",
-    )
-    pics.add_argument(
-        "--vis-score", type=float, default=0.3, help="draw predictions above this score"
     )
     pics.add_argument(
         "--video", type=Path, help="MP4 of BEV predictions over GT for --video-scene"
@@ -135,7 +135,7 @@ def _predict_with_checkpoint(
         batch_size=args.batch_size,
         workers=args.workers,
         limit=args.limit,
-        score_threshold=args.score_threshold,
+        score_threshold=args.score_threshold or 0.0,
     )
     run = predict_split(args.checkpoint, args.dataroot, args.version, args.split, settings)
     return run.preds, run.gts, run.records
@@ -149,6 +149,11 @@ def _vis_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
         msg = f"--vis-samples: no sample {unknown[0]!r} in the evaluated set"
         raise EvalError(msg)
     return list(spec)
+
+
+def _picture_threshold(args: argparse.Namespace) -> float:
+    """The pictures' score threshold: ``--score-threshold``, else ``SCORE_THRESHOLD``."""
+    return SCORE_THRESHOLD if args.score_threshold is None else args.score_threshold
 
 
 def _pictures(
@@ -171,7 +176,7 @@ def _pictures(
                 preds.get(token, []),
                 gts[token],
                 record=by_token.get(token),
-                score_threshold=args.vis_score,
+                score_threshold=_picture_threshold(args),
             )
             for path in written:
                 print(f"wrote {path}")
@@ -185,7 +190,7 @@ def _pictures(
             msg = f"--video-scene: no evaluated sample of scene {scene!r}"
             raise EvalError(msg)
         plots.save_scene_video(
-            args.video, frames, preds, gts, fps=args.fps, score_threshold=args.vis_score
+            args.video, frames, preds, gts, fps=args.fps, score_threshold=_picture_threshold(args)
         )
         print(f"wrote {args.video} ({len(frames)} frames of {scene})")
 
@@ -211,10 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         _pictures(args, result, preds, gts, records)
-    except (EvalError, EvalFormatError, FileNotFoundError, OSError) as err:
-        first_line = (str(err).splitlines() or [type(err).__name__])[0]
-        print(f"maptr-eval: error: {first_line}", file=sys.stderr)
-        return 2
+    except MaptrError as err:
+        return report_error("maptr-eval", err)
     return 0
 
 

@@ -21,6 +21,8 @@ import numpy as np
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.data.image_cache import default_cache_root
 from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
+from maptr_ros.elements import SCORE_THRESHOLD
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.evaluation.bootstrap import BootstrapResult, format_comparison, scene_bootstrap
 from maptr_ros.evaluation.evaluator import (
     THRESHOLDS,
@@ -29,7 +31,7 @@ from maptr_ros.evaluation.evaluator import (
     score_detections,
 )
 from maptr_ros.evaluation.plots import save_comparison_bars, save_comparison_pictures
-from maptr_ros.formats.reference_json import EvalFormatError, load_gt_json, load_results_json
+from maptr_ros.formats.reference_json import load_gt_json, load_results_json
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -54,7 +56,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="TOKEN",
         help="which samples to draw: tokens, or one number N for N spread over the set",
     )
-    parser.add_argument("--picture-score", type=float, default=0.3, help="draw scores above")
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=SCORE_THRESHOLD,
+        help="leave predictions scoring below this out of the pictures (default %(default)s)",
+    )
     return parser
 
 
@@ -118,10 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         boot = scene_bootstrap(detections, units, args.replicates, args.seed)
         if args.pictures is not None:
             _pictures(args, results, gts)
-    except (EvalError, EvalFormatError, OSError) as err:
-        first_line = (str(err).splitlines() or [type(err).__name__])[0]
-        print(f"maptr-compare: error: {first_line}", file=sys.stderr)
-        return 2
+    except MaptrError as err:
+        return report_error("maptr-compare", err)
     print(format_comparison(boot, point))
     print(
         f"\n{len(gts)} samples in {boot.num_scenes} resampling units, "
@@ -155,7 +160,9 @@ def _picture_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
 def _pictures(args: argparse.Namespace, results: dict, gts: dict) -> None:
     for token in _picture_tokens(args.picture_samples, list(gts)):
         runs = [(name, preds.get(token, [])) for name, preds in results.items()]
-        path = save_comparison_pictures(args.pictures, token, runs, gts[token], args.picture_score)
+        path = save_comparison_pictures(
+            args.pictures, token, runs, gts[token], args.score_threshold
+        )
         print(f"wrote {path}")
 
 

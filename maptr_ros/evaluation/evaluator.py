@@ -16,6 +16,7 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES
 from maptr_ros.elements import MapElement
+from maptr_ros.errors import MaptrError
 from maptr_ros.evaluation.ap import average_precision, pr_curve
 from maptr_ros.evaluation.chamfer import (
     Lines,
@@ -37,7 +38,7 @@ EVAL_POINTS: int = 100
 _PAIR_BLOCK: int = 16384
 
 
-class EvalError(ValueError):
+class EvalError(MaptrError, ValueError):
     """Predictions and ground truth cannot be evaluated together."""
 
 

@@ -17,7 +17,7 @@ from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.classes import CLASS_COLORS
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.sample_record import SampleRecord
-from maptr_ros.elements import MapElement
+from maptr_ros.elements import SCORE_THRESHOLD, MapElement
 from maptr_ros.evaluation.evaluator import EvalResult
 
 
@@ -108,7 +108,7 @@ def save_comparison_pictures(
     token: str,
     runs: Sequence[tuple[str, Sequence[MapElement]]],
     gts: Sequence[MapElement],
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
 ) -> Path:
     """``<token>_compare.png``: one BEV panel per run (its name on top), predictions over
     the same ground truth. Returns the file written."""
@@ -131,7 +131,9 @@ def save_comparison_pictures(
 
 
 def bev_picture(
-    preds: Sequence[MapElement], gts: Sequence[MapElement], score_threshold: float = 0.3
+    preds: Sequence[MapElement],
+    gts: Sequence[MapElement],
+    score_threshold: float = SCORE_THRESHOLD,
 ) -> np.ndarray:
     """BEV ``(H, W, 3)`` RGB of predictions (class colours, scores) over the ground truth."""
     return vis.draw_bev(
@@ -140,7 +142,7 @@ def bev_picture(
 
 
 def camera_picture(
-    record: SampleRecord, preds: Sequence[MapElement], score_threshold: float = 0.3
+    record: SampleRecord, preds: Sequence[MapElement], score_threshold: float = SCORE_THRESHOLD
 ) -> np.ndarray:
     """The sample's camera images with the predictions projected, as one RGB mosaic.
 
@@ -170,7 +172,7 @@ def save_sample_pictures(
     preds: Sequence[MapElement],
     gts: Sequence[MapElement],
     record: SampleRecord | None = None,
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
 ) -> list[Path]:
     """``<token>_bev.png`` (predictions over GT) and, given the record, ``<token>_cameras.jpg``.
 
@@ -192,7 +194,7 @@ def save_scene_video(
     preds: dict[str, list[MapElement]],
     gts: dict[str, list[MapElement]],
     fps: float = 2.0,
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
     cameras: bool = True,
 ) -> Path:
     """An MP4 of one scene's key frames: camera mosaic (optional) beside the BEV."""

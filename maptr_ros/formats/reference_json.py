@@ -36,13 +36,14 @@ import numpy as np
 
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES, class_id_from_name
 from maptr_ros.elements import MapElement
+from maptr_ros.errors import MaptrError
 from maptr_ros.formats.pts_reader import split_point_arrays
 from maptr_ros.geometry import is_closed
 
 ElementsByToken = dict[str, list[MapElement]]
 
 
-class EvalFormatError(ValueError):
+class EvalFormatError(MaptrError, ValueError):
     """A ground-truth or results file does not follow the reference layout."""
 
 
@@ -182,6 +183,9 @@ def _read_bytes(path: str | Path) -> bytes:
         return path.read_bytes()
     except FileNotFoundError:
         msg = f"no such file: {path}"
+        raise EvalFormatError(msg) from None
+    except OSError as err:  # a folder, no permission
+        msg = f"cannot read {path}: {err.strerror or err}"
         raise EvalFormatError(msg) from None
 
 

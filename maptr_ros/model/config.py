@@ -14,8 +14,13 @@ from typing import Any
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, IMAGE_HEIGHT, IMAGE_WIDTH
 from maptr_ros.camera.preprocess import PIXEL_MEAN, PIXEL_STD, RESIZE_FILTERS
 from maptr_ros.classes import NUM_CLASSES
+from maptr_ros.errors import MaptrError
 from maptr_ros.frames import PC_RANGE
 from maptr_ros.geometry import NUM_POINTS
+
+
+class ModelConfigError(MaptrError, ValueError):
+    """A network config that does not exist or whose values do not fit together."""
 
 
 @dataclass(frozen=True)
@@ -116,34 +121,34 @@ class MapTRConfig:
         h, w = self.input_size
         if h % 32 or w % 32:
             msg = f"input_size {self.input_size} must be multiples of 32 (the backbone stride)"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.embed_dims % len(self.pillar_z):
             msg = f"embed_dims {self.embed_dims} must split into {len(self.pillar_z)} GKT heads"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.embed_dims % 2:
             msg = f"embed_dims {self.embed_dims} must be even (row/column BEV encoding)"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.backbone_stages not in (3, 4):
             msg = f"backbone_stages must be 3 or 4, got {self.backbone_stages}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.resize_filter not in RESIZE_FILTERS:
             msg = f"resize_filter must be one of {RESIZE_FILTERS}, got {self.resize_filter!r}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.bev_self_attn not in BEV_SELF_ATTN:
             msg = f"bev_self_attn must be one of {BEV_SELF_ATTN}, got {self.bev_self_attn!r}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.gkt_sampling not in GKT_SAMPLING:
             msg = f"gkt_sampling must be one of {GKT_SAMPLING}, got {self.gkt_sampling!r}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.dec_self_attn not in ("full", "decoupled"):
             msg = f"dec_self_attn must be 'full' or 'decoupled', got {self.dec_self_attn!r}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.num_one2many < 0:
             msg = f"num_one2many must be >= 0, got {self.num_one2many}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         if self.backbone_depth not in (18, 34, 50):
             msg = f"backbone_depth must be 18, 34 or 50, got {self.backbone_depth}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
 
     @property
     def has_dense_heads(self) -> bool:
@@ -180,13 +185,13 @@ class MapTRConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MapTRConfig:
-        """Rebuild a config from ``dataclasses.asdict`` output; unknown keys raise ValueError,
-        missing ones newer than the writer take their ``LEGACY`` value."""
+        """Rebuild a config from ``dataclasses.asdict`` output; unknown keys raise
+        ModelConfigError, missing ones newer than the writer take their ``LEGACY`` value."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             msg = f"unknown MapTRConfig fields: {', '.join(unknown)}"
-            raise ValueError(msg)
+            raise ModelConfigError(msg)
         return cls(**{**LEGACY, **d})
 
     def replace(self, **changes: Any) -> MapTRConfig:
@@ -257,7 +262,7 @@ CONFIGS: dict[str, MapTRConfig] = {c.name: c for c in (NANO, TINY, SMALL)}
 
 def get_config(name: str | MapTRConfig | dict[str, Any]) -> MapTRConfig:
     """Return a config by name (``nano``, ``tiny``, ``small``), pass one through, or rebuild one
-    from a dict; raises ValueError for an unknown name."""
+    from a dict; raises ModelConfigError for an unknown name."""
     if isinstance(name, MapTRConfig):
         return name
     if isinstance(name, dict):
@@ -266,4 +271,4 @@ def get_config(name: str | MapTRConfig | dict[str, Any]) -> MapTRConfig:
         return CONFIGS[name]
     except KeyError:
         msg = f"unknown model config {name!r}; expected one of {', '.join(CONFIGS)}"
-        raise ValueError(msg) from None
+        raise ModelConfigError(msg) from None

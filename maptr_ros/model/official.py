@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 
+from maptr_ros.checkpoint import CheckpointError, load_weights_only, unreadable_reason
 from maptr_ros.model.config import NANO, TINY, MapTRConfig
 from maptr_ros.model.maptr import MapTR
 
@@ -32,7 +33,7 @@ OFFICIAL_CONFIGS: dict[str, MapTRConfig] = {
 IGNORED_KEYS: tuple[str, ...] = ("pts_bbox_head.code_weights",)
 
 
-class OfficialCheckpointError(ValueError):
+class OfficialCheckpointError(CheckpointError, ValueError):
     """An official checkpoint that cannot be read or does not fit the network."""
 
 
@@ -71,9 +72,9 @@ def read_official(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, 
         unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
         stand_ins = [_placeholder_for(name) for name in unsafe]
         with torch.serialization.safe_globals(stand_ins):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
+            obj = load_weights_only(path)
     except Exception as exc:  # truncated or foreign files raise many types
-        msg = f"cannot read {path} as a PyTorch checkpoint: {exc}"
+        msg = f"cannot read {path}: not a PyTorch checkpoint ({unreadable_reason(path, exc)})"
         raise OfficialCheckpointError(msg) from None
     if not isinstance(obj, Mapping):
         msg = f"{path} holds a {type(obj).__name__}, expected a dict"

@@ -18,6 +18,8 @@ from collections.abc import MutableMapping
 from pathlib import Path
 from typing import IO
 
+from maptr_ros.errors import MaptrError
+
 #: Domain ids whose UDP ports are clear of Linux's ephemeral range (ROS 2's guidance);
 #: 0 is everyone's default.
 SAFE_DOMAIN_IDS: tuple[int, ...] = (*range(1, 102), *range(215, 233))
@@ -25,7 +27,7 @@ SAFE_DOMAIN_IDS: tuple[int, ...] = (*range(1, 102), *range(215, 233))
 _held: list[IO[bytes]] = []
 
 
-class NoFreeDomainError(RuntimeError):
+class NoFreeDomainError(MaptrError, RuntimeError):
     """Every safe domain id is held by another process on this machine."""
 
 

@@ -12,6 +12,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from maptr_ros.errors import MaptrError
+
 #: Raw encodings the node accepts, with their channel counts.
 RAW_ENCODINGS: dict[str, int] = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
 #: OpenCV conversions of the raw encodings other than rgb8 to RGB.
@@ -19,7 +21,7 @@ _TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB,
            "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}  # fmt: skip
 
 
-class InvalidMessageError(ValueError):
+class InvalidMessageError(MaptrError, ValueError):
     """A camera message that cannot be used; ``kind`` names the reason."""
 
     def __init__(self, kind: str, message: str) -> None:

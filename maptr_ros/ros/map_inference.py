@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from maptr_ros.camera.rig_calibration import CalibrationError, RigCalibration
-from maptr_ros.elements import MapElement
+from maptr_ros.elements import SCORE_THRESHOLD, MapElement
 from maptr_ros.ros.camera_sync import CameraSet
 from maptr_ros.ros.extrinsics import SetExtrinsics
 from maptr_ros.ros.messages import OutputMap, output_map
@@ -36,7 +36,7 @@ class MapInference:
         predictor: Predictor,
         rig: RigCalibration,
         output_frame: str = "base_link",
-        score_threshold: float = 0.3,
+        score_threshold: float = SCORE_THRESHOLD,
         debug_offset_m: float = 0.0,
     ) -> None:
         self.predictor = predictor

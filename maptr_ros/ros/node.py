@@ -26,11 +26,13 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
 from maptr_ros.camera.rig_calibration import default_calibration_path, load_calibration
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.ros.camera_health import CameraHealth
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
@@ -41,7 +43,7 @@ from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
 from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
-from maptr_ros.ros.node_params import PARAMETERS, declare_parameters
+from maptr_ros.ros.node_params import PARAMETERS, declare_parameters, unknown_parameter_warning
 from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
@@ -74,8 +76,9 @@ class MapperNode(Node):
     """Runs MapTR on synchronized camera sets and publishes the vector map."""
 
     def __init__(self, predictor_factory=None) -> None:
-        super().__init__(NODE_NAME)
-        declare_parameters(self)
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        for name in declare_parameters(self):
+            self.get_logger().warning(unknown_parameter_warning(name))
         p = self._param
         self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
@@ -379,19 +382,30 @@ def main(args: list[str] | None = None) -> None:
     # whenever the executor wants it; at Python's default 5 ms, 60 images/s of callbacks
     # starve and the subscriptions' histories overflow. 0.5 ms keeps them served.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    rclpy.init(args=args)
+    argv = sys.argv if args is None else args
+    unknown = remove_ros_args(argv)[1:]
+    if unknown:
+        message = (
+            f"unrecognized arguments: {' '.join(unknown)} (parameters go after --ros-args -p)"
+        )
+        sys.exit(report_error(NODE_NAME, MaptrError(message)))
+    rclpy.init(args=argv)
     executor = SingleThreadedExecutor()  # before the node: a signal may come any time after
     try:
         node = MapperNode()
     except KeyboardInterrupt:  # interrupted while loading the model
         shutdown_rclpy()
         return
-    except Exception as exc:  # start-up errors: one clear line, no traceback
+    except MaptrError as exc:  # start-up errors: one clear line, no traceback
         if not rclpy.ok():  # SIGTERM while starting: a shutdown, not an error
             return
-        print(f"[mapper] error: {exc}", file=sys.stderr)
+        report_error(NODE_NAME, exc)
         shutdown_rclpy()
         sys.exit(1)
+    except Exception:
+        if not rclpy.ok():  # SIGTERM while starting: a shutdown, not an error
+            return
+        raise
     try:
         executor.add_node(node)
         executor.spin()

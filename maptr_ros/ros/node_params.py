@@ -5,18 +5,31 @@ Parameters marked ``runtime`` take effect when set on the running node (``ros2 p
 declared read-only, so setting it on the running node is refused with a reason instead of
 being silently ignored. Defaults are repeated in ``config/mapper.yaml`` for users; a test
 keeps the two in step.
+
+The node is created with ``automatically_declare_parameters_from_overrides`` so that it sees
+every parameter given to it (``-p``, ``--params-file``); ``declare_parameters`` then declares
+the table's with their descriptors and returns the names of the others, which the node
+names in one warning each (with the nearest declared name) and ignores.
 """
 
 from __future__ import annotations
 
+import difflib
 from typing import NamedTuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.elements import SCORE_THRESHOLD
+from maptr_ros.errors import MaptrError
 from maptr_ros.ros.qos_match import INPUT_QOS_CHOICES
 from maptr_ros.ros.topics import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, IMAGE_TOPIC
+
+
+class NodeParameterError(MaptrError, ValueError):
+    """A parameter given to the node has a value it cannot take."""
 
 
 class ParameterSpec(NamedTuple):
@@ -48,7 +61,11 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "backend", "auto", "'auto', 'eager', 'int8', 'compile', 'onnxruntime' or 'reference'"
     ),
     ParameterSpec(
-        "score_threshold", 0.3, "elements scoring below this are not published", (0.0, 1.0), True
+        "score_threshold",
+        SCORE_THRESHOLD,
+        "elements scoring below this are not published",
+        (0.0, 1.0),
+        True,
     ),
     ParameterSpec(
         "sync_slop", 0.06, "largest stamp spread within a camera set, s", (0.0, 1.0), True
@@ -98,6 +115,8 @@ CHOICES: dict[str, tuple[str, ...]] = {
 
 #: The names that can change on the running node.
 RUNTIME = frozenset(p.name for p in PARAMETERS if p.runtime)
+#: Parameters rclpy declares on every node itself.
+ROS_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -116,12 +135,35 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     return out
 
 
-def declare_parameters(node: Node) -> None:
-    """Declare every parameter on ``node``; ValueError for a value outside its choices."""
+def declare_parameters(node: Node) -> list[str]:
+    """Declare every parameter of the table on ``node`` (with the value given to the node,
+    if any) and undeclare the others it was given; returns their names.
+
+    Raises:
+        NodeParameterError: a value of the wrong type, outside its range or its choices.
+    """
     for spec in PARAMETERS:
-        node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        if node.has_parameter(spec.name):  # declared from an override, without descriptor
+            node.undeclare_parameter(spec.name)
+        try:
+            node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except ParameterException as exc:
+            msg = f"parameter {spec.name}: {str(exc).strip().splitlines()[0]}"
+            raise NodeParameterError(msg) from None
     for name, allowed in CHOICES.items():
         value = node.get_parameter(name).value
         if value not in allowed:
             msg = f"parameter {name} must be {' or '.join(map(repr, allowed))}, not {value!r}"
-            raise ValueError(msg)
+            raise NodeParameterError(msg)
+    known = {spec.name for spec in PARAMETERS} | ROS_PARAMETERS
+    unknown = [name for name in node.list_parameters([], 0).names if name not in known]
+    for name in unknown:
+        node.undeclare_parameter(name)
+    return unknown
+
+
+def unknown_parameter_warning(name: str) -> str:
+    """``unknown parameter 'x' (did you mean 'y'?); ignored`` (the hint when one is near)."""
+    near = difflib.get_close_matches(name, [spec.name for spec in PARAMETERS], n=1)
+    hint = f" (did you mean {near[0]!r}?)" if near else ""
+    return f"unknown parameter {name!r}{hint}; ignored"

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from maptr_ros.errors import MaptrError
 from maptr_ros.frames import make_transform, quaternion_to_matrix
 
 #: How much history of every dynamic edge is kept, seconds (tf2's default is 10 s too).
@@ -25,7 +26,7 @@ CACHE_SECONDS = 10.0
 _MAX_DEPTH = 100
 
 
-class TransformError(LookupError):
+class TransformError(MaptrError, LookupError):
     """A transform that cannot be given; ``kind`` is ``unknown_frame``, ``not_connected``,
     ``extrapolation`` (or, from tf2_ros, ``lookup_failed``)."""
 

@@ -19,8 +19,9 @@ import torch
 
 from maptr_ros.camera.preprocess import CameraView, camera_set_inputs
 from maptr_ros.can_bus import CAN_BUS_SIZE
-from maptr_ros.checkpoint import CheckpointError
+from maptr_ros.checkpoint import CheckpointError, checkpoint_sha256
 from maptr_ros.elements import MapElement
+from maptr_ros.errors import MaptrError
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
@@ -29,7 +30,6 @@ from maptr_ros.runtime.inference import BACKENDS, PRECISION_DTYPES, InferenceMod
 from maptr_ros.runtime.int8_calibration import (
     CALIBRATION_SEED,
     CalibrationFrames,
-    file_sha256,
     int8_observers,
 )
 from maptr_ros.runtime.quantize import int8_available
@@ -87,7 +87,7 @@ def resolve_path(
     return ExecutionPath(backend, precision)
 
 
-class PredictorError(ValueError):
+class PredictorError(MaptrError, ValueError):
     """Inputs that do not fit the predictor (camera count, image or matrix shapes)."""
 
 
@@ -173,7 +173,10 @@ class Predictor:
         self.int8_calibration: str | None = None
         if backend == "int8":
             found = int8_observers(
-                self.model, file_sha256(self.checkpoint_path), cpu_features, calibration_frames
+                self.model,
+                checkpoint_sha256(self.checkpoint_path),
+                cpu_features,
+                calibration_frames,
             )
             calibration, self.int8_calibration = found.observers, found.source
         self.runner = InferenceModel(
@@ -196,10 +199,8 @@ class Predictor:
         """Config name and the first 8 hex digits of the checkpoint file's SHA-256, with
         ``official`` between them for weights converted from an official checkpoint
         (``nano-official-1a2b3c4d``)."""
-        import hashlib
-
         if not hasattr(self, "_model_id"):
-            digest = hashlib.sha256(self.checkpoint_path.read_bytes()).hexdigest()[:8]
+            digest = checkpoint_sha256(self.checkpoint_path)[:8]
             tag = "-official" if self.origin and self.origin.get("official") else ""
             self._model_id = f"{self.config.name}{tag}-{digest}"
         return self._model_id

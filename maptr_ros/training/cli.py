@@ -18,7 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from maptr_ros.checkpoint import CheckpointError, load_checkpoint
+from maptr_ros.checkpoint import load_checkpoint
+from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
 from maptr_ros.training.metrics import METRICS_FILE, epoch_history, format_history, read_metrics
 from maptr_ros.training.trainer import fit
@@ -167,9 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 msg = f"dataset root not found: {root}"
                 raise TrainConfigError(msg)
         run_dir = fit(cfg, resume=resume)
-    except (TrainConfigError, CheckpointError, ValueError, FileNotFoundError) as exc:
-        print(f"maptr-train: error: {exc}", file=sys.stderr)
-        return 2
+    except MaptrError as exc:
+        return report_error("maptr-train", exc)
     print(f"run saved in {run_dir}")
     return 0
 

@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from maptr_ros.errors import MaptrError
+
 #: Reference AdamW learning rates per model config (total batch 192 in the reference).
 DEFAULT_LR: dict[str, float] = {"nano": 4e-3, "tiny": 6e-4, "small": 4e-3}
 #: For configs not listed above.
@@ -15,7 +17,7 @@ PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "fp16")
 PERMUTATION_GROUPS: tuple[str, ...] = ("full", "v2", "fixed")
 
 
-class TrainConfigError(ValueError):
+class TrainConfigError(MaptrError, ValueError):
     """An invalid combination of training settings."""
 
 

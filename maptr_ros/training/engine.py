@@ -23,6 +23,7 @@ from maptr_ros.evaluation import evaluate
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
 from maptr_ros.runtime.inference import cpu_supports_bf16
+from maptr_ros.training.config import TrainConfigError
 from maptr_ros.training.distributed import all_gather_objects
 from maptr_ros.training.optim import lr_factor, set_learning_rate
 
@@ -58,7 +59,7 @@ def resolve_amp(precision: str, device: torch.device) -> AmpSettings:
             precision = "bf16" if cpu_supports_bf16() else "fp32"
     if precision == "fp16" and device.type != "cuda":
         msg = "fp16 training needs a CUDA device; use bf16 or fp32 on the CPU"
-        raise ValueError(msg)
+        raise TrainConfigError(msg)
     dtypes = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
     return AmpSettings(device.type, dtypes[precision])
 

@@ -34,7 +34,7 @@ from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import build_criterion
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
-from maptr_ros.training.config import TrainConfig
+from maptr_ros.training.config import TrainConfig, TrainConfigError
 from maptr_ros.training.distributed import (
     DistInfo,
     all_gather_objects,
@@ -305,7 +305,7 @@ def _fit(
             f"{len(seeded_train)} training samples cannot fill one step of "
             f"{cfg.batch_size} x {cfg.accum} x {info.world_size} processes"
         )
-        raise ValueError(msg)
+        raise TrainConfigError(msg)
     # ``max_steps`` sets the schedule's length in steps (for budgets measured in steps or
     # time); the epochs are then as many as those steps need, the last one cut short.
     total_steps = cfg.max_steps or steps_per_epoch * cfg.epochs
