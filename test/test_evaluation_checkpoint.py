@@ -27,7 +27,7 @@ def test_checkpoint_route_evaluates_saves_and_draws(tmp_path, capsys):
             "--split", "all", "--device", "cpu", "--workers", "0",
             "--json", str(out / "metrics.json"),
             "--save-results", str(out / "results.json"), "--save-gt", str(out / "gt.json"),
-            "--vis-dir", str(out / "vis"), "--vis-samples", "1", "--vis-score", "0.0",
+            "--vis-dir", str(out / "vis"), "--vis-samples", "1", "--score-threshold", "0.0",
             "--video", str(out / "scene.mp4"), "--pr-plot", str(out / "pr.png"),
         ]
     )  # fmt: skip

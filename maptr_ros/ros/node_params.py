@@ -15,10 +15,11 @@ names in one warning each (with the nearest declared name) and ignores.
 from __future__ import annotations
 
 import difflib
+import re
 from typing import NamedTuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
@@ -148,8 +149,7 @@ def declare_parameters(node: Node) -> list[str]:
         try:
             node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except ParameterException as exc:
-            msg = f"parameter {spec.name}: {str(exc).strip().splitlines()[0]}"
-            raise NodeParameterError(msg) from None
+            raise NodeParameterError(_refusal(spec, exc)) from None
     for name, allowed in CHOICES.items():
         value = node.get_parameter(name).value
         if value not in allowed:
@@ -160,6 +160,16 @@ def declare_parameters(node: Node) -> list[str]:
     for name in unknown:
         node.undeclare_parameter(name)
     return unknown
+
+
+def _refusal(spec: ParameterSpec, error: ParameterException) -> str:
+    """One line for rclpy's refusal of a parameter's value (out of range, wrong type)."""
+    reason = str(error).strip().splitlines()[0].removesuffix(f": {spec.name}")
+    value = re.match(r"Invalid parameter value \((.*)\) for parameter", reason)
+    if isinstance(error, InvalidParameterValueException) and value and spec.value_range:
+        low, high = spec.value_range
+        return f"parameter {spec.name} must be in [{low}, {high}], not {value[1]}"
+    return f"parameter {spec.name}: {reason}"
 
 
 def unknown_parameter_warning(name: str) -> str:
