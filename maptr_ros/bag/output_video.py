@@ -22,7 +22,7 @@ from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.camera.rig_calibration import RigCalibration
-from maptr_ros.elements import MapElement
+from maptr_ros.elements import SCORE_THRESHOLD, MapElement
 from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
@@ -56,7 +56,7 @@ def render_outputs(
     out_dir: str | Path,
     video_name: str = "demo.mp4",
     pictures: int = 3,
-    score_threshold: float = 0.3,
+    score_threshold: float = SCORE_THRESHOLD,
     fps: float = 2.0,
     window_s: float = 0.25,
     progress: bool = True,
@@ -64,7 +64,6 @@ def render_outputs(
     """Write ``out_dir/<video_name>`` (MP4, every output frame) and ``pictures`` PNGs spread
     over the drive (``frame_<i>.png``). Returns what was written."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     rig = rig_from_bag(input_bag)
     summary = RenderSummary()
     reports = [ReadReport(Path(output_bag)), ReadReport(Path(input_bag))]
@@ -76,6 +75,7 @@ def render_outputs(
     ):
         inputs.add(message)
     summary.problems.extend(inputs.problems)
+    out_dir.mkdir(parents=True, exist_ok=True)  # the inputs read: nothing half-written
     video = out_dir / video_name
     summary.pictures = _write_video(
         out_dir, video, outputs, inputs, pictures, fps, score_threshold, progress

@@ -34,7 +34,7 @@ from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import SetCriterion, build_criterion
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
-from maptr_ros.training.config import TrainConfig
+from maptr_ros.training.config import TrainConfig, TrainConfigError
 from maptr_ros.training.distributed import (
     DistInfo,
     all_gather_objects,
@@ -409,14 +409,14 @@ def _build_run_criterion(cfg: TrainConfig, mcfg: MapTRConfig) -> SetCriterion:
 def _schedule_length(
     cfg: TrainConfig, sampler: ResumableBatchSampler, num_samples: int, world_size: int
 ) -> tuple[int, int]:
-    """``(total_steps, num_epochs)`` of the run; ValueError if not even one step fits."""
+    """``(total_steps, num_epochs)`` of the run; TrainConfigError if not even one step fits."""
     steps_per_epoch = sampler.num_batches() // cfg.accum
     if steps_per_epoch < 1:
         msg = (
             f"{num_samples} training samples cannot fill one step of "
             f"{cfg.batch_size} x {cfg.accum} x {world_size} processes"
         )
-        raise ValueError(msg)
+        raise TrainConfigError(msg)
     # ``max_steps`` sets the schedule's length in steps (for budgets measured in steps or
     # time); the epochs are then as many as those steps need, the last one cut short.
     total_steps = cfg.max_steps or steps_per_epoch * cfg.epochs
