@@ -65,6 +65,7 @@ LAYER_OF: dict[str, str] = {
     "can_bus": "core",
     "checkpoint": "core",
     "formats": "core",
+    "stamps": "core",
     "visualization": "drawing",
     "model": "model",
     "runtime": "runtime",
@@ -106,6 +107,7 @@ LIGHT_MODULES: tuple[str, ...] = (
     "maptr_ros.evaluation.plots",
     "maptr_ros.bag.cli",
     "maptr_ros.ros.camera_input",
+    "maptr_ros.runtime.device_policy",
 )
 
 

@@ -195,8 +195,9 @@ def test_init_weights_into_a_model_with_aids(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("native", "dtype"), [(True, torch.bfloat16), (False, None)])
 def test_training_precision_follows_the_cpu(monkeypatch, native: bool, dtype) -> None:
+    from maptr_ros.runtime import device_policy
     from maptr_ros.training import engine
 
-    monkeypatch.setattr(engine, "cpu_supports_bf16", lambda: native)
+    monkeypatch.setattr(device_policy, "cpu_supports_bf16", lambda: native)
     assert engine.resolve_amp("auto", torch.device("cpu")).dtype == dtype
     assert engine.resolve_amp("bf16", torch.device("cpu")).dtype == torch.bfloat16

@@ -27,6 +27,7 @@ from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
 from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, parse_camera_topic
+from maptr_ros.stamps import nearest_stamp
 
 #: Width of one camera tile of the mosaic, pixels.
 TILE_WIDTH = 320
@@ -40,13 +41,6 @@ class RenderSummary:
     video: Path | None = None
     pictures: list[Path] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
-
-
-def _nearest(stamps: np.ndarray, stamp: int, window_ns: int) -> int | None:
-    if len(stamps) == 0:
-        return None
-    i = int(np.argmin(np.abs(stamps - stamp)))
-    return i if abs(int(stamps[i]) - stamp) <= window_ns else None
 
 
 def render_outputs(
@@ -92,7 +86,7 @@ def render_outputs(
         if message.topic == GT_TOPIC:
             msg = message.decode()
             stamp = stamp_to_ns(msg.header.stamp)
-            i = _nearest(out_stamps, stamp, window)
+            i = nearest_stamp(out_stamps, stamp, window)
             if i is None:
                 continue
             gap = abs(stamp - int(out_stamps[i]))
@@ -109,7 +103,7 @@ def render_outputs(
                 camera_input.on_camera_info(camera, decoded)
                 continue
             stamp = stamp_to_ns(decoded.header.stamp)
-            i = _nearest(out_stamps, stamp, window)
+            i = nearest_stamp(out_stamps, stamp, window)
             if i is None:
                 continue
             gap = abs(stamp - int(out_stamps[i]))

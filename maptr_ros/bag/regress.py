@@ -27,6 +27,7 @@ from maptr_ros.evaluation.chamfer import chamfer_distance
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
 from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC
+from maptr_ros.stamps import nearest_stamp
 
 
 @dataclass
@@ -127,14 +128,12 @@ def _pair_stamps(a: list[int], b: list[int], window_ns: int) -> dict[int, int]:
     """For each stamp of ``a`` the nearest stamp of ``b`` within the window."""
     if not b:
         return {}
-    b_sorted = np.array(sorted(b))
+    b_sorted = np.array(sorted(b), dtype=np.int64)
     pairs = {}
     for stamp in a:
-        i = int(np.searchsorted(b_sorted, stamp))
-        near = [b_sorted[j] for j in (i - 1, i) if 0 <= j < len(b_sorted)]
-        best = min(near, key=lambda s: abs(int(s) - stamp))
-        if abs(int(best) - stamp) <= window_ns:
-            pairs[stamp] = int(best)
+        i = nearest_stamp(b_sorted, stamp, window_ns)
+        if i is not None:
+            pairs[stamp] = int(b_sorted[i])
     return pairs
 
 

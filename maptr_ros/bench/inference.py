@@ -55,6 +55,7 @@ from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
 from maptr_ros.ros.graph_isolation import isolate_graph
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.runtime.device_policy import cuda_supports_bf16, resolve_device
 from maptr_ros.runtime.predictor import CameraView, Predictor, PredictorError, resolve_path
 from maptr_ros.runtime.quantize import int8_available
 from maptr_ros.runtime.stage_timer import StageTimer
@@ -99,7 +100,7 @@ def available_paths(device: str, features: CpuFeatures | None = None) -> list[Pa
     if device.startswith("cuda"):
         paths = [PathSpec("cuda-fp32", "reference", "fp32", device)]
         paths.append(PathSpec("cuda-fp32-opt", "eager", "fp32", device))
-        if torch.cuda.is_bf16_supported():
+        if cuda_supports_bf16(torch.device(device)):
             paths.append(PathSpec("cuda-bf16", "eager", "bf16", device))
         paths.append(PathSpec("cuda-fp16", "eager", "fp16", device))
         paths.append(PathSpec("cuda-compile-fp16", "compile", "fp16", device))
@@ -372,8 +373,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    device = "cuda" if args.device == "auto" and torch.cuda.is_available() else args.device
-    device = "cpu" if device == "auto" else device
+    device = str(resolve_device(args.device))
     features = detect_cpu_features()
     with tempfile.TemporaryDirectory(prefix="maptr-bench-") as tmp:
         checkpoint = args.checkpoint or _random_checkpoint(args.config, Path(tmp))

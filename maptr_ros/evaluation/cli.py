@@ -33,6 +33,7 @@ from maptr_ros.formats.reference_json import (
     save_gt_json,
     save_results_json,
 )
+from maptr_ros.runtime.device_policy import PRECISION_CHOICES
 
 ElementsByToken = dict[str, list[MapElement]]
 
@@ -56,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument(
         "--precision",
         default="fp32",
-        choices=("fp32", "fp16", "bf16", "auto"),
+        choices=PRECISION_CHOICES,
         help="inference dtype (default fp32; auto: the node's default, bf16 where native)",
     )
     model.add_argument(

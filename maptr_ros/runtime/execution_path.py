@@ -18,7 +18,8 @@ On the CPU, with the precision left to ``auto``:
 
 An explicit precision (``fp32``, ``bf16``) asks for that arithmetic: the eager path in it
 (int8 is not fp32). On CUDA: eager in bf16 where the device has it, else fp16. The
-accuracy of each path against fp32 is stated in ``maptr_ros.runtime.inference``.
+accuracy of each path against fp32 is stated in ``maptr_ros.runtime.inference``. What
+``precision="auto"`` means alone is ``maptr_ros.runtime.device_policy.auto_precision``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from maptr_ros.runtime.cpu_features import CpuFeatures
+from maptr_ros.runtime.device_policy import auto_precision
 
 
 class ExecutionPath(NamedTuple):
@@ -34,15 +36,6 @@ class ExecutionPath(NamedTuple):
 
     backend: str
     precision: str
-
-
-def auto_precision(device_type: str, features: CpuFeatures, cuda_bf16: bool = False) -> str:
-    """The float precision ``precision="auto"`` means for an explicit backend: bf16 where the
-    hardware computes it (CUDA with bf16, or a CPU with native bf16), fp16 on other CUDA
-    devices, fp32 on other CPUs."""
-    if device_type == "cuda":
-        return "bf16" if cuda_bf16 else "fp16"
-    return "bf16" if features.native_bf16 else "fp32"
 
 
 def choose_path(

@@ -46,26 +46,17 @@ from maptr_ros.model.backbone import BasicBlock, Bottleneck, ResNet
 from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.maptr import MapTR
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
+from maptr_ros.runtime.device_policy import precision_dtype
 from maptr_ros.runtime.quantize import quantize_backbone_neck, use_int8_engine
 from maptr_ros.runtime.stage_timer import StageTimer, stage
 
 BACKENDS: tuple[str, ...] = ("eager", "int8", "compile", "onnxruntime")
-PRECISION_DTYPES: dict[str, torch.dtype | None] = {
-    "fp32": None,
-    "bf16": torch.bfloat16,
-    "fp16": torch.float16,
-}
 #: Stage names, as ``maptr-bench`` and the ``StageTimer`` report them.
 STAGE_NAMES: dict[str, str] = {
     "features": "backbone+neck",
     "bev": "encoder",
     "decode": "decoder",
 }
-
-
-def cpu_supports_bf16() -> bool:
-    """True if this CPU computes bf16 natively (AVX-512-BF16 or AMX), so bf16 autocast pays."""
-    return detect_cpu_features().native_bf16
 
 
 def fold_batchnorm(model: MapTR) -> MapTR:
@@ -192,9 +183,7 @@ class InferenceModel:
         if backend not in BACKENDS:
             msg = f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}"
             raise ValueError(msg)
-        if precision not in PRECISION_DTYPES:
-            msg = f"precision must be one of {', '.join(PRECISION_DTYPES)}, got {precision!r}"
-            raise ValueError(msg)
+        precision_dtype(precision)  # ValueError for an unknown precision
         self.device = torch.device(device)
         if backend in ("onnxruntime", "int8") and self.device.type != "cpu":
             msg = f"the {backend} backend runs on the CPU only"
@@ -211,7 +200,7 @@ class InferenceModel:
         net = net.to(self.device)
         if optimize and backend != "onnxruntime":
             net = net.to(memory_format=torch.channels_last)
-            dtype = PRECISION_DTYPES[precision]
+            dtype = precision_dtype(precision)
             if dtype is not None:
                 cast_matmul_weights(net, dtype)
         self.network = net
@@ -240,7 +229,7 @@ class InferenceModel:
         self._stages = {**stages, "bev": self._with_can_bus(stages["bev"])}
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        dtype = PRECISION_DTYPES[self.precision]
+        dtype = precision_dtype(self.precision)
         if dtype is None:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=dtype)

@@ -24,8 +24,15 @@ from maptr_ros.elements import MapElement
 from maptr_ros.model.from_checkpoint import load_network
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
-from maptr_ros.runtime.execution_path import ExecutionPath, auto_precision, choose_path
-from maptr_ros.runtime.inference import BACKENDS, PRECISION_DTYPES, InferenceModel
+from maptr_ros.runtime.device_policy import (
+    PRECISION_CHOICES,
+    PRECISIONS,
+    auto_precision,
+    cuda_supports_bf16,
+    resolve_device,
+)
+from maptr_ros.runtime.execution_path import ExecutionPath, choose_path
+from maptr_ros.runtime.inference import BACKENDS, InferenceModel
 from maptr_ros.runtime.int8_calibration import (
     CALIBRATION_SEED,
     CalibrationFrames,
@@ -76,7 +83,7 @@ def resolve_path(
     calibration frames at hand) keeps ``auto`` off the int8 path.
     """
     features = features or detect_cpu_features()
-    cuda_bf16 = device.type == "cuda" and torch.cuda.is_bf16_supported()
+    cuda_bf16 = cuda_supports_bf16(device)
     if backend == "auto":
         path = choose_path(device.type, precision, features, cuda_bf16)
         if path.backend == "int8" and not (int8_available() and int8_calibrated):
@@ -89,12 +96,6 @@ def resolve_path(
 
 class PredictorError(ValueError):
     """Inputs that do not fit the predictor (camera count, image or matrix shapes)."""
-
-
-def _device(device: str | torch.device) -> torch.device:
-    if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 class Predictor:
@@ -136,7 +137,7 @@ class Predictor:
         cpu_features: CpuFeatures | None = None,
         calibration_frames: CalibrationFrames | None = None,
     ) -> None:
-        self.device = _device(device)
+        self.device = resolve_device(device)
         cpu_features = cpu_features or detect_cpu_features()
         backend, precision = resolve_path(
             backend, precision, self.device, cpu_features, calibration_frames is not None
@@ -153,8 +154,8 @@ class Predictor:
             raise PredictorError(msg)
         if backend == "onnxruntime":
             precision = "fp32"
-        if precision not in PRECISION_DTYPES:
-            choices = ", ".join(["auto", *PRECISION_DTYPES])
+        if precision not in PRECISIONS:
+            choices = ", ".join(PRECISION_CHOICES)
             msg = f"precision must be one of {choices}, got {precision!r}"
             raise PredictorError(msg)
         if precision == "fp16" and self.device.type != "cuda":

@@ -6,12 +6,14 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from maptr_ros.runtime.device_policy import PRECISION_CHOICES
+
 #: Reference AdamW learning rates per model config (total batch 192 in the reference).
 DEFAULT_LR: dict[str, float] = {"nano": 4e-3, "tiny": 6e-4, "small": 4e-3}
 #: For configs not listed above.
 FALLBACK_LR: float = 6e-4
 
-PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "fp16")
+PRECISIONS: tuple[str, ...] = PRECISION_CHOICES
 PERMUTATION_GROUPS: tuple[str, ...] = ("full", "v2", "fixed")
 
 

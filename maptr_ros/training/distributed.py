@@ -34,18 +34,6 @@ class DistInfo:
         return self.world_size > 1
 
 
-def resolve_device(device: str, local_rank: int = 0) -> torch.device:
-    """``auto`` -> this process's CUDA device if there is one, else the CPU."""
-    if device == "auto":
-        return (
-            torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")
-        )
-    dev = torch.device(device)
-    if dev.type == "cuda" and dev.index is None:
-        dev = torch.device("cuda", local_rank)
-    return dev
-
-
 def init_distributed(device: torch.device) -> DistInfo:
     """Join the process group described by the environment (a no-op for one process)."""
     world_size = int(os.environ.get("WORLD_SIZE", "1"))

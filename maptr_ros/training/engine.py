@@ -22,7 +22,7 @@ from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import evaluate
 from maptr_ros.model.losses import SetCriterion, count_positives
 from maptr_ros.model.postprocess import postprocess
-from maptr_ros.runtime.inference import cpu_supports_bf16
+from maptr_ros.runtime.device_policy import auto_precision, precision_dtype
 from maptr_ros.training.distributed import all_gather_objects
 from maptr_ros.training.optim import lr_factor, set_learning_rate
 
@@ -49,18 +49,14 @@ class AmpSettings:
 
 
 def resolve_amp(precision: str, device: torch.device) -> AmpSettings:
-    """``auto``: on CUDA bf16 when supported, else fp16; on a CPU bf16 where it computes
-    bf16 natively (AVX-512-BF16 or AMX), else fp32 (emulated bf16 is slower than fp32)."""
+    """``auto``: ``maptr_ros.runtime.device_policy.auto_precision`` (on CUDA bf16 when
+    supported, else fp16; on a CPU bf16 where it computes bf16 natively, else fp32)."""
     if precision == "auto":
-        if device.type == "cuda":
-            precision = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
-        else:
-            precision = "bf16" if cpu_supports_bf16() else "fp32"
+        precision = auto_precision(device.type)
     if precision == "fp16" and device.type != "cuda":
         msg = "fp16 training needs a CUDA device; use bf16 or fp32 on the CPU"
         raise ValueError(msg)
-    dtypes = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-    return AmpSettings(device.type, dtypes[precision])
+    return AmpSettings(device.type, precision_dtype(precision))
 
 
 @dataclass

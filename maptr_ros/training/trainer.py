@@ -34,6 +34,7 @@ from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
 from maptr_ros.model.losses import build_criterion
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
+from maptr_ros.runtime.device_policy import resolve_device
 from maptr_ros.training.config import TrainConfig
 from maptr_ros.training.distributed import (
     DistInfo,
@@ -43,7 +44,6 @@ from maptr_ros.training.distributed import (
     cleanup_distributed,
     init_distributed,
     local_rank_from_env,
-    resolve_device,
 )
 from maptr_ros.training.engine import (
     StepSettings,
