@@ -43,7 +43,8 @@ def jpeg_message(rgb: np.ndarray) -> CompressedImage:
 
 def network_lidar2img(camera_input: CameraInput, msg: Image | CompressedImage, config) -> tuple:
     """The decoded image's size and the lidar2img the network gets for the message."""
-    frame = camera_input.frame(CAMERA, msg, 0)
+    input_type = "compressed" if isinstance(msg, CompressedImage) else "raw"
+    frame = camera_input.frame(CAMERA, msg, 0, input_type)
     T = T_camera_from_bev(NUSCENES_CAMERAS[CAMERA], NUSCENES_LIDAR)
     view = CameraView(frame.image, frame.intrinsics, T, frame.camera_size)
     _, lidar2img, mask = camera_set_inputs({CAMERA: view}, config.camera_names, config.input_size)
@@ -78,7 +79,7 @@ def test_the_same_camera_raw_and_compressed_gets_the_same_lidar2img(
 def test_a_frame_keeps_its_calibrated_intrinsics_and_size() -> None:
     camera_input = CameraInput(nuscenes_rig(), get_config("nano").input_size)
     camera_input.on_camera_info(CAMERA, camera_info(800, 450))
-    frame = camera_input.frame(CAMERA, jpeg_message(camera_picture(800, 450)), 7)
+    frame = camera_input.frame(CAMERA, jpeg_message(camera_picture(800, 450)), 7, "compressed")
     assert frame.image.shape == (225, 400, 3)  # decoded at half size for a 320x180 input
     assert frame.camera_size == (800, 450) and frame.received_ns == 7
     np.testing.assert_allclose(frame.intrinsics, np.asarray(camera_info(800, 450).k).reshape(3, 3))
@@ -102,3 +103,14 @@ def test_camera_messages_form_a_set_from_info_and_images() -> None:
     assert sets[0] is None
     assert sets[1] is not None and sets[1].cameras == cameras
     assert {f.camera_size for f in sets[1].frames} == {(320, 180)}
+
+
+def test_the_input_type_picks_the_decoder_not_the_message():
+    camera_input = CameraInput(nuscenes_rig(), (192, 320))
+    camera_input.on_camera_info(CAMERA, camera_info(320, 180))
+    jpeg = jpeg_message(camera_picture(320, 180))
+    assert camera_input.frame(CAMERA, jpeg, 0, "compressed").image.shape == (180, 320, 3)
+    raw = raw_message(camera_picture(320, 180))
+    assert camera_input.frame(CAMERA, raw, 0, "raw").image.shape == (180, 320, 3)
+    with pytest.raises(ValueError, match="input_type must be one of raw, compressed"):
+        camera_input.frame(CAMERA, raw, 0, "png")

@@ -31,6 +31,7 @@ from maptr_ros.ros.tf_buffer import TransformBuffer
 from maptr_ros.ros.topics import (
     ELEMENTS_TOPIC,
     ELEMENTS_TYPE,
+    IMAGE_INPUT_TYPES,
     MARKERS_TOPIC,
     MARKERS_TYPE,
     TF_STATIC_TOPIC,
@@ -98,8 +99,9 @@ def run_offline(
                 continue
             camera, kind = found
             try:
+                input_type = IMAGE_INPUT_TYPES.get(message.msgtype, "raw")
                 camera_set = camera_messages.on_message(
-                    camera, kind, message.decode(), message.log_time_ns
+                    camera, kind, message.decode(), message.log_time_ns, input_type
                 )
             except (InvalidMessageError, FrameRejected) as exc:
                 bad[exc.kind] += 1

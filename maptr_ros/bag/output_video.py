@@ -26,7 +26,12 @@ from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, parse_camera_topic
+from maptr_ros.ros.topics import (
+    ELEMENTS_TOPIC,
+    GT_TOPIC,
+    IMAGE_INPUT_TYPES,
+    parse_camera_topic,
+)
 from maptr_ros.stamps import nearest_stamp
 
 #: Width of one camera tile of the mosaic, pixels.
@@ -109,7 +114,8 @@ def render_outputs(
             gap = abs(stamp - int(out_stamps[i]))
             if best.get((i, camera), window + 1) <= gap:
                 continue
-            frame = camera_input.frame(camera, decoded, message.log_time_ns)
+            input_type = IMAGE_INPUT_TYPES.get(message.msgtype, "raw")
+            frame = camera_input.frame(camera, decoded, message.log_time_ns, input_type)
         except InvalidMessageError as exc:
             summary.problems.append(f"{message.topic}: {exc}")
             continue

@@ -23,12 +23,7 @@ import numpy as np
 from maptr_ros.camera.preprocess import jpeg_reduction, network_image_size
 from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.ros.camera_sync import CameraFrame, CameraSet, CameraSynchronizer
-from maptr_ros.ros.images import (
-    InvalidMessageError,
-    compressed_image_to_rgb,
-    intrinsics_from_camera_info,
-    raw_image_to_rgb,
-)
+from maptr_ros.ros.images import InvalidMessageError, image_decoder, intrinsics_from_camera_info
 from maptr_ros.ros.messages import stamp_to_ns
 
 
@@ -49,19 +44,22 @@ class CameraInput:
         """Keep a camera's intrinsics; raises InvalidMessageError for a bad CameraInfo."""
         self._camera_info[camera] = intrinsics_from_camera_info(msg)
 
-    def frame(self, camera: str, msg: Any, received_ns: int) -> CameraFrame:
-        """A ``CameraFrame`` of an ``Image`` or ``CompressedImage``; InvalidMessageError if bad.
+    def frame(
+        self, camera: str, msg: Any, received_ns: int, input_type: str = "raw"
+    ) -> CameraFrame:
+        """A ``CameraFrame`` of an ``Image`` (``input_type`` ``raw``) or ``CompressedImage``
+        (``compressed``); InvalidMessageError if bad.
 
-        The header's ``frame_id`` goes with the frame: where the camera is, is the
-        extrinsics' business (``maptr_ros.ros.extrinsics``), not a reason to drop it.
+        The input type is the subscription's (the node's ``input_type`` parameter, a bag
+        topic's message type), never guessed from the message. The header's ``frame_id``
+        goes with the frame: where the camera is, is the extrinsics' business
+        (``maptr_ros.ros.extrinsics``), not a reason to drop it.
         """
+        decode = image_decoder(input_type)
         if camera not in self.rig.cameras:
             msg_ = f"camera {camera!r} is not in the calibration"
             raise InvalidMessageError("unknown_camera", msg_)
-        if hasattr(msg, "format"):
-            image = compressed_image_to_rgb(msg, self._jpeg_reduction(camera))
-        else:
-            image = raw_image_to_rgb(msg)
+        image = decode(msg, self._jpeg_reduction(camera))
         intrinsics, width, height = self._calibration(camera)
         self._check_aspect(camera, image, width, height)
         stamp_ns = stamp_to_ns(msg.header.stamp)
@@ -132,16 +130,22 @@ class CameraMessages:
         """Keep a camera's intrinsics."""
         self.camera_input.on_camera_info(camera, msg)
 
-    def on_image(self, camera: str, msg: Any, received_ns: int) -> CameraSet | None:
-        """Decode an image and give it to the synchroniser; the set it completes, if any."""
-        frame = self.camera_input.frame(camera, msg, received_ns)
+    def on_image(
+        self, camera: str, msg: Any, received_ns: int, input_type: str = "raw"
+    ) -> CameraSet | None:
+        """Decode an image of ``input_type`` (``CameraInput.frame``) and give it to the
+        synchroniser; the set it completes, if any."""
+        frame = self.camera_input.frame(camera, msg, received_ns, input_type)
         with self._lock:
             return self.sync.add(frame)
 
-    def on_message(self, camera: str, kind: str, msg: Any, received_ns: int) -> CameraSet | None:
+    def on_message(
+        self, camera: str, kind: str, msg: Any, received_ns: int, input_type: str = "raw"
+    ) -> CameraSet | None:
         """``on_camera_info`` or ``on_image`` by ``kind`` (``info`` or ``image``, as
-        ``maptr_ros.ros.topics.parse_camera_topic`` names a topic)."""
+        ``maptr_ros.ros.topics.parse_camera_topic`` names a topic); ``input_type`` of an
+        image as in ``CameraInput.frame``."""
         if kind == "info":
             self.on_camera_info(camera, msg)
             return None
-        return self.on_image(camera, msg, received_ns)
+        return self.on_image(camera, msg, received_ns, input_type)

@@ -7,6 +7,7 @@ by their fields only, so they serve the node and the bag tools alike. Every fail
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -81,6 +82,27 @@ def compressed_image_to_rgb(msg: Any, reduction: int = 1) -> np.ndarray:
         msg_ = f"compressed image ({data.size} bytes, format {msg.format!r}) does not decode"
         raise InvalidMessageError("corrupt_image", msg_)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+#: A camera image decoder: the message and the JPEG decode reduction (raw images ignore it)
+#: to ``(H, W, 3)`` uint8 RGB.
+ImageDecoder = Callable[[Any, int], np.ndarray]
+
+#: The decoder of each camera input type (the node's ``input_type`` parameter).
+IMAGE_DECODERS: dict[str, ImageDecoder] = {
+    "raw": lambda msg, _reduction: raw_image_to_rgb(msg),
+    "compressed": compressed_image_to_rgb,
+}
+#: The camera input types: ``raw`` (``sensor_msgs/Image``), ``compressed`` (JPEG or PNG).
+INPUT_TYPES: tuple[str, ...] = tuple(IMAGE_DECODERS)
+
+
+def image_decoder(input_type: str) -> ImageDecoder:
+    """The decoder of a camera input type; ValueError for another name."""
+    if input_type not in IMAGE_DECODERS:
+        msg = f"input_type must be one of {', '.join(INPUT_TYPES)}, got {input_type!r}"
+        raise ValueError(msg)
+    return IMAGE_DECODERS[input_type]
 
 
 def intrinsics_from_camera_info(msg: Any) -> tuple[np.ndarray, int, int]:

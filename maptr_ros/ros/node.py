@@ -163,7 +163,8 @@ class MapperNode(Node):
         """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
         ``info_<camera>``."""
         p = self._param
-        compressed = p("input_type") == "compressed"
+        input_type = p("input_type")  # the image decoder of every camera, chosen here
+        compressed = input_type == "compressed"
         pattern = p("compressed_topic") if compressed else p("image_topic")
         image_type = CompressedImage if compressed else Image
         inputs = {}
@@ -179,7 +180,7 @@ class MapperNode(Node):
                 self,
                 image_type,
                 pattern.format(camera=camera),
-                lambda msg, c=camera: self._on_image(c, msg),
+                lambda msg, c=camera: self._on_image(c, msg, input_type),
                 p("input_qos"),
             )
         return inputs
@@ -240,14 +241,14 @@ class MapperNode(Node):
         except InvalidMessageError as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
 
-    def _on_image(self, camera: str, msg: Image | CompressedImage) -> None:
+    def _on_image(self, camera: str, msg: Image | CompressedImage, input_type: str) -> None:
         cpu_start_ns = time.thread_time_ns()
         received_ns = time.monotonic_ns()
         self.stats.count_image(camera)
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self.health.on_image(camera, stamp_ns, received_ns)
         try:
-            camera_set = self.camera_messages.on_image(camera, msg, received_ns)
+            camera_set = self.camera_messages.on_image(camera, msg, received_ns, input_type)
         except (InvalidMessageError, FrameRejected) as exc:
             self._warn(exc.kind, f"{camera}: {exc}")
             return

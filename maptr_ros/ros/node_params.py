@@ -15,6 +15,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.ros.images import INPUT_TYPES
 from maptr_ros.ros.qos_match import INPUT_QOS_CHOICES
 from maptr_ros.ros.topics import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, IMAGE_TOPIC
 
@@ -92,7 +93,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
 
 #: Parameters with a closed set of values.
 CHOICES: dict[str, tuple[str, ...]] = {
-    "input_type": ("raw", "compressed"),
+    "input_type": INPUT_TYPES,
     "input_qos": INPUT_QOS_CHOICES,
 }
 

@@ -17,6 +17,13 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 ELEMENTS_TYPE = "maptr_msgs/msg/MapElementArray"
 MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 
+#: The camera input type (``maptr_ros.ros.images.INPUT_TYPES``) of each image message type,
+#: as rosbag2 names them: what the bag tools decode a camera topic as.
+IMAGE_INPUT_TYPES: dict[str, str] = {
+    "sensor_msgs/msg/Image": "raw",
+    "sensor_msgs/msg/CompressedImage": "compressed",
+}
+
 #: Ground truth in bags made by ``maptr-bag convert``.
 GT_TOPIC = "/hd_map/gt"
 TF_TOPIC = "/tf"
