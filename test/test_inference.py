@@ -501,3 +501,11 @@ def test_int8_calibration_is_cached_per_model_and_read_back_as_data(
     assert damaged.int8_calibration.startswith("calibrated on 4 rendered frames")
     assert f"unreadable cache {cached}" in damaged.int8_calibration
     assert torch.load(cached, weights_only=True)["key"] == stored["key"]  # rewritten
+
+
+def test_the_delivery_ratio_is_the_node_s_count_over_the_published_images():
+    from maptr_ros.bench.inference import delivery_ratios
+
+    published = {"/CAM_FRONT/image_raw": 100, "/CAM_BACK/image_raw/compressed": 50, "/tf": 9}
+    diagnostics = {"images_CAM_FRONT": "93", "images_CAM_BACK": "50"}
+    assert delivery_ratios(published, diagnostics) == {"CAM_BACK": 1.0, "CAM_FRONT": 0.93}

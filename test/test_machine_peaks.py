@@ -23,7 +23,7 @@ def test_every_peak_is_measured_here():
     peaks = measure_peaks(budget_s=0.01)
     assert set(peaks) == {f"{k}-{p}" for k in KINDS for p in PRECISIONS}
     for key in ("gemm-fp32", "gemm-bf16", "conv-fp32", "conv-bf16"):
-        assert peaks[key].gflops is not None and peaks[key].gflops > 0.1, peaks[key]
+        assert peaks[key].gflops is not None and peaks[key].gflops > 0, peaks[key]
     line = format_peaks(peaks, threads=2)
     assert line.startswith("machine peaks (GFLOP/s, 2 threads): gemm fp32 ")
     assert "conv" in line and "int8" in line

@@ -30,9 +30,10 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -243,7 +244,24 @@ def node_overhead(checkpoint: Path, spec: PathSpec, bag: Path) -> dict[str, floa
         return None
     out = {k: float(diag[k]) for k in keys}
     out["sets_processed"] = float(diag.get("sets_processed", 0))
+    out.update({f"delivered_{c}": r for c, r in delivery_ratios(summary.published, diag).items()})
     return out
+
+
+def delivery_ratios(
+    published: Mapping[str, int], diagnostics: Mapping[str, Any]
+) -> dict[str, float]:
+    """Per camera, the share of its published images the node says it received
+    (``images_<camera>`` of its diagnostics): what the transport delivered on this machine
+    under its load at the time, a figure to report beside the CPU, not a property of the
+    node."""
+    ratios = {}
+    for topic, count in sorted(published.items()):
+        camera = topic.strip("/").split("/")[0]
+        key = f"images_{camera}"
+        if topic.endswith(("/image_raw", "/compressed")) and count and key in diagnostics:
+            ratios[camera] = round(int(diagnostics[key]) / count, 4)
+    return ratios
 
 
 def format_table(results: Sequence[PathResult]) -> str:
@@ -409,6 +427,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          and s.precision == chosen.precision), specs[0])  # fmt: skip
             overhead = node_overhead(checkpoint, spec, SAMPLE_BAG)
             _print_overhead(spec, overhead)
+            _print_delivery(overhead, machine_line(features))
         elif args.node:
             print("node overhead: skipped (the sample bag is only in the source tree)")
     if args.json:
@@ -445,6 +464,14 @@ def _print_overhead(spec: PathSpec, overhead: dict[str, float] | None) -> None:
         f"(inference p50 {o['inference_ms_p50']:.0f} ms, queued p50 "
         f"{o['queued_ms_p50']:.0f} ms, not counted)"
     )
+
+
+def _print_delivery(overhead: dict[str, float] | None, machine: str) -> None:
+    delivered = {k.removeprefix("delivered_"): v for k, v in (overhead or {}).items()
+                 if k.startswith("delivered_")}  # fmt: skip
+    if delivered:
+        shares = ", ".join(f"{c} {100 * r:.0f}%" for c, r in delivered.items())
+        print(f"images delivered to the node per camera (replay, reliable): {shares}; {machine}")
 
 
 if __name__ == "__main__":
