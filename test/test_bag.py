@@ -22,6 +22,10 @@ from maptr_ros.runtime.predictor import Predictor
 
 SYNTH_VERSION = "v1.0-synth"
 NUM_SAMPLES = 6  # a 3 s scene at 2 Hz
+#: The node's synchroniser in lockstep: every set waits for all six cameras, however late an
+#: image comes on a loaded machine (with the default timeout a late camera is left out of
+#: its set, which the golden comparison would call a regression).
+EVERY_CAMERA = {"camera_timeout": 60.0, "min_cameras": 6}
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +202,7 @@ def test_replay_through_the_live_node_matches_golden(
     summary = replay(
         bag, rate=5.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
         node_params={"score_threshold": 0.0, "input_qos": "reliable", "device": "cpu",
-                     "precision": "fp32", "diagnostics_period": 0.2},
+                     "precision": "fp32", "diagnostics_period": 0.2, **EVERY_CAMERA},
         linger_s=1.0, progress=False, node_log=tmp_path / "mapper.log", lockstep=True,
     )  # fmt: skip
     assert not summary.problems, summary.problems
@@ -214,21 +218,31 @@ def test_replay_through_the_live_node_matches_golden(
 def test_fast_replay_answers_or_counts_every_set(
     bag: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Not in lockstep: how many sets the node forms, answers or drops at rate 5 depends on
+    the machine's load (a camera more than a set behind the others skips a set; the node's
+    last diagnostics may come before its last answers). What holds on any machine: the
+    node's books balance, it forms no set twice, and it answers each at most once, in order.
+    """
+    recorded = tmp_path / "fast"
     summary = replay(
-        bag, rate=5.0, record=tmp_path / "fast", start_node=True, checkpoint=str(checkpoint),
+        bag, rate=5.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
         node_params={"input_qos": "reliable", "device": "cpu", "precision": "fp32",
                      "diagnostics_period": 0.2},
         linger_s=3.0, progress=False,
     )  # fmt: skip
+    assert summary.published["/CAM_FRONT/image_raw/compressed"] == NUM_SAMPLES
     values = {k: int(v) for k, v in summary.diagnostics.items() if k.startswith("sets_")}
-    answered = summary.recorded["/hd_map/elements"]
-    assert values["sets_formed"] == NUM_SAMPLES
-    # the node's last diagnostics account for every set, one still in flight included
+    # the node's last diagnostics account for every set it formed, one in flight included
     accounted = values["sets_processed"] + values["sets_dropped"] + values["sets_in_flight"]
-    assert accounted + int(summary.diagnostics["inference_errors"]) == NUM_SAMPLES
-    assert (
-        values["sets_processed"] <= answered <= values["sets_processed"] + values["sets_in_flight"]
-    )
+    assert accounted + int(summary.diagnostics["inference_errors"]) == values["sets_formed"]
+    assert values["sets_formed"] <= NUM_SAMPLES
+    from maptr_ros.ros.messages import stamp_to_ns
+
+    stamps = [
+        stamp_to_ns(m.decode().header.stamp) for m in read_bag(recorded, ["/hd_map/elements"])
+    ]
+    assert len(stamps) == summary.recorded["/hd_map/elements"]
+    assert 0 < len(stamps) <= NUM_SAMPLES and stamps == sorted(set(stamps)), stamps
 
 
 def test_truncated_bag_names_the_file_and_keeps_what_it_can(
@@ -330,7 +344,7 @@ def test_sample_bag_through_the_live_node_matches_the_shipped_golden(tmp_path: P
 
     model = default_checkpoint()
     assert model.is_file() and GOLDEN_BAG.is_dir(), "the shipped model and its golden bag"
-    params = {"input_qos": "reliable", "device": "cpu", "precision": "fp32"}
+    params = {"input_qos": "reliable", "device": "cpu", "precision": "fp32", **EVERY_CAMERA}
     runs = {}
     for name, offset in (("live", 0.0), ("shifted", 0.5)):
         recorded = tmp_path / name

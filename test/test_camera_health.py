@@ -98,3 +98,30 @@ def test_the_mailbox_accounting_holds_in_every_snapshot():
     final = snapshots[-1]
     assert final["sets_formed"] == 3000 and final["sets_in_flight"] == 0
     assert final["inference_errors"] >= 1 or final["sets_processed"] < 7
+
+
+def test_a_set_the_worker_has_not_taken_is_replaced_by_a_newer_one_and_counted_dropped():
+    """The mailbox's drop rule, one step at a time (the node's flood test cannot make a
+    machine slow enough to drop; here the worker simply has not taken yet)."""
+    mailbox = LatestSetMailbox()
+    for stamp in (1, 2, 3):
+        mailbox.put(_set(stamp))
+    assert mailbox.accounting() == {
+        "sets_formed": 3, "sets_processed": 0, "sets_dropped": 2,
+        "inference_errors": 0, "sets_in_flight": 1,
+    }  # fmt: skip
+    camera_set, _ = mailbox.take()
+    assert camera_set is not None and camera_set.stamp_ns == 3  # the newest wins
+    mailbox.put(_set(4))  # while 3 is processed: one waits, nothing dropped
+    assert mailbox.accounting()["sets_in_flight"] == 2
+    assert mailbox.accounting()["sets_dropped"] == 2
+    mailbox.done(ok=True)
+    camera_set, _ = mailbox.take()
+    assert camera_set is not None and camera_set.stamp_ns == 4
+    mailbox.done(ok=False)
+    mailbox.close()
+    assert mailbox.take()[0] is None  # closed: the worker stops
+    assert mailbox.accounting() == {
+        "sets_formed": 4, "sets_processed": 1, "sets_dropped": 2,
+        "inference_errors": 1, "sets_in_flight": 0,
+    }  # fmt: skip

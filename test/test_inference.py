@@ -13,9 +13,11 @@ Tolerances (normalised BEV units, where 1.0 spans the 30 m x 60 m map):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from collections import Counter
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -243,20 +245,59 @@ def test_bench_inputs_are_deterministic(small_checkpoint):
     assert a["CAM_FRONT"].image.shape == (900, 1600, 3)
 
 
+class _CountingTimer(StageTimer):
+    """A ``StageTimer`` that knows whether a stage is open."""
+
+    def __init__(self) -> None:
+        super().__init__("cpu")
+        self.open = 0
+
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        self.open += 1
+        try:
+            with super().stage(name):
+                yield
+        finally:
+            self.open -= 1
+
+
+class _OpsOutsideStages(TorchDispatchMode):
+    """Counts the aten operators run while no stage of ``timer`` is open, and inside one."""
+
+    def __init__(self, timer: _CountingTimer) -> None:
+        super().__init__()
+        self.timer = timer
+        self.inside: Counter[str] = Counter()
+        self.outside: Counter[str] = Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        counts = self.inside if self.timer.open else self.outside
+        counts[func.overloadpacket.__name__] += 1
+        return func(*args, **(kwargs or {}))
+
+
 def test_stages_timed_inside_one_call_add_up_to_the_call(small_checkpoint):
+    """The stages of one call cover all of its tensor work (no operator runs between two
+    stages) and add up to no more than the call. How much of the call's wall time the glue
+    between them takes depends on the machine's load (a stage preempted between two
+    timers), so that share is ``maptr-bench``'s figure, not an assertion here."""
     predictor = Predictor(small_checkpoint, device="cpu", precision="fp32", backend="eager")
     views = benchmark_inputs(predictor)
     untimed = predictor.predict(views)
-    timer = StageTimer("cpu")
-    timed = predictor.predict(views, timer=timer)
+    timer = _CountingTimer()
+    with _OpsOutsideStages(timer) as ops:
+        timed = predictor.predict(views, timer=timer)
     total = timer.elapsed_ms()
     assert list(timer.ms) == ["preprocess", "backbone+neck", "encoder", "decoder", "postprocess"]
     assert all(ms > 0 for ms in timer.ms.values())
-    # Sequential timers inside the call: the stages cover it but for the glue between them.
+    # Sequential timers inside the call: together never more than the call.
     assert sum(timer.ms.values()) <= total
-    assert sum(timer.ms.values()) >= 0.9 * total
+    assert not ops.outside, dict(ops.outside)  # every operator of the call is in a stage
+    assert sum(ops.inside.values()) > 0
     assert [e.class_id for e in timed] == [e.class_id for e in untimed]
-    np.testing.assert_array_equal(timed[0].pts_bev, untimed[0].pts_bev)
+    for a, b in zip(timed, untimed, strict=True):
+        np.testing.assert_array_equal(a.pts_bev, b.pts_bev)
 
 
 @needs_int8

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -30,14 +30,25 @@ def test_every_peak_is_measured_here():
     assert conv_flops() == 2 * 6 * 48 * 80 * 128 * 128 * 9
 
 
-def test_best_seconds_is_the_fastest_call():
-    delays = iter([0.0, 0.002, 0.0, 0.004, 0.0] + [0.003] * 100)
+def test_best_seconds_is_the_fastest_call(monkeypatch):
+    """On a clock that only the calls move (a real one is moved by the machine's load too):
+    the fastest timed call, after one untimed, at least ``min_calls`` and then on until the
+    budget is spent."""
+    clock = [0.0]
+    durations = iter([9.0, 0.003, 0.001, 0.004, 0.002] + [0.003] * 100)
+    calls = []
 
     def work() -> None:
-        time.sleep(next(delays))
+        took = next(durations)
+        calls.append(took)
+        clock[0] += took
 
-    best = best_seconds(work, budget_s=0.0, min_calls=4)
-    assert best < 0.002
+    monkeypatch.setattr(machine_peaks, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
+    assert best_seconds(work, budget_s=0.0, min_calls=4) == pytest.approx(0.001)
+    assert len(calls) == 5  # the untimed first call (9 s, not counted) and four timed
+    calls.clear()
+    assert best_seconds(work, budget_s=0.01, min_calls=1) == pytest.approx(0.003)
+    assert len(calls) == 1 + 4  # 4 calls of 3 ms spend the 10 ms budget
 
 
 def test_stage_rates_divide_flops_by_time_and_by_the_matching_peak():

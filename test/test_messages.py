@@ -44,7 +44,7 @@ def test_map_element_array_crosses_processes(ros_graph, tmp_path: Path) -> None:
     received = ros_graph.collect(MapElementArray, topic)
     script = Path(__file__).parent / "ros_scripts" / "map_elements_fixture.py"
     with launched([sys.executable, str(script), topic], tmp_path / "publisher.log"):
-        messages = received.wait_for(1, timeout=20.0)
+        messages = received.wait_for(1, timeout=60.0)
     expected = make_map_element_array()
     got = messages[0]
     assert len(got.elements) == 3

@@ -247,7 +247,7 @@ def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sam
         ), (a.class_id, a.score, a.pts_bev[:2])
     markers = raw_node["markers"].wait_for(1)[-1].markers
     assert markers[0].action == Marker.DELETEALL and len(markers) == 51
-    wait_until(lambda: counter(raw_node, "sets_processed") >= 1, 10.0, "diagnostics")
+    wait_until(lambda: counter(raw_node, "sets_processed") >= 1, 60.0, "diagnostics")
     values = last_diagnostics(raw_node)
     assert "inference_ms_p50" in values and "end_to_end_ms_p99" in values
     # the node's own CPU time per set: decoding six images and building the messages
@@ -272,6 +272,24 @@ def publish_stream(
     deadline = time.monotonic() + seconds
     next_time = time.monotonic()
     while time.monotonic() < deadline:
+        publisher.publish_set(stamp_ns, skip)
+        stamp_ns += int(period * 1e9)
+        next_time += period
+        time.sleep(max(0.0, next_time - time.monotonic()))
+    return stamp_ns
+
+
+def stream_until(
+    publisher: CameraPublisher, start_ns: int, done, what: str, skip=(), timeout: float = 120.0
+) -> int:
+    """Camera sets at 12 Hz until ``done()`` holds; returns the next stamp. The timeout
+    only catches a node that never gets there: how long it takes depends on the load."""
+    period = 1.0 / 12.0
+    stamp_ns = start_ns
+    deadline = time.monotonic() + timeout
+    next_time = time.monotonic()
+    while not done():
+        assert time.monotonic() < deadline, f"timed out after {timeout:.0f} s waiting for {what}"
         publisher.publish_set(stamp_ns, skip)
         stamp_ns += int(period * 1e9)
         next_time += period
@@ -342,9 +360,13 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
     expected = {}
     for _, kind in cases:
         expected[kind] = expected.get(kind, 0) + 1
-    time.sleep(0.6)  # a diagnostics period or two
-    for kind, n in expected.items():
-        assert counter(raw_node, kind) - before[kind] >= n, kind
+    # each rejection is counted when its message is handled; the diagnostics say so a
+    # period or more later, however loaded the machine (the timeout only catches a hang)
+    wait_until(
+        lambda: all(counter(raw_node, kind) - before[kind] >= n for kind, n in expected.items()),
+        60.0,
+        f"the rejections {expected} in the diagnostics",
+    )
     answered = [m for m in raw_node["outputs"].messages if stamp_of(m) >= first_stamp]
     stamps = [stamp_of(m) for m in answered]
     assert stamps == [first_stamp + i * SET_PERIOD_NS for i in range(len(cases) + 1)]
@@ -357,21 +379,25 @@ def test_bad_input_is_dropped_counted_and_the_node_keeps_running(raw_node, camer
 
 
 def test_silent_camera_is_left_out_then_rejoins(raw_node, cameras):
+    """Sets go on without a camera silent for longer than the camera timeout (4 s) and take
+    it back with its next frame. Matched by stamp, not counted: how many sets the node
+    answers meanwhile depends on the machine's load."""
     publisher = cameras
-    start = len(raw_node["outputs"].messages)
-    stamp = publish_stream(publisher, publisher.next_stamp(), 1.0, 12.0)
-    mid = len(raw_node["outputs"].messages)
-    # the camera timeout is 4 s (generous: a loaded machine can hold messages back)
-    stamp = publish_stream(publisher, stamp, 6.0, 12.0, skip=("CAM_BACK",))
-    time.sleep(0.5)
-    back = len(raw_node["outputs"].messages)
-    publish_stream(publisher, stamp, 1.5, 12.0)
-    time.sleep(1.0)
     outputs = raw_node["outputs"].messages
-    assert mid > start
-    five = [m for m in outputs[mid:back] if len(m.cameras) == 5]
-    assert five and all("CAM_BACK" not in m.cameras for m in five)
-    assert any(len(m.cameras) == 6 for m in outputs[back:])
+
+    def answered(first_ns: int, cameras: int):
+        return lambda: any(stamp_of(m) >= first_ns and len(m.cameras) == cameras for m in outputs)
+
+    start = publisher.next_stamp()
+    silent = stream_until(publisher, start, answered(start, 6), "a set of all six cameras")
+    back = stream_until(
+        publisher, silent, answered(silent, 5), "a set without CAM_BACK", skip=("CAM_BACK",)
+    )
+    stream_until(publisher, back, answered(back, 6), "CAM_BACK back in the sets")
+    # CAM_BACK sent nothing stamped in [silent, back): no answer to those stamps has it
+    quiet = [m for m in list(outputs) if silent <= stamp_of(m) < back]
+    assert quiet and all("CAM_BACK" not in m.cameras for m in quiet)
+    assert any(len(m.cameras) == 5 for m in quiet)
     assert raw_node["process"].poll() is None
 
 
@@ -383,24 +409,56 @@ def _rss_mb(pid: int) -> float:
 
 
 def test_flood_drops_old_sets_and_keeps_latency_and_memory_bounded(raw_node, cameras):
+    """Sets at 30 Hz, faster than the node answers them on a small machine. Whether it
+    drops any depends on the machine (``test_camera_health`` drops sets deterministically
+    through the mailbox, and ``maptr-bench --node`` reports the node's figures); what holds
+    on any machine: the node's books balance, it never holds more than the set in progress
+    and one waiting, it never answers a set twice or an older one after a newer, and its
+    memory does not grow with the flood."""
     publisher = cameras
     pid = raw_node["process"].pid
-    stamp = publish_stream(publisher, publisher.next_stamp(), 1.5, 30.0)
+    first = publisher.next_stamp()
+    stamp = publish_stream(publisher, first, 1.5, 30.0)
     rss_start = _rss_mb(pid)
-    dropped_start = counter(raw_node, "sets_dropped")
+    formed_start = counter(raw_node, "sets_formed")
+    errors_start = counter(raw_node, "inference_errors")
+    reports_start = len(raw_node["diagnostics"].messages)
     publish_stream(publisher, stamp, 4.0, 30.0)  # several times what the node can do
     rss_end = _rss_mb(pid)
-    time.sleep(1.5)  # drain and report
+    # drained: the node reports nothing in flight (the timeout only catches a hang)
+    wait_until(
+        lambda: (
+            counter(raw_node, "sets_formed") > formed_start
+            and counter(raw_node, "sets_in_flight") == 0
+        ),
+        120.0,
+        "the node to form the flood's sets and finish them",
+    )
     values = last_diagnostics(raw_node)
-    assert int(values["sets_dropped"]) > dropped_start
     # nothing silently lost: one diagnostics message accounts for every set formed, the one
     # in progress and the one waiting included (the node counts them under one lock)
     formed, processed = int(values["sets_formed"]), int(values["sets_processed"])
     dropped, failed = int(values["sets_dropped"]), int(values["inference_errors"])
     assert formed == processed + dropped + failed + int(values["sets_in_flight"])
     assert values["accounting"].startswith("sets_formed = sets_processed + sets_dropped")
+    assert failed == errors_start
+    print(f"flood: {formed - formed_start} sets formed, {dropped} dropped in all")
+
+    # the newest set wins: answers come in stamp order, each set at most once
+    def flood_stamps() -> list[int]:
+        return [stamp_of(m) for m in list(raw_node["outputs"].messages) if stamp_of(m) >= first]
+
+    wait_until(lambda: bool(flood_stamps()), 60.0, "an answer to the flood")
+    stamps = flood_stamps()
+    assert stamps == sorted(set(stamps)), stamps
     assert rss_end - rss_start < 100.0, (rss_start, rss_end)
     # one set may wait for the one in progress: never a growing queue (the node's own
     # count; its latency under a flood depends on the machine's load, not on the node)
-    assert int(values["sets_in_flight"]) <= 2
+    in_flight = [
+        int(kv.value)
+        for m in list(raw_node["diagnostics"].messages)[reports_start:]
+        for kv in m.status[0].values
+        if kv.key == "sets_in_flight"
+    ]
+    assert in_flight and max(in_flight) <= 2
     assert raw_node["process"].poll() is None

@@ -155,7 +155,7 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
 
     wait_until(
         lambda: counter(nano_node, "sets_processed") >= processed_before + 2,
-        10.0,
+        60.0,
         "diagnostics after both",
     )
     values = last_diagnostics(nano_node)

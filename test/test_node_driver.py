@@ -139,7 +139,7 @@ def driver(mapper, tmp_path_factory) -> Iterator[DriverProcess]:
             return all(values.get(k) == v for k, v in expected.items())
 
         wait_for_status(mapper, lambda status: ready(values_of(status)), 120.0)
-        wait_until(lambda: full_outputs(mapper), 60.0, "an answer with six cameras")
+        wait_until(lambda: full_outputs(mapper), 120.0, "an answer with six cameras")
         yield process
     finally:
         process.stop()
@@ -206,20 +206,25 @@ def full_outputs(mapper: dict, first: int = 0, last: int = 2**63) -> list[MapEle
     ]
 
 
+def outputs_within(mapper: dict, first: int, last: int) -> list[MapElementArray]:
+    """The node's answers stamped within [first, last], whatever their cameras."""
+    return [m for m in list(mapper["outputs"].messages) if first <= stamp_of(m) <= last]
+
+
 def answers(mapper: dict, first: int, last: int) -> list[MapElementArray]:
-    """The full answers to a burst stamped [first, last], once the node is done with it (an
-    answer there, then none new for ``STILL_S``)."""
+    """The answers to a burst stamped [first, last], full or not, once the node is done with
+    it (an answer there, then none new for ``STILL_S``)."""
     try:
-        wait_until(lambda: full_outputs(mapper, first, last), 60.0, "an answer to the burst")
+        wait_until(lambda: outputs_within(mapper, first, last), 60.0, "an answer to the burst")
     except TimeoutError as exc:
         last_status = mapper["diagnostics"].messages[-1].status[0]
         stamps = [(stamp_of(m), list(m.cameras)) for m in mapper["outputs"].messages[-5:]]
         raise TimeoutError(f"{exc}; last answers {stamps}; {last_status}") from None
     count = -1
-    while count != len(full_outputs(mapper, first, last)):
-        count = len(full_outputs(mapper, first, last))
+    while count != len(outputs_within(mapper, first, last)):
+        count = len(outputs_within(mapper, first, last))
         time.sleep(STILL_S)
-    return full_outputs(mapper, first, last)
+    return outputs_within(mapper, first, last)
 
 
 def wait_for_answer_since(mapper: dict, start_ns: int, timeout: float) -> None:
@@ -253,27 +258,46 @@ def stalled(what: str) -> None:
     )
 
 
-def answered_burst(mapper: dict, driver: DriverProcess, count: int) -> list[MapElementArray]:
-    """Publish ``count`` sets; the node's full answers to them.
+#: Bursts ``answered_burst`` publishes at most for one answer with all six cameras.
+BURST_TRIES = 5
 
-    Now and then, on a loaded machine, Fast DDS's default transport (UDP + SHM) stops
-    delivering one driver participant's large images to the node altogether (seen in about
-    one burst in 30 under load; in the cases seen, a new driver process was served at
-    once). These tests are not about that transport, so when not one image of a burst
-    reached the node, the driver is replaced and the burst published again, once, with a
-    warning. A burst whose
-    images came in but got no answer is the node's failure and fails the test."""
-    before = images_received(mapper)
-    first, last = driver.burst(count)
-    try:
-        return answers(mapper, first, last)
-    except TimeoutError:
-        if images_received(mapper) != before:
-            raise
-    stalled(f"a burst of {count} sets")
-    restart_driver(mapper, driver)
-    first, last = driver.burst(count)
-    return answers(mapper, first, last)
+
+def answered_burst(mapper: dict, driver: DriverProcess, count: int) -> list[MapElementArray]:
+    """Publish ``count`` sets until the node answers one with all six cameras; the full
+    answers to that burst.
+
+    Whether a burst gets a full answer depends on delivery, hence on the machine's load: an
+    image that comes later than the camera timeout (0.5 s, the default) leaves its camera
+    out of that set. Such a burst is published again (with a warning), up to
+    ``BURST_TRIES`` times. Now and then, on a loaded machine, Fast DDS's default transport
+    (UDP + SHM) stops delivering one driver participant's large images to the node
+    altogether (seen in about one burst in 30 under load; in the cases seen, a new driver
+    process was served at once). These tests are not about that transport, so when not one
+    image of a burst reached the node, the driver is replaced and the burst published again,
+    once, with a warning. A burst whose images came in but got no answer at all is the
+    node's failure and fails the test."""
+    restarted = False
+    for _ in range(BURST_TRIES):
+        before = images_received(mapper)
+        first, last = driver.burst(count)
+        try:
+            got = answers(mapper, first, last)
+        except TimeoutError:
+            if restarted or images_received(mapper) != before:
+                raise
+            stalled(f"a burst of {count} sets")
+            restart_driver(mapper, driver)
+            restarted = True
+            continue
+        full = [m for m in got if len(m.cameras) == 6]
+        if full:
+            return full
+        warnings.warn(
+            f"a burst of {count} sets: {len(got)} answers, none with all six cameras (images "
+            "later than the camera timeout); publishing again",
+            stacklevel=2,
+        )
+    raise AssertionError(f"no answer with all six cameras to {BURST_TRIES} bursts of {count}")
 
 
 def test_input_qos_follows_the_offers_as_ros2_bag_record_does():
@@ -304,7 +328,7 @@ def test_the_default_transport_delivers_every_camera_and_the_node_counts_each_im
         stalled(f"a burst of {BURST} sets")
         restart_driver(mapper, driver)
     assert all(0 < n <= BURST for n in received.values()), str((before, received))
-    assert answers(mapper, first, last), "the node did not answer the burst"
+    assert answers(mapper, first, last), "the node did not answer the burst"  # any cameras
     values = values_of(mapper["diagnostics"].messages[-1].status[0])
     formed, in_flight = int(values["sets_formed"]), int(values["sets_in_flight"])
     done = sum(int(values[k]) for k in ("sets_processed", "sets_dropped", "inference_errors"))
@@ -317,22 +341,31 @@ def _points(msg: MapElementArray) -> list[tuple[int, np.ndarray]]:
     return [(e.class_id, np.array([[p.x, p.y, p.z] for p in e.points])) for e in msg.elements]
 
 
+def _mean_shift(old: MapElementArray, new: MapElementArray) -> np.ndarray:
+    return np.mean(np.concatenate([p for _, p in _points(new)]), 0) - np.mean(
+        np.concatenate([p for _, p in _points(old)]), 0
+    )
+
+
 def test_shifting_every_sensor_one_metre_forward_shifts_the_map_one_metre(mapper, driver):
     before = answered_burst(mapper, driver, SHORT_BURST)[-1]
     assert driver.command("shift 1.0") == "ok shift"
-    time.sleep(1.0)  # /tf_static reaches the node long before the next images matter
-    after = answered_burst(mapper, driver, SHORT_BURST)[-1]  # seconds after the shift
-    driver.command("shift 0.0")
+    try:
+        # /tf_static reaches the node seconds after the shift at most; how many seconds
+        # depends on the load, so bursts go on until an answer moved (at most a few)
+        for _ in range(BURST_TRIES):
+            after = answered_burst(mapper, driver, SHORT_BURST)[-1]
+            if _mean_shift(before, after)[0] > 0.5:
+                break
+    finally:
+        driver.command("shift 0.0")
     old, new = _points(before), _points(after)
     assert len(old) == len(new) == 50
     for class_id, pts in new:
         moved = pts - np.array([1.0, 0.0, 0.0])
         errors = [np.abs(moved - p).max() for c, p in old if c == class_id and len(p) == len(pts)]
         assert errors and min(errors) < 0.2
-    shift = np.mean(np.concatenate([p for _, p in new]), 0) - np.mean(
-        np.concatenate([p for _, p in old]), 0
-    )
-    np.testing.assert_allclose(shift, [1.0, 0.0, 0.0], atol=0.2)
+    np.testing.assert_allclose(_mean_shift(before, after), [1.0, 0.0, 0.0], atol=0.2)
 
 
 def test_a_thinned_out_camera_is_named_with_the_cause_and_the_fixes(mapper, driver):

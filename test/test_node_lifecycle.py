@@ -14,7 +14,7 @@ from maptr_msgs.msg import MapElementArray
 from nuscenes_tiny import VERSION, write_dataset
 from ros_harness import console_script, launched, wait_until
 from sensor_msgs.msg import CompressedImage
-from test_node import RELIABLE, CameraPublisher
+from test_node import RELIABLE, CameraPublisher, stamp_of
 
 from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.nuscenes import NuScenesReader
@@ -25,7 +25,7 @@ def checkpoint(small_checkpoint: Path) -> Path:
     return small_checkpoint
 
 
-def run_mapper(*params: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+def run_mapper(*params: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
     command = [console_script("mapper"), "--ros-args"]
     for param in params:
         command += ["-p", param]
@@ -92,15 +92,19 @@ def test_compressed_input_and_corrupt_jpeg(ros_graph, checkpoint, tmp_path):
             assert time.monotonic() < deadline, "no answer to compressed camera sets"
             publisher.publish_set(publisher.next_stamp())
             time.sleep(0.3)
-        answered = len(outputs.messages)
         _, jpeg = cv2.imencode(".jpg", sample["images"][0][..., ::-1])
         corrupt = CompressedImage(format="jpeg", data=jpeg.tobytes()[: len(jpeg) // 3])
         corrupt.header.stamp = publisher.image_msg(0, publisher.next_stamp()).header.stamp
         corrupt.header.frame_id = "CAM_FRONT"
         publisher.image_pubs["CAM_FRONT"].publish(corrupt)
         time.sleep(0.2)
-        publisher.publish_set(publisher.next_stamp())
-        outputs.wait_for(answered + 1, timeout=30.0)
+        after = publisher.next_stamp()
+        publisher.publish_set(after)
+        # the set after the corrupt image is answered (matched by stamp: late answers to
+        # the sets before may still come in); the timeouts only catch a hang
+        wait_until(
+            lambda: any(stamp_of(m) == after for m in outputs.messages), 60.0, "the next answer"
+        )
 
         def corrupt_counted() -> bool:
             if not diagnostics.messages:
@@ -108,6 +112,7 @@ def test_compressed_input_and_corrupt_jpeg(ros_graph, checkpoint, tmp_path):
             values = {kv.key: kv.value for kv in diagnostics.messages[-1].status[0].values}
             return int(values.get("corrupt_image", 0)) >= 1
 
-        wait_until(corrupt_counted, 10.0, "corrupt_image in diagnostics")
-        assert len(outputs.messages[-1].elements) == 50
+        wait_until(corrupt_counted, 60.0, "corrupt_image in diagnostics")
+        answer = next(m for m in outputs.messages if stamp_of(m) == after)
+        assert len(answer.elements) == 50
         assert process.poll() is None

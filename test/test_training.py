@@ -108,7 +108,7 @@ def test_ddp_two_processes_equal_one_process_on_the_global_batch(tiny_root, tmp_
         "-m", "maptr_ros.training.cli",
         *_args(tiny_root, ddp, *common, "--batch-size", "1"),
     ]  # fmt: skip
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     _assert_same_first_step(single / "last.pt", ddp / "last.pt")
 

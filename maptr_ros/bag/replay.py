@@ -169,7 +169,10 @@ def replay(
             if topic == TF_STATIC_TOPIC:
                 qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
             publishers[topic] = node.create_publisher(message_class(msgtype), topic, qos)
-        _wait_for_matches(node, publishers, timeout_s=10.0 if start_node else 2.0)
+        if start_node:  # it subscribes to every camera: wait for each, not the first seen
+            _wait_for_matches(node, publishers, timeout_s=30.0, every_camera=True)
+        else:
+            _wait_for_matches(node, publishers, timeout_s=2.0)
         clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
         messages = read_bag(bag, report=report)
         first = True
@@ -312,10 +315,19 @@ def _camera_period_s(topics: _BagTopics) -> float:
     return topics.duration_s / (max(images) - 1)
 
 
-def _wait_for_matches(node: Any, publishers: dict[str, Any], timeout_s: float) -> None:
-    """Give subscribers of the camera topics time to match (a message before is lost)."""
-    cameras = [p for t, p in publishers.items() if t.endswith(("/image_raw", "/compressed"))]
-    wanted = [p for p in cameras if node.count_subscribers(p.topic_name) > 0]
+def _wait_for_matches(
+    node: Any, publishers: dict[str, Any], timeout_s: float, every_camera: bool = False
+) -> None:
+    """Give subscribers of the camera topics time to match (a message before is lost):
+    those the graph already shows, or with ``every_camera`` (a node started for the
+    replay, which subscribes to all of them) every image and camera_info topic."""
+    suffixes = ("/image_raw", "/compressed") + (("/camera_info",) if every_camera else ())
+    cameras = [p for t, p in publishers.items() if t.endswith(suffixes)]
+    wanted = (
+        cameras
+        if every_camera
+        else [p for p in cameras if node.count_subscribers(p.topic_name) > 0]
+    )
     deadline = time.monotonic() + timeout_s
     while any(p.get_subscription_count() == 0 for p in wanted) and time.monotonic() < deadline:
         time.sleep(0.05)
