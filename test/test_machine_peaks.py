@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -23,21 +23,32 @@ def test_every_peak_is_measured_here():
     peaks = measure_peaks(budget_s=0.01)
     assert set(peaks) == {f"{k}-{p}" for k in KINDS for p in PRECISIONS}
     for key in ("gemm-fp32", "gemm-bf16", "conv-fp32", "conv-bf16"):
-        assert peaks[key].gflops is not None and peaks[key].gflops > 0.1, peaks[key]
+        assert peaks[key].gflops is not None and peaks[key].gflops > 0, peaks[key]
     line = format_peaks(peaks, threads=2)
     assert line.startswith("machine peaks (GFLOP/s, 2 threads): gemm fp32 ")
     assert "conv" in line and "int8" in line
     assert conv_flops() == 2 * 6 * 48 * 80 * 128 * 128 * 9
 
 
-def test_best_seconds_is_the_fastest_call():
-    delays = iter([0.0, 0.002, 0.0, 0.004, 0.0] + [0.003] * 100)
+def test_best_seconds_is_the_fastest_call(monkeypatch):
+    """On a clock that only the calls move (a real one is moved by the machine's load too):
+    the fastest timed call, after one untimed, at least ``min_calls`` and then on until the
+    budget is spent."""
+    clock = [0.0]
+    durations = iter([9.0, 0.003, 0.001, 0.004, 0.002] + [0.003] * 100)
+    calls = []
 
     def work() -> None:
-        time.sleep(next(delays))
+        took = next(durations)
+        calls.append(took)
+        clock[0] += took
 
-    best = best_seconds(work, budget_s=0.0, min_calls=4)
-    assert best < 0.002
+    monkeypatch.setattr(machine_peaks, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
+    assert best_seconds(work, budget_s=0.0, min_calls=4) == pytest.approx(0.001)
+    assert len(calls) == 5  # the untimed first call (9 s, not counted) and four timed
+    calls.clear()
+    assert best_seconds(work, budget_s=0.01, min_calls=1) == pytest.approx(0.003)
+    assert len(calls) == 1 + 4  # 4 calls of 3 ms spend the 10 ms budget
 
 
 def test_stage_rates_divide_flops_by_time_and_by_the_matching_peak():

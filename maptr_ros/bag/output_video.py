@@ -27,7 +27,13 @@ from maptr_ros.evaluation.plots import bev_picture
 from maptr_ros.ros.camera_input import CameraInput
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, parse_camera_topic
+from maptr_ros.ros.topics import (
+    ELEMENTS_TOPIC,
+    GT_TOPIC,
+    IMAGE_INPUT_TYPES,
+    parse_camera_topic,
+)
+from maptr_ros.stamps import nearest_stamp
 
 #: Width of one camera tile of the mosaic, pixels.
 TILE_WIDTH = 320
@@ -41,13 +47,6 @@ class RenderSummary:
     video: Path | None = None
     pictures: list[Path] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
-
-
-def _nearest(stamps: np.ndarray, stamp: int, window_ns: int) -> int | None:
-    if len(stamps) == 0:
-        return None
-    i = int(np.argmin(np.abs(stamps - stamp)))
-    return i if abs(int(stamps[i]) - stamp) <= window_ns else None
 
 
 def render_outputs(
@@ -150,7 +149,7 @@ class _NearestInputs:
     def _add_gt(self, message: Any) -> None:
         msg = message.decode()
         stamp = stamp_to_ns(msg.header.stamp)
-        i = _nearest(self.out_stamps, stamp, self.window_ns)
+        i = nearest_stamp(self.out_stamps, stamp, self.window_ns)
         if i is None:
             return
         gap = abs(stamp - int(self.out_stamps[i]))
@@ -165,13 +164,14 @@ class _NearestInputs:
             self.camera_input.on_camera_info(camera, decoded)
             return None
         stamp = stamp_to_ns(decoded.header.stamp)
-        i = _nearest(self.out_stamps, stamp, self.window_ns)
+        i = nearest_stamp(self.out_stamps, stamp, self.window_ns)
         if i is None:
             return None
         gap = abs(stamp - int(self.out_stamps[i]))
         if self._best_gap.get((i, camera), self.window_ns + 1) <= gap:
             return None
-        return i, gap, self.camera_input.frame(camera, decoded, message.log_time_ns)
+        input_type = IMAGE_INPUT_TYPES.get(message.msgtype, "raw")
+        return i, gap, self.camera_input.frame(camera, decoded, message.log_time_ns, input_type)
 
 
 def _write_video(
