@@ -121,3 +121,10 @@ def test_relative_links_resolve(document):
             if anchor not in {_slug(h) for h in headings}:
                 broken.append(target)
     assert not broken, f"{document.relative_to(ROOT)}: {broken}"
+
+
+def test_ci_runs_the_readmes_test_command():
+    readme = (ROOT / "README.md").read_text()
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert "```bash\nmake test\n```" in readme
+    assert ci[-1] == "make test"

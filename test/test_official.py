@@ -37,7 +37,7 @@ OFFICIAL = FIXTURES / f"official_{NANO}_seed0.pth"
 INPUTS = FIXTURES / f"inputs_{NANO}_seed0.npz"
 OUTPUTS = FIXTURES / f"outputs_{NANO}_seed0.npz"
 TINY_MANIFEST = FIXTURES / "manifest_maptr_tiny_r50_24e.json"
-#: The bf16 tolerance the README's Speed section states for points (normalised units).
+#: The bf16 tolerance docs/speed.md states for points (normalised units).
 BF16_POINTS = 2e-2
 #: and for logits (random weights: 3.5e-2 measured on a Xeon with AMX).
 BF16_LOGITS = 0.15
