@@ -10,9 +10,9 @@ On the CPU, with the precision left to ``auto``:
 - AVX2 without int8 dot products: ``int8`` too, the encoder and decoder in bf16 where the
   CPU computes it natively, else in fp32. The AVX2 int8 kernels sum pairs of products in
   16 bits, so the activations are quantised to 7 bits (``quantize.qconfig_for``), which
-  keeps the sums clear of saturation: on a 2-core AVX2 EPYC the shipped model scored the
-  mAP of fp32 (12.93 vs 12.92) at 1.28x the speed of eager fp32 with folded BatchNorm
-  (README, Speed);
+  keeps the sums clear of saturation: on a 2-core AVX2 EPYC the first shipped model scored
+  the mAP of fp32, faster than eager fp32 with folded BatchNorm (the figures:
+  ``docs/speed.md``);
 - no x86 int8 kernels at all (no AVX2): ``eager`` in bf16 where native, else fp32 (folded
   BatchNorm, channels-last).
 

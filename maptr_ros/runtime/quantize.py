@@ -13,8 +13,9 @@ dot-product instructions; 7 bits without them, where the AVX2 kernels would satu
 The output is dequantised to float32 image features, so the encoder and decoder run as in
 every other path.
 
-Accuracy (measured, see README Speed): feature SQNR about 33 dB on the converted official
-nano fixture; final points within 1.7e-4 normalised of the reference there.
+Accuracy on the converted official nano fixture: feature SQNR about 33 dB; the final points'
+and logits' distance to the reference network, and the mAP of trained models, are in
+``docs/speed.md``.
 """
 
 from __future__ import annotations
