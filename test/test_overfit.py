@@ -14,6 +14,10 @@ lr 2e-3 on that EPYC (one thread): seed 0 0.20 % and 0.17 m, seed 1 0.35 % and 0
 seed 0 with PyTorch's and MKL's vector kernels off (``ATEN_CPU_CAPABILITY=default
 MKL_ENABLE_INSTRUCTIONS=SSE4_2``: another trajectory) 0.16 % and 0.16 m. The thresholds (20 %,
 0.5 m) leave margins of about 50x and 2.3x there.
+
+It trains on one thread: with two, every kernel waits for the slower thread, and beside
+one other CPU-bound process a step took 9 s instead of 0.7-1.0 (past the timeout); one
+thread shares its core and slows down by the share it gets, no more.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from nuscenes_tiny import VERSION, write_dataset
 from torch.utils.data import ConcatDataset
 
@@ -39,6 +44,15 @@ MIN_SCORE = 0.3
 @pytest.mark.timeout(1800)  # a few minutes on 2 free cores; generous for loaded CI
 def test_small_config_overfits_two_samples(tmp_path, monkeypatch):
     monkeypatch.setenv("MAPTR_CACHE", str(tmp_path / "cache"))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _overfit_two_samples(tmp_path)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _overfit_two_samples(tmp_path) -> None:
     root = write_dataset(tmp_path / "data", num_samples=2, image_size=(800, 450))
     config = get_config("small").replace(dropout=0.0)
     dataset = MapDataset(root, VERSION, image_size=config.image_size, use_cache=True)
