@@ -154,13 +154,8 @@ def prepare_path(checkpoint: Path, spec: PathSpec, warmup: int) -> PreparedPath:
     """Build the path's predictor and run ``warmup`` untimed calls (at least one: the
     ``compile`` path compiles, the ``int8`` path is calibrated when it is built)."""
     start = time.perf_counter()
-    predictor = Predictor(
-        checkpoint,
-        device=spec.device,
-        precision=spec.precision,
-        backend=spec.backend,
-        calibration_frames=RENDERED_FRAMES,
-    )
+    path = {"device": spec.device, "precision": spec.precision, "backend": spec.backend}
+    predictor = Predictor(checkpoint, **path, calibration_frames=RENDERED_FRAMES)
     views = benchmark_inputs(predictor)
     for _ in range(max(warmup, 1)):  # the same call as the timed ones, timer included
         predictor.predict(views, timer=StageTimer(predictor.device))
