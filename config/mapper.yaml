@@ -34,8 +34,10 @@ mapper:
     max_stamp_skew: 2.0
     # the fewest cameras a set may have [1, 6] (run time)
     min_cameras: 1
-    # frame of the output; extrinsics are looked up relative to it
+    # frame of the output; extrinsics are looked up relative to it at the images' stamp
     output_frame: base_link
+    # how long a camera set waits for TF that covers its stamp, s; then the newest [0.0, 10.0]
+    tf_timeout: 0.1
     # TF frame of the network's BEV frame (nuScenes LIDAR_TOP); absent: the nuScenes mounting
     bev_frame: LIDAR_TOP
     # fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +42,17 @@ SHORT_BURST = 30
 class DriverProcess:
     """The camera driver in its own process, commanded through its stdin."""
 
-    def __init__(self, log_path: Path, reliability: str = "reliable") -> None:
+    def __init__(
+        self,
+        log_path: Path,
+        reliability: str = "reliable",
+        args: Sequence[str] = (),
+        unset: Sequence[str] = DEFAULT_TRANSPORT,
+    ) -> None:
+        """``args``: more of the driver's options; ``unset``: variables of the suite's
+        environment the driver runs without (default: the default transport)."""
         self.log_path, self.reliability = log_path, reliability
+        self.args, self.unset = tuple(args), tuple(unset)
         self.settings: dict[str, str] = {}  # shift and thin commands, replayed by restart
         self.starts = 0
         self._start()
@@ -54,14 +63,14 @@ class DriverProcess:
         if self.starts > 1:
             log_path = log_path.with_name(f"{log_path.stem}.{self.starts}{log_path.suffix}")
         self.log = log_path.open("w")
-        command = [sys.executable, str(DRIVER), "--reliability", self.reliability]
+        command = [sys.executable, str(DRIVER), "--reliability", self.reliability, *self.args]
         self.process = subprocess.Popen(
             command,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self.log,
             text=True,
-            env=process_env(unset=DEFAULT_TRANSPORT),
+            env=process_env(unset=self.unset),
         )
         self.replies: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._read, args=(self.process, self.replies), daemon=True).start()

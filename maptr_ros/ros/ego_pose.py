@@ -20,12 +20,14 @@ import numpy as np
 
 from maptr_ros.can_bus import EgoMotion, can_bus_vector
 from maptr_ros.ros.extrinsics import Reporter, no_report
+from maptr_ros.ros.stamped_tf import TF_TIMEOUT_S
 from maptr_ros.ros.tf_buffer import TransformError
 
 #: The fixed frames tried, in order, when none is configured (REP-105).
 DEFAULT_ODOM_FRAMES: tuple[str, ...] = ("map", "odom")
-#: How long a set waits for an ego pose at its stamp that has not arrived yet, seconds.
-POSE_WAIT_S = 0.1
+#: How long a set waits for an ego pose at its stamp that has not arrived yet, seconds (the
+#: node passes its ``tf_timeout``).
+POSE_WAIT_S = TF_TIMEOUT_S
 
 
 def fallback_can_bus() -> np.ndarray:
@@ -38,7 +40,8 @@ class CanBusInput:
 
     Args:
         lookup: a TF lookup (``lookup(target, source, stamp_ns, timeout_s) -> Transform``).
-        base_frame: the ego frame (the node's output frame, ``base_link``).
+        base_frame: the ego frame (the calibration's ``frame_id``, ``base_link``), whatever
+            the node's output frame.
         odom_frames: the fixed frames to try, in order; the first that has the pose is kept.
         report: told once when the pose is missing (kind ``can_bus_fallback``) and when it
             is found (``can_bus_from_tf``).

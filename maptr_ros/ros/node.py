@@ -4,8 +4,9 @@ Camera callbacks decode and validate each message and hand it to the synchronise
 camera sets go into a one-slot mailbox (``maptr_ros.ros.mailbox``) that a worker thread
 drains, so the newest set always wins and latency stays bounded when the network is slower
 than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
-``frame_id`` (or from a calibration file; ``maptr_ros.ros.extrinsics``) and, for models that
-take it, the ``can_bus`` from the ego pose in TF (``maptr_ros.ros.ego_pose``). Results go out
+``frame_id``, at the set's stamp (or from a calibration file; ``maptr_ros.ros.extrinsics``,
+``maptr_ros.ros.stamped_tf``) and, for models that take it, the ``can_bus`` from the ego
+pose in TF (``maptr_ros.ros.ego_pose``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
 accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
@@ -46,6 +47,7 @@ from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
 from maptr_ros.ros.node_params import PARAMETERS, declare_parameters, unknown_parameter_warning
 from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.shutdown import shutdown_rclpy
+from maptr_ros.ros.stamped_tf import StampedTf
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
@@ -146,21 +148,27 @@ class MapperNode(Node):
     def _geometry_sources(self, calibration_file: str) -> None:
         """TF, where the extrinsics come from, and the can_bus input (models that take it)."""
         self.tf = tf_listener(self)
+        tf_timeout = self._param("tf_timeout")
+        self.stamped_tf = StampedTf(self.tf, tf_timeout, self._report)
         self.extrinsics: RigExtrinsics | TfExtrinsics
         if calibration_file:
             self.extrinsics_source = f"calibration file {calibration_file}"
-            self.extrinsics = RigExtrinsics(self.rig, self._report, self.extrinsics_source)
+            self.extrinsics = RigExtrinsics(
+                self.rig, self._report, self.extrinsics_source, self.output_frame, self.stamped_tf
+            )
         else:
             self.extrinsics_source = "tf"
             bev_frame = self._param("bev_frame")
             self.extrinsics = TfExtrinsics(
-                self.tf, self.rig, self.output_frame, bev_frame, self._report
+                self.stamped_tf, self.rig, self.output_frame, bev_frame, self._report
             )
         self.can_bus: CanBusInput | None = None
         if self.inference.uses_can_bus:
             odom_frame = self._param("odom_frame")
             odom_frames = (odom_frame,) if odom_frame else DEFAULT_ODOM_FRAMES
-            self.can_bus = CanBusInput(self.tf, self.output_frame, odom_frames, self._report)
+            self.can_bus = CanBusInput(
+                self.tf, self.rig.frame_id, odom_frames, self._report, tf_timeout
+            )
 
     def _subscribe_inputs(self) -> dict[str, MatchedSubscription]:
         """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
@@ -288,7 +296,7 @@ class MapperNode(Node):
 
     def _process(self, camera_set: CameraSet, queued_ms: float = 0.0) -> None:
         cpu_start_ns = time.thread_time_ns()
-        extrinsics = self.extrinsics.resolve(camera_set.frames)
+        extrinsics = self.extrinsics.resolve(camera_set.frames, camera_set.stamp_ns)
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
         # Serialised here from arrays (maptr_ros.ros.cdr): rclpy messages would cost one
@@ -336,6 +344,7 @@ class MapperNode(Node):
         extrinsics_status = self.extrinsics.status()
         values.update(extrinsics_status)
         values.update(self.extrinsics.counters())
+        values.update(self.stamped_tf.counters())
         values["can_bus"] = "unused by the model"
         if self.can_bus is not None:
             values["can_bus"] = self.can_bus.status()

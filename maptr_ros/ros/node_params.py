@@ -27,6 +27,7 @@ from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.errors import MaptrError
 from maptr_ros.ros.images import INPUT_TYPES
 from maptr_ros.ros.qos_match import INPUT_QOS_CHOICES
+from maptr_ros.ros.stamped_tf import TF_TIMEOUT_S
 from maptr_ros.ros.topics import CAMERA_INFO_TOPIC, COMPRESSED_TOPIC, IMAGE_TOPIC
 
 
@@ -84,7 +85,15 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ),
     ParameterSpec("min_cameras", 1, "the fewest cameras a set may have", (1, 6), True),
     ParameterSpec(
-        "output_frame", "base_link", "frame of the output; extrinsics are looked up relative to it"
+        "output_frame",
+        "base_link",
+        "frame of the output; extrinsics are looked up relative to it at the images' stamp",
+    ),
+    ParameterSpec(
+        "tf_timeout",
+        TF_TIMEOUT_S,
+        "how long a camera set waits for TF that covers its stamp, s; then the newest",
+        (0.0, 10.0),
     ),
     ParameterSpec(
         "bev_frame",

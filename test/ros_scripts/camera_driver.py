@@ -11,9 +11,14 @@ stdout once done:
 * ``burst N``: publish N sets at the rate, answer ``sent N FIRST_NS LAST_NS`` (the stamps);
 * ``shift X``: republish ``/tf_static`` with every sensor X metres further forward;
 * ``thin CAMERA P``: from now on drop a share P of that camera's images (seeded);
+* ``drive V`` (with ``--tf-rate``): from now on ``base_link`` moves along ``odom``'s x axis
+  at V m/s; answers ``drive V T0_NS X0`` (the pose is ``x = X0 + V (t - T0_NS)``);
 * ``quit``.
 
-Every set carries one stamp; the images stay the same from set to set.
+Every set carries one stamp; the images stay the same from set to set. With ``--tf-rate``
+the driver is a vehicle: it publishes ``odom -> base_link`` on ``/tf`` at that rate, stamped
+with the wall clock (at rest at the origin until ``drive``), and its images are stamped at
+capture by the same clock and delivered ``--delay`` seconds later.
 """
 
 from __future__ import annotations
@@ -76,11 +81,42 @@ def static_transforms(shift_m: float, stamp) -> TFMessage:
     return message
 
 
+class Motion:
+    """The vehicle's ``odom -> base_link``: along x at a speed set by ``drive`` (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.t0_ns, self.x0, self.speed = time.time_ns(), 0.0, 0.0
+
+    def drive(self, speed: float) -> tuple[int, float]:
+        """From now on at ``speed`` m/s; the start (T0_NS, X0) of the new leg."""
+        with self._lock:
+            now_ns = time.time_ns()
+            self.x0 = self.x0 + self.speed * (now_ns - self.t0_ns) * 1e-9
+            self.t0_ns, self.speed = now_ns, speed
+            return self.t0_ns, self.x0
+
+    def transform(self, stamp_ns: int) -> TransformStamped:
+        """``odom -> base_link`` at ``stamp_ns`` (not before the current leg)."""
+        with self._lock:
+            x = self.x0 + self.speed * (stamp_ns - self.t0_ns) * 1e-9
+        tf = TransformStamped()
+        tf.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
+        tf.header.frame_id, tf.child_frame_id = "odom", "base_link"
+        tf.transform.translation.x = float(x)
+        tf.transform.rotation.w = 1.0
+        return tf
+
+
 class Driver:
     """The publishers and the publishing loop."""
 
-    def __init__(self, node, reliability: ReliabilityPolicy, rate_hz: float) -> None:
+    def __init__(
+        self, node, reliability: ReliabilityPolicy, rate_hz: float, delay_s: float = 0.0
+    ) -> None:
         self.node, self.period = node, 1.0 / rate_hz
+        self.delay_ns = int(delay_s * 1e9)
+        self.motion: Motion | None = None
         qos = QoSProfile(depth=10, reliability=reliability)
         static_qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.tf_pub = node.create_publisher(TFMessage, "/tf_static", static_qos)
@@ -96,9 +132,22 @@ class Driver:
         self.next_stamp_ns = time.time_ns()
         self.tf_pub.publish(static_transforms(0.0, node.get_clock().now().to_msg()))
 
+    def move(self, tf_rate_hz: float, stop: threading.Event) -> None:
+        """Be a vehicle: ``odom -> base_link`` on ``/tf`` at ``tf_rate_hz`` until ``stop``."""
+        self.motion = Motion()
+        tf_pub = self.node.create_publisher(TFMessage, "/tf", QoSProfile(depth=100))
+        next_time = time.monotonic()
+        while not stop.is_set():
+            tf_pub.publish(TFMessage(transforms=[self.motion.transform(time.time_ns())]))
+            next_time += 1.0 / tf_rate_hz
+            time.sleep(max(0.0, next_time - time.monotonic()))
+
     def publish_set(self) -> int:
-        stamp_ns = self.next_stamp_ns
-        self.next_stamp_ns += int(self.period * 1e9)
+        if self.motion is not None:  # captured by the wall clock, delivered late
+            stamp_ns = time.time_ns() - self.delay_ns
+        else:
+            stamp_ns = self.next_stamp_ns
+            self.next_stamp_ns += int(self.period * 1e9)
         stamp = Time(nanoseconds=stamp_ns).to_msg()
         scale = WIDTH / IMAGE_WIDTH
         for camera in CAMERA_NAMES:
@@ -130,12 +179,33 @@ class Driver:
         return first, last
 
 
-def main() -> None:
-    """Run the driver (see the module docstring)."""
+def parse_args() -> argparse.Namespace:
+    """The command line (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reliability", choices=["reliable", "best_effort"], default="reliable")
     parser.add_argument("--rate", type=float, default=10.0)
-    args = parser.parse_args()
+    parser.add_argument("--tf-rate", type=float, default=0.0, help="odom -> base_link, Hz")
+    parser.add_argument("--delay", type=float, default=0.0, help="image delivery delay, s")
+    return parser.parse_args()
+
+
+def setting(driver: Driver, words: list[str]) -> str:
+    """Carry out a ``shift``, ``thin`` or ``drive`` command; the answer."""
+    command = words[0]
+    if command == "shift":
+        stamp = driver.node.get_clock().now().to_msg()
+        driver.tf_pub.publish(static_transforms(float(words[1]), stamp))
+    elif command == "thin":
+        driver.thinning[words[1]] = float(words[2])
+    elif command == "drive" and driver.motion is not None:
+        t0_ns, x0 = driver.motion.drive(float(words[1]))
+        return f"drive {words[1]} {t0_ns} {x0!r}"
+    return f"ok {command}"
+
+
+def main() -> None:
+    """Run the driver (see the module docstring)."""
+    args = parse_args()
     reliability = {
         "reliable": ReliabilityPolicy.RELIABLE,
         "best_effort": ReliabilityPolicy.BEST_EFFORT,
@@ -146,7 +216,12 @@ def main() -> None:
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
-    driver = Driver(node, reliability, args.rate)
+    driver = Driver(node, reliability, args.rate, args.delay)
+    parked = threading.Event()
+    if args.tf_rate > 0:
+        threading.Thread(target=driver.move, args=(args.tf_rate, parked), daemon=True).start()
+        while driver.motion is None:
+            time.sleep(0.01)
     stop = threading.Event()
     streaming = threading.Thread(target=driver.run, args=(None, stop), daemon=True)
     streaming.start()
@@ -168,16 +243,12 @@ def main() -> None:
                 stop = threading.Event()
                 streaming = threading.Thread(target=driver.run, args=(None, stop), daemon=True)
                 streaming.start()
-            elif command == "shift":
-                stamp = node.get_clock().now().to_msg()
-                driver.tf_pub.publish(static_transforms(float(words[1]), stamp))
-            elif command == "thin":
-                driver.thinning[words[1]] = float(words[2])
-            print(f"ok {command}", flush=True)
+            print(setting(driver, words), flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         stop.set()
+        parked.set()
         streaming.join()
         executor.shutdown(timeout_sec=1.0)
         # A spinning thread still inside rclpy's wait at interpreter exit aborts the process
