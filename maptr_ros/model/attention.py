@@ -15,6 +15,8 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from maptr_ros.model.kernels import kernels_for
+
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Logit of ``x`` clamped to ``[eps, 1 - eps]``."""
@@ -86,25 +88,50 @@ class DeformableAttention(nn.Module):
         Returns:
             ``(B, Q, C)``: query + attention output.
         """
-        b, q, c = query.shape
+        b, q, _ = query.shape
         h, w = value.shape[-2:]
         heads, points = self.num_heads, self.num_points
         q_in = query if query_pos is None else query + query_pos
         v = self.value_proj(value.flatten(2).transpose(1, 2))  # (B, H*W, C)
-        v = v.transpose(1, 2).reshape(b * heads, c // heads, h, w)
         offsets = self.sampling_offsets(q_in).view(b, q, heads, points, 2).float()
         weights = self.attention_weights(q_in).view(b, q, heads, points).float().softmax(-1)
         # Offsets are in map cells; the grid spans [-1, 1] over the map.
         grid = 2.0 * reference_points.float()[:, :, None, None, :] - 1.0
         grid = grid + torch.stack([offsets[..., 0] * (2.0 / w), offsets[..., 1] * (2.0 / h)], -1)
-        out = _sample(v, grid, weights, heads).to(query.dtype)
+        out = sample(v, (h, w), grid, weights).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
+
+
+def sample(
+    value: torch.Tensor, shape: tuple[int, int], grid: torch.Tensor, weights: torch.Tensor
+) -> torch.Tensor:
+    """Weighted bilinear samples of a multi-head map, summed over each head's points: the
+    fused CPU kernel where it can run (``maptr_ros.model.kernels``), else ``grid_sample``.
+
+    Args:
+        value: ``(B, H * W, C)`` row-major map, channels innermost, head-major channels.
+        shape: the map's ``(H, W)``.
+        grid: ``(B, Q, heads, points, 2)`` float32 in grid_sample's [-1, 1] coordinates
+            (``align_corners=False``, zero padding).
+        weights: ``(B, Q, heads, points)`` float32.
+
+    Returns:
+        ``(B, Q, C)`` float32.
+    """
+    ext = kernels_for(value, grid, weights)
+    if ext is not None and value.dtype in (torch.float32, torch.bfloat16):
+        return ext.deform_sample(value, shape[0], shape[1], grid, weights)
+    b, _, c = value.shape
+    heads = grid.shape[2]
+    value = value.transpose(1, 2).reshape(b * heads, c // heads, *shape)
+    return _sample(value, grid, weights, heads)
 
 
 def _sample(
     value: torch.Tensor, grid: torch.Tensor, weights: torch.Tensor, heads: int
 ) -> torch.Tensor:
-    """Weighted bilinear samples of a per-head map.
+    """Weighted bilinear samples of a per-head map with ``grid_sample``: the PyTorch path of
+    ``sample`` and the oracle of its kernel.
 
     Args:
         value: ``(B * heads, C / heads, H, W)``.
@@ -132,7 +159,7 @@ def _sample(
     out = sampled[:, :, 0] * weights[:, :, 0]  # (B*heads, C/heads, Q)
     for point in range(1, points):
         out.addcmul_(sampled[:, :, point], weights[:, :, point])
-    return out.view(b, -1, q).transpose(1, 2)
+    return out.view(b, heads * value.shape[1], q).transpose(1, 2)  # also for Q = 0
 
 
 class TemporalSelfAttention(nn.Module):
@@ -190,7 +217,7 @@ class TemporalSelfAttention(nn.Module):
         Returns:
             ``(B, H * W, C)``.
         """
-        b, q, c = query.shape
+        b, q, _ = query.shape
         h, w = shape
         heads, slots, points = self.num_heads, self.num_slots, self.num_points
         both = torch.cat([query, query + query_pos], -1)
@@ -198,11 +225,11 @@ class TemporalSelfAttention(nn.Module):
         weights = self.attention_weights(both).view(b, q, heads, slots, points).float()
         # Softmax per slot; the mean over slots folds into the weights.
         weights = (weights.softmax(-1) / slots).view(b, q, heads, slots * points)
-        value = self.value_proj(query).transpose(1, 2).reshape(b * heads, c // heads, h, w)
+        value = self.value_proj(query)  # (B, H * W, C)
         location = reference_points.float()[:, :, None, None, :] + offsets / offsets.new_tensor(
             [w, h]
         )
-        out = _sample(value, 2.0 * location - 1.0, weights, heads).to(query.dtype)
+        out = sample(value, (h, w), 2.0 * location - 1.0, weights).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
 
 

@@ -22,7 +22,10 @@ Because a camera's feature map is tiny (6 x 10 pixels for nano), the whole atten
 dense ``(cells, cameras * pixels)`` weight matrix per head, filled by a scatter of the tap
 weights (taps clamped onto the same pixel add up), followed by one batched matmul with the
 value features: no per-camera or per-tap Python loop. The matrix grows with the grid: 4 x
-3200 x 360 floats (18 MB) per sample for nano, 4 x 20000 x 2250 (720 MB) for tiny.
+3200 x 360 floats (18 MB) per sample for nano, 4 x 20000 x 2250 (720 MB) for tiny. On the
+CPU, where the fused kernels are built (``maptr_ros.model.kernels``), one pass gathers the
+taps of the cameras that see each cell instead (with the softmax, for ``reference``); the
+dense matrix is the PyTorch path and the kernel's oracle.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ import contextlib
 
 import torch
 from torch import nn
+
+from maptr_ros.model.kernels import kernels_for
 
 #: Smallest depth (metres along the optical axis) of a visible point, and the divisor floor.
 DEPTH_EPS = 1e-5
@@ -301,6 +306,20 @@ class GKTCrossAttention(nn.Module):
         n_cam, feat_h, feat_w = features.shape[1], features.shape[3], features.shape[4]
         heads, taps = self.num_heads, self.num_taps
         index, valid = self.remembered_taps(lidar2img, image_size, (feat_h, feat_w), camera_mask)
+        feats = features.flatten(3).transpose(2, 3)  # (B, N_cam, Hf*Wf, C)
+        feats = feats + self.cams_embeds[:n_cam, None, :].to(feats.dtype)
+        feats = feats + self.level_embeds.to(feats.dtype)
+        value = self.value_proj(feats).reshape(b, n_cam * feat_h * feat_w, c)
+        ext = kernels_for(value, query, query_pos)
+        if ext is not None and value.dtype in (torch.float32, torch.bfloat16):
+            # Fused gather: only the taps of the cameras that see a cell are read.
+            if self.sampling == "reference":
+                seen = valid[:, 0, :, :, 0]  # (B, cells, N_cam), equal over heads and taps
+                scale = seen / seen.sum(-1, keepdim=True).clamp(min=1)
+                out = ext.gkt_reference(value, index, self.attention_weights(query), scale)
+            else:
+                out = ext.gkt_weighted(value, index, self.tap_weights(query, query_pos, valid))
+            return query + self.dropout(self.output_proj(out.to(query.dtype)))
         weights = self.tap_weights(query, query_pos, valid)
 
         # Dense attention matrix (B, heads, cells, N_cam * Hf * Wf) filled by a scatter.
@@ -308,12 +327,9 @@ class GKTCrossAttention(nn.Module):
         attn.scatter_add_(
             -1, index.view(b, heads, cells, n_cam * taps), weights.view(b, heads, cells, -1)
         )
-        feats = features.flatten(3).transpose(2, 3)  # (B, N_cam, Hf*Wf, C)
-        feats = feats + self.cams_embeds[:n_cam, None, :].to(feats.dtype)
-        feats = feats + self.level_embeds.to(feats.dtype)
-        value = self.value_proj(feats).reshape(b, n_cam * feat_h * feat_w, heads, c // heads)
-        value = value.permute(0, 2, 1, 3)  # (B, heads, N_cam*Hf*Wf, C/heads)
-        # Under bf16 autocast this matmul runs in bf16 (AMX); the weights are built in float32.
+        value = value.view(b, n_cam * feat_h * feat_w, heads, c // heads).permute(0, 2, 1, 3)
+        # (B, heads, N_cam*Hf*Wf, C/heads). Under bf16 autocast this matmul runs in bf16 (AMX);
+        # the weights are built in float32.
         out = torch.matmul(attn.to(value.dtype), value)  # (B, heads, cells, C/heads)
         out = out.permute(0, 2, 1, 3).reshape(b, cells, c).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
