@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Creates or updates .venv with everything maptr_ros needs: the ROS 2 Jazzy wheels, torch,
 # the Python dependencies, maptr_msgs (built from source into the venv) and maptr_ros itself
-# (editable). Idempotent: when nothing it depends on has changed, it returns in a second.
+# (editable), and the fused CPU kernels (C++, compiled into maptr_ros/model; where they cannot
+# be built the set-up says so and maptr_ros runs its PyTorch sampling). Idempotent: when
+# nothing it depends on has changed, it returns in a second.
 #
 # Variables:
 #   MAPTR_TORCH_SPEC   pip requirement for torch (default: torch==2.13.0, the CPU build
@@ -24,11 +26,17 @@ inputs_digest() {
     cat "$root/requirements.txt" "$root/constraints.txt" "$root/setup.py" "$root/setup.cfg"
     cat "$root/maptr_msgs/CMakeLists.txt" "$root/maptr_msgs/package.xml" "$root"/maptr_msgs/msg/*.msg
     cat "$root"/maptr_msgs/cmake/*.cmake "$root"/venv_interfaces/tf2_msgs/{CMakeLists.txt,package.xml,msg/*.msg}
+    cat "$root/scripts/build_kernels.py" "$root"/maptr_ros/model/csrc/*.cpp
   } | sha256sum | cut -d' ' -f1
 }
 
 digest="$(inputs_digest)"
-if [[ -x "$venv/bin/python" && -f "$stamp" && "$(cat "$stamp")" == "$digest" ]]; then
+# The kernels are built into this checkout (several checkouts may share one venv).
+kernels_log="$root/build/kernels.log"
+kernels_done() {
+  compgen -G "$root/maptr_ros/model/_sampling_ext*.so" >/dev/null || [[ -f "$kernels_log" ]]
+}
+if [[ -x "$venv/bin/python" && -f "$stamp" && "$(cat "$stamp")" == "$digest" ]] && kernels_done; then
   echo "setup: .venv is up to date ($venv)"
   exit 0
 fi
@@ -93,6 +101,16 @@ build_interfaces "$root/maptr_msgs"
 
 step "installing maptr_ros (editable)"
 pip install -q --no-deps --no-build-isolation -e "$root"
+
+step "building the fused CPU kernels (scripts/build_kernels.py)"
+mkdir -p "$root/build"
+rm -f "$root"/maptr_ros/model/_sampling_ext*.so
+if "$venv/bin/python" "$root/scripts/build_kernels.py" >"$kernels_log" 2>&1; then
+  rm -f "$kernels_log"
+else
+  echo "setup: the fused CPU kernels were not built (see $kernels_log);" \
+    "maptr_ros runs its PyTorch sampling instead" >&2
+fi
 
 step "checking the install"
 AMENT_PREFIX_PATH="$venv" "$venv/bin/python" -c \
