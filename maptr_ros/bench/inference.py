@@ -19,11 +19,18 @@ gives per-stage medians and the median total; speed-ups are ratios to the refere
 in the same run (the only figures worth comparing on a shared machine). The roofline table
 divides each network stage's FLOPs (``maptr_ros.bench.flops.count_flops``) by its median
 time and by the matching peak (``maptr_ros.bench.roofline``).
+
+Fused kernels. Where the fused CPU sampling kernels are built (``maptr_ros.model.kernels``),
+the eager and int8 CPU paths run with them, and each also runs as ``<path>-pt`` with the
+PyTorch sampling, in the same rounds; the reference ``eager-fp32`` always runs the PyTorch
+sampling (the network as it was before the kernels). After the timing, one profiled call
+per path gives its top operators by self CPU time (``--top-ops``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -36,6 +43,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile
 from tqdm import tqdm
 
 from maptr_ros.bag.replay import replay
@@ -54,6 +62,7 @@ from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.config import CONFIGS
+from maptr_ros.model.kernels import extension, pytorch_sampling, unavailable_reason
 from maptr_ros.ros.graph_isolation import isolate_graph
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.runtime.device_policy import cuda_supports_bf16, resolve_device
@@ -68,12 +77,14 @@ SAMPLE_BAG = Path(__file__).resolve().parents[2] / "test" / "data" / "sample_sce
 
 @dataclass(frozen=True)
 class PathSpec:
-    """One execution path: the ``Predictor`` arguments that select it."""
+    """One execution path: the ``Predictor`` arguments that select it, and whether it may
+    use the fused CPU kernels (False: the PyTorch sampling)."""
 
     name: str
     backend: str
     precision: str
     device: str
+    kernels: bool = True
 
 
 @dataclass
@@ -92,12 +103,18 @@ class PathResult:
     setup_s: float = 0.0
     max_abs_pts_diff: float = 0.0
     rates: dict[str, dict] = field(default_factory=dict)
+    kernels: bool = False
+    top_ops: list[tuple[str, float]] = field(default_factory=list)
     error: str | None = None
 
 
-def available_paths(device: str, features: CpuFeatures | None = None) -> list[PathSpec]:
+def available_paths(
+    device: str, features: CpuFeatures | None = None, kernels: bool | None = None
+) -> list[PathSpec]:
     """The paths worth timing on ``device`` (CPU: given its ``features``, default this
-    machine's); the first is the reference."""
+    machine's); the first is the reference. With the fused CPU kernels (``kernels``, default:
+    whether they are built) each eager and int8 CPU path comes twice: with them, and as
+    ``<name>-pt`` with the PyTorch sampling."""
     if device.startswith("cuda"):
         paths = [PathSpec("cuda-fp32", "reference", "fp32", device)]
         paths.append(PathSpec("cuda-fp32-opt", "eager", "fp32", device))
@@ -107,16 +124,19 @@ def available_paths(device: str, features: CpuFeatures | None = None) -> list[Pa
         paths.append(PathSpec("cuda-compile-fp16", "compile", "fp16", device))
         return paths
     features = features or detect_cpu_features()
-    paths = [
-        PathSpec("eager-fp32", "reference", "fp32", "cpu"),
-        PathSpec("eager-fp32-opt", "eager", "fp32", "cpu"),
-    ]
+    kernels = extension(warn=False) is not None if kernels is None else kernels
+    sampled = [PathSpec("eager-fp32-opt", "eager", "fp32", "cpu")]
     if features.native_bf16:
-        paths.append(PathSpec("eager-bf16", "eager", "bf16", "cpu"))
+        sampled.append(PathSpec("eager-bf16", "eager", "bf16", "cpu"))
     if int8_available():
-        paths.append(PathSpec("int8-fp32", "int8", "fp32", "cpu"))
+        sampled.append(PathSpec("int8-fp32", "int8", "fp32", "cpu"))
         if features.native_bf16:
-            paths.append(PathSpec("int8-bf16", "int8", "bf16", "cpu"))
+            sampled.append(PathSpec("int8-bf16", "int8", "bf16", "cpu"))
+    paths = [PathSpec("eager-fp32", "reference", "fp32", "cpu", kernels=False)]
+    for spec in sampled:
+        paths.append(spec if kernels else dataclasses.replace(spec, kernels=False))
+        if kernels:
+            paths.append(dataclasses.replace(spec, name=f"{spec.name}-pt", kernels=False))
     paths.append(PathSpec("compile-fp32", "compile", "fp32", "cpu"))
     if features.native_bf16:
         paths.append(PathSpec("compile-bf16", "compile", "bf16", "cpu"))
@@ -155,19 +175,26 @@ def prepare_path(checkpoint: Path, spec: PathSpec, warmup: int) -> PreparedPath:
     ``compile`` path compiles, the ``int8`` path is calibrated when it is built)."""
     start = time.perf_counter()
     path = {"device": spec.device, "precision": spec.precision, "backend": spec.backend}
-    predictor = Predictor(checkpoint, **path, calibration_frames=RENDERED_FRAMES)
-    views = benchmark_inputs(predictor)
-    for _ in range(max(warmup, 1)):  # the same call as the timed ones, timer included
-        predictor.predict(views, timer=StageTimer(predictor.device))
+    with _sampling(spec):
+        predictor = Predictor(checkpoint, **path, calibration_frames=RENDERED_FRAMES)
+        views = benchmark_inputs(predictor)
+        for _ in range(max(warmup, 1)):  # the same call as the timed ones, timer included
+            predictor.predict(views, timer=StageTimer(predictor.device))
     prepared = PreparedPath(spec, predictor, views, round(time.perf_counter() - start, 2))
     prepared.stage_samples = {name: [] for name in STAGES}
     return prepared
 
 
+def _sampling(spec: PathSpec):
+    """The context a path runs in: the PyTorch sampling unless it uses the kernels."""
+    return pytorch_sampling(active=not spec.kernels)
+
+
 def time_once(prepared: PreparedPath) -> None:
     """One timed ``Predictor.predict``, its stages timed inside the call."""
     timer = StageTimer(prepared.predictor.device)
-    prepared.predictor.predict(prepared.views, timer=timer)
+    with _sampling(prepared.spec):
+        prepared.predictor.predict(prepared.views, timer=timer)
     prepared.totals.append(timer.elapsed_ms())
     for name in STAGES:
         prepared.stage_samples[name].append(timer.ms[name])
@@ -202,7 +229,10 @@ def summarise(
             }
             for name, r in rates.items()
         }
-    final_pts = predictor.forward(*predictor.preprocess(prepared.views))[1][-1].cpu().numpy()
+    result.kernels = prepared.spec.kernels and prepared.spec.device == "cpu"
+    with _sampling(prepared.spec):
+        final_pts = predictor.forward(*predictor.preprocess(prepared.views))[1][-1]
+    final_pts = final_pts.cpu().numpy()
     if reference_pts is not None:
         result.max_abs_pts_diff = float(np.abs(final_pts - reference_pts).max())
     return result, final_pts
@@ -259,11 +289,30 @@ def delivery_ratios(
     return ratios
 
 
+def top_ops(prepared: PreparedPath, count: int) -> list[tuple[str, float]]:
+    """The ``count`` operators with the most self CPU time in one profiled
+    ``Predictor.predict`` of the path, as ``(name, ms)``."""
+    with _sampling(prepared.spec), profile(activities=[ProfilerActivity.CPU]) as prof:
+        prepared.predictor.predict(prepared.views)
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    return [(e.key, round(e.self_cpu_time_total / 1e3, 2)) for e in events[:count]]
+
+
+def format_top_ops(results: Sequence[PathResult]) -> str:
+    """One line per path: its top operators by self CPU time (ms in one call)."""
+    lines = ["top operators by self CPU time (ms in one profiled call; profiler overhead in)"]
+    for r in results:
+        if r.top_ops:
+            ops = ", ".join(f"{name} {ms:.1f}" for name, ms in r.top_ops)
+            lines.append(f"{r.name:<18}{ops}")
+    return "\n".join(lines)
+
+
 def format_table(results: Sequence[PathResult]) -> str:
-    """The per-path table: stage medians, their sum, total, FPS and speed-up over the
-    reference."""
+    """The per-path table: stage medians, their sum, total, FPS, speed-up over the
+    reference, and which sampling it ran (fused kernels or PyTorch)."""
     head = f"{'path':<18}" + "".join(f"{s:>14}" for s in STAGES)
-    head += f"{'sum':>9}{'total ms':>10}{'FPS':>7}{'speed-up':>10}{'max |dpts|':>12}"
+    head += f"{'sum':>9}{'total ms':>10}{'FPS':>7}{'speed-up':>10}{'max |dpts|':>12}{'kernels':>9}"
     lines = [head, "-" * len(head)]
     for r in results:
         if r.error:
@@ -271,7 +320,7 @@ def format_table(results: Sequence[PathResult]) -> str:
             continue
         row = f"{r.name:<18}" + "".join(f"{r.stages_ms[s]:>14.1f}" for s in STAGES)
         row += f"{r.stages_sum_ms:>9.1f}{r.total_ms:>10.1f}{r.fps:>7.1f}{r.speedup:>9.2f}x"
-        row += f"{r.max_abs_pts_diff:>12.1e}"
+        row += f"{r.max_abs_pts_diff:>12.1e}{'fused' if r.kernels else 'pytorch':>9}"
         lines.append(row)
     return "\n".join(lines)
 
@@ -321,6 +370,12 @@ def _parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="also measure the node's overhead over the sample bag (default on)",
+    )
+    parser.add_argument(
+        "--top-ops",
+        type=int,
+        default=6,
+        help="profile one call per path and print its N top operators (6); 0 skips it",
     )
     parser.add_argument("--json", type=Path, help="write the figures as JSON")
     return parser
@@ -376,6 +431,8 @@ def run_paths(
             results.append(item)
             continue
         result, pts = summarise(item, reference_pts, flops, peaks)
+        if args.top_ops > 0:
+            result.top_ops = top_ops(item, args.top_ops)
         reference_pts = pts if reference_pts is None else reference_pts
         results.append(result)
     ref = results[0]
@@ -403,6 +460,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hardware = torch.cuda.get_device_name(device) if device.startswith("cuda") else ""
         print(f"maptr-bench: {config.name}, {threads} threads, torch {torch.__version__}")
         print(machine_line(features) + (f"; GPU: {hardware}" if hardware else ""))
+        why = unavailable_reason()
+        print("fused CPU kernels: " + (f"not available ({why})" if why else "built"))
         peaks = measure_peaks(args.peak_budget) if args.peak_budget > 0 else {}
         if peaks:
             print(format_peaks(peaks, threads))
@@ -416,6 +475,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(format_table(results))
         if peaks:
             print(format_roofline(results))
+        if args.top_ops > 0:
+            print(format_top_ops(results))
         chosen = resolve_path("auto", "auto", torch.device(device), features)
         print(f"Predictor default here: backend {chosen.backend}, precision {chosen.precision}")
         print(machine_line(features).split("; ")[-1] + " (after the paths)")
@@ -440,6 +501,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "flops": flops,
             "paths": [asdict(r) for r in results],
             "auto": {"backend": chosen.backend, "precision": chosen.precision},
+            "kernels": not unavailable_reason(),
             "node_overhead": overhead,
         }
         args.json.write_text(json.dumps(report, indent=2))
