@@ -35,6 +35,7 @@ from maptr_ros.export import main as export_main
 from maptr_ros.model import build_model, get_config
 from maptr_ros.model.attention import DeformableAttention
 from maptr_ros.model.example_inputs import example_inputs
+from maptr_ros.model.kernels import pytorch_sampling
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.runtime.inference import InferenceModel, fold_batchnorm
 from maptr_ros.runtime.predictor import Predictor, PredictorError
@@ -366,7 +367,8 @@ def test_deformable_attention_samples_every_head_in_one_call():
         torch.manual_seed(0)
         attention = DeformableAttention(64, heads, 4).eval()
         query, value = torch.randn(2, 30, 64), torch.randn(2, 64, 10, 12)
-        with torch.no_grad(), _OpCounter() as counter:
+        # The PyTorch sampling (the fused CPU kernel, where built, is one call by design).
+        with torch.no_grad(), pytorch_sampling(), _OpCounter() as counter:
             out = attention(query, None, value, torch.rand(2, 30, 2))
         assert out.shape == (2, 30, 64)
         assert counter.ops["grid_sampler"] + counter.ops["grid_sampler_2d"] == 1
