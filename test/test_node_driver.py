@@ -37,6 +37,13 @@ DEFAULT_TRANSPORT = ("FASTDDS_BUILTIN_TRANSPORTS",)  # unset: Fast DDS's default
 BURST = 100  # 10 s of camera sets at 10 Hz
 #: A burst long enough for full camera sets to form whatever the first images' delays.
 SHORT_BURST = 30
+#: The node's camera timeout here. Over the default transport a reliable writer repairs a
+#: lost fragment of a large image after a heartbeat (Fast DDS: 3 s), so on a loaded machine
+#: an image can come seconds late; with the default 0.5 s its camera would be left out of
+#: the set. These tests are about what the node makes of the sets, not about that delay: a
+#: camera is kept for two heartbeats and more, and the last set of a burst forms with every
+#: camera once each camera's last image is in.
+CAMERA_TIMEOUT_S = 8.0
 
 
 class DriverProcess:
@@ -129,6 +136,7 @@ def mapper(ros_graph, tmp_path_factory) -> Iterator[dict]:
     command = [
         console_script("mapper"), "--ros-args", "-p", "score_threshold:=0.0",
         "-p", "bev_frame:=lidar_top", "-p", "diagnostics_period:=0.25",
+        "-p", f"camera_timeout:={CAMERA_TIMEOUT_S}",
     ]  # fmt: skip
     with launched(command, log, unset=DEFAULT_TRANSPORT) as process:
         ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
@@ -258,11 +266,11 @@ def restart_driver(mapper: dict, driver: DriverProcess) -> None:
     driver.command("pause")
 
 
-def stalled(what: str) -> None:
-    """Say, in the test report, that the default transport lost a whole burst."""
+def stalled(what: str, images: int) -> None:
+    """Say, in the test report, that the default transport stalled on a burst."""
     warnings.warn(
-        f"{what}: not one image reached the node (Fast DDS's default transport stalled); "
-        "publishing again from a new driver process",
+        f"{what}: no answer, {images} images reached the node (Fast DDS's default transport "
+        "stalled); publishing again from a new driver process",
         stacklevel=2,
     )
 
@@ -276,15 +284,14 @@ def answered_burst(mapper: dict, driver: DriverProcess, count: int) -> list[MapE
     answers to that burst.
 
     Whether a burst gets a full answer depends on delivery, hence on the machine's load: an
-    image that comes later than the camera timeout (0.5 s, the default) leaves its camera
-    out of that set. Such a burst is published again (with a warning), up to
+    image that comes later than the camera timeout (``CAMERA_TIMEOUT_S`` here) leaves its
+    camera out of that set. Such a burst is published again (with a warning), up to
     ``BURST_TRIES`` times. Now and then, on a loaded machine, Fast DDS's default transport
-    (UDP + SHM) stops delivering one driver participant's large images to the node
-    altogether (seen in about one burst in 30 under load; in the cases seen, a new driver
-    process was served at once). These tests are not about that transport, so when not one
-    image of a burst reached the node, the driver is replaced and the burst published again,
-    once, with a warning. A burst whose images came in but got no answer at all is the
-    node's failure and fails the test."""
+    (UDP + SHM) stops delivering one driver participant's large images to the node, all of
+    them or all but a few (seen in about one burst in 30 under load; in the cases seen, a
+    new driver process was served at once). These tests are not about that transport, so a
+    burst with no answer at all is published again from a new driver process, once, with a
+    warning; a second burst without an answer fails the test."""
     restarted = False
     for _ in range(BURST_TRIES):
         before = images_received(mapper)
@@ -292,9 +299,9 @@ def answered_burst(mapper: dict, driver: DriverProcess, count: int) -> list[MapE
         try:
             got = answers(mapper, first, last)
         except TimeoutError:
-            if restarted or images_received(mapper) != before:
+            if restarted:
                 raise
-            stalled(f"a burst of {count} sets")
+            stalled(f"a burst of {count} sets", images_received(mapper) - before)
             restart_driver(mapper, driver)
             restarted = True
             continue
@@ -334,7 +341,7 @@ def test_the_default_transport_delivers_every_camera_and_the_node_counts_each_im
         received = {c: after[c] - before[c] for c in CAMERA_NAMES}
         if any(received.values()) or attempt == 2:
             break  # partial loss is what this test measures; a stall (nothing) is not
-        stalled(f"a burst of {BURST} sets")
+        stalled(f"a burst of {BURST} sets", 0)
         restart_driver(mapper, driver)
     assert all(0 < n <= BURST for n in received.values()), str((before, received))
     assert answers(mapper, first, last), "the node did not answer the burst"  # any cameras
@@ -447,7 +454,10 @@ def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driv
     values = call(ros_graph, GetParameters, "/mapper/get_parameters", request).values
     assert [values[0].double_value, values[1].double_value] == [0.03, 2.0]
     assert values[2].string_value == "auto"
-    assert answered_burst(mapper, driver, SHORT_BURST)  # the node answers with the new tolerances
+    try:
+        assert answered_burst(mapper, driver, SHORT_BURST)  # answered with the new tolerances
+    finally:
+        set_parameters(ros_graph, camera_timeout=CAMERA_TIMEOUT_S)
     log = mapper["log"].read_text()
     assert "parameter sync_slop is now 0.03" in log and "parameter diagnostics_period" in log
 
