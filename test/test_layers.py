@@ -66,6 +66,7 @@ LAYER_OF: dict[str, str] = {
     "checkpoint": "core",
     "formats": "core",
     "stamps": "core",
+    "tracking": "core",
     "visualization": "drawing",
     "model": "model",
     "runtime": "runtime",

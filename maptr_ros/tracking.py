@@ -1,0 +1,256 @@
+"""Element ids across frames: a tracker of map elements, free of ROS (numpy and scipy only).
+
+Each camera set's elements are matched to the tracks of the sets before them, so that one
+physical element keeps one id (``MapElement.id``, the message's ``id``). The tracks live in a
+fixed *tracking frame* (``odom`` in the node): a set's points, in the ego frame at its stamp,
+are moved there by ``T_track_from_ego`` (TF between the two stamps, in effect), so the
+vehicle's own motion does not look like the elements moving. Without that transform the
+ego frame stands in for the tracking frame (no ego-motion compensation).
+
+Per set and per class (classes never mix), one assignment (Hungarian,
+``scipy.optimize.linear_sum_assignment``) on the Chamfer distance between each element and
+each track, gated by ``max_chamfer_m``. The rules (``TrackerParams``):
+
+* birth: an unmatched element starts a *tentative* track; a track gets its id once it has
+  been matched in ``birth_hits`` successive sets (1: at once). Elements of tentative tracks
+  carry id 0; a tentative track missed once is dropped.
+* death: a track with an id that goes ``death_misses`` successive sets without a match is
+  dropped; its id is never given again (ids count up from 1).
+* smoothing (optional): a matched track's geometry is ``smoothing * track + (1 - smoothing)
+  * element`` (point to point, after aligning the order of the track's points to the
+  element's); with ``smoothing = 0`` every set's own geometry is kept (and published).
+
+The node (``maptr_ros.ros.element_tracking``) and ``maptr-bag offline`` run this same class,
+so online and offline ids are the same.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from maptr_ros.geometry import resample_polyline
+
+#: Cost given to pairs beyond the gate: never chosen over a pair within it.
+_GATED = 1e6
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """The tracker's rules (node parameters ``tracking_*``).
+
+    Attributes:
+        max_chamfer_m: the largest Chamfer distance (metres, in the tracking frame) at which
+            an element continues a track.
+        birth_hits: successive matched sets before a track gets its id (1: the first).
+        death_misses: successive sets without a match after which a track is dropped.
+        smoothing: weight in [0, 1) of a track's previous geometry in its new one.
+    """
+
+    max_chamfer_m: float = 1.5
+    birth_hits: int = 1
+    death_misses: int = 3
+    smoothing: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.max_chamfer_m > 0:
+            raise ValueError(f"max_chamfer_m must be > 0, got {self.max_chamfer_m}")
+        if self.birth_hits < 1 or self.death_misses < 1:
+            msg = f"birth_hits and death_misses must be >= 1, got {self.birth_hits}, "
+            raise ValueError(msg + f"{self.death_misses}")
+        if not 0.0 <= self.smoothing < 1.0:
+            raise ValueError(f"smoothing must be in [0, 1), got {self.smoothing}")
+
+
+@dataclass
+class Track:
+    """One followed element.
+
+    Attributes:
+        class_id: its class (a ``maptr_ros.classes.MapClass`` value).
+        closed: whether its last element was a ring.
+        pts_track: ``(K, D)`` its geometry, metres in the tracking frame.
+        id: its id, 0 while tentative.
+        hits: successive sets it was matched in (counting the one that started it).
+        misses: successive sets it went unmatched in.
+    """
+
+    class_id: int
+    closed: bool
+    pts_track: np.ndarray
+    id: int = 0
+    hits: int = 1
+    misses: int = 0
+
+
+@dataclass(frozen=True)
+class TrackedSet:
+    """What ``ElementTracker.update`` gives for one set, in the order of its elements.
+
+    Attributes:
+        ids: ``(N,)`` uint32 element ids (0: a tentative track's element).
+        pts_ego: ``N`` arrays ``(K_i, D)``, metres in the ego frame: the elements' geometry,
+            smoothed where ``smoothing > 0`` (else the input arrays themselves).
+        matched: elements that continued a track.
+        born: ids given in this set.
+        died: tracks with an id dropped in this set.
+    """
+
+    ids: np.ndarray
+    pts_ego: list[np.ndarray]
+    matched: int = 0
+    born: int = 0
+    died: int = 0
+
+
+@dataclass
+class ElementTracker:
+    """Gives map elements ids that persist across camera sets (see the module docstring)."""
+
+    params: TrackerParams = field(default_factory=TrackerParams)
+    tracks: list[Track] = field(default_factory=list)
+    next_id: int = 1
+    _T_track_from_ego: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def reset(self) -> None:
+        """Forget every track (ids still count on: none is given twice)."""
+        self.tracks = []
+        self._T_track_from_ego = np.eye(4)
+
+    def update(
+        self,
+        class_ids: Sequence[int] | np.ndarray,
+        pts_ego: Sequence[np.ndarray],
+        closed: Sequence[bool] | np.ndarray | None = None,
+        T_track_from_ego: np.ndarray | None = None,
+    ) -> TrackedSet:
+        """Match one set's elements to the tracks and advance them.
+
+        Args:
+            class_ids: ``(N,)`` the elements' classes.
+            pts_ego: ``N`` arrays ``(K_i, D)``, D = 2 or 3: their points, metres in the ego
+                frame of the set (rings without their repeated last vertex or with it).
+            closed: ``(N,)`` which are rings (default: none).
+            T_track_from_ego: ``(4, 4)`` the ego frame at the set's stamp in the tracking
+                frame; None: unknown, the last one is kept (no ego-motion compensation).
+        """
+        n = len(pts_ego)
+        class_ids = np.asarray(class_ids, dtype=np.int64).reshape(n)
+        closed = np.zeros(n, bool) if closed is None else np.asarray(closed, bool).reshape(n)
+        if T_track_from_ego is not None:
+            self._T_track_from_ego = np.asarray(T_track_from_ego, dtype=np.float64)
+        T = self._T_track_from_ego
+        pts_track = [_transform(T, np.asarray(p, dtype=np.float64)) for p in pts_ego]
+
+        track_of = np.full(n, -1, dtype=np.int64)  # element -> index into self.tracks
+        for class_id in np.unique(class_ids).tolist():
+            elements = np.flatnonzero(class_ids == class_id)
+            candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
+            if not candidates:
+                continue
+            cost = chamfer_matrix(
+                [self.tracks[i].pts_track for i in candidates], [pts_track[j] for j in elements]
+            )
+            cost[cost > self.params.max_chamfer_m] = _GATED
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                if cost[r, c] < _GATED:
+                    track_of[elements[c]] = candidates[r]
+
+        ids = np.zeros(n, dtype=np.uint32)
+        out_pts = list(pts_ego)
+        matched_tracks = set(track_of[track_of >= 0].tolist())
+        born = 0
+        T_ego_from_track = np.linalg.inv(T) if self.params.smoothing > 0 else None
+        for j in range(n):
+            if track_of[j] < 0:
+                continue
+            track = self.tracks[track_of[j]]
+            track.hits += 1
+            track.misses = 0
+            track.closed = bool(closed[j])
+            track.pts_track = self._blend(track.pts_track, pts_track[j], track.closed)
+            if T_ego_from_track is not None:
+                out_pts[j] = _transform(T_ego_from_track, track.pts_track)
+            born += self._confirm(track)
+            ids[j] = track.id
+
+        kept: list[Track] = []
+        died = 0
+        for i, track in enumerate(self.tracks):
+            if i not in matched_tracks:
+                track.misses += 1
+                if track.id == 0 or track.misses >= self.params.death_misses:
+                    died += track.id != 0
+                    continue
+            kept.append(track)
+        for j in np.flatnonzero(track_of < 0).tolist():
+            track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j])
+            born += self._confirm(track)
+            ids[j] = track.id
+            kept.append(track)
+        self.tracks = kept
+        return TrackedSet(ids, out_pts, int((track_of >= 0).sum()), born, died)
+
+    def _confirm(self, track: Track) -> int:
+        """Give ``track`` its id once it has its ``birth_hits``; 1 if it got one now."""
+        if track.id or track.hits < self.params.birth_hits:
+            return 0
+        track.id = self.next_id
+        self.next_id = self.next_id % 0xFFFFFFFF + 1  # uint32, never 0
+        return 1
+
+    def _blend(self, old: np.ndarray, new: np.ndarray, closed: bool) -> np.ndarray:
+        """The track's new geometry: ``new``, or with smoothing the weighted mean of ``new``
+        and ``old`` (``old``'s points in ``new``'s order; kept apart if their counts differ)."""
+        a = self.params.smoothing
+        if a <= 0 or old.shape != new.shape:
+            return new
+        return a * align_order(old, new, closed) + (1 - a) * new
+
+
+def chamfer_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
+    """``(len(a), len(b))`` Chamfer distances (mean of both directions' nearest-point
+    distances, halved: the evaluation's) between point sets ``(K, D)``, on x and y."""
+    if not len(a) or not len(b):
+        return np.zeros((len(a), len(b)))
+    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2)
+    na, ka, _ = A.shape
+    nb, kb, _ = B.shape
+    flat_a, flat_b = A.reshape(-1, 2), B.reshape(-1, 2)
+    d2 = (
+        (flat_a**2).sum(1)[:, None] + (flat_b**2).sum(1)[None, :] - 2.0 * flat_a @ flat_b.T
+    ).reshape(na, ka, nb, kb)
+    d = np.sqrt(np.maximum(d2, 0.0))
+    a_to_b = d.min(axis=3).mean(axis=1)  # (Na, Nb)
+    b_to_a = d.min(axis=1).mean(axis=2)
+    return (a_to_b + b_to_a) / 2
+
+
+def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
+    """``pts (K, D)`` reordered to lie point by point nearest ``ref (K, D)``: reversed or
+    not for a polyline, also every start point for a ring."""
+    if closed:
+        candidates = [np.roll(p, s, axis=0) for p in (pts, pts[::-1]) for s in range(len(pts))]
+    else:
+        candidates = [pts, pts[::-1]]
+    errors = [float(((c[:, :2] - ref[:, :2]) ** 2).sum()) for c in candidates]
+    return candidates[int(np.argmin(errors))]
+
+
+def _stack(pts: Sequence[np.ndarray]) -> np.ndarray:
+    """``(N, K, 2)`` x and y of point sets, resampled to a common count where they differ."""
+    counts = {len(p) for p in pts}
+    if len(counts) == 1:
+        return np.stack([p[:, :2] for p in pts])
+    k = max(counts)
+    return np.stack([p[:, :2] if len(p) == k else resample_polyline(p[:, :2], k) for p in pts])
+
+
+def _transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``pts (K, D)`` (D = 2: on the ground, z = 0) moved by ``T (4, 4)``."""
+    d = pts.shape[1]
+    return pts @ T[:d, :d].T + T[:d, 3]
