@@ -95,6 +95,13 @@ def make_transform(rotation: np.ndarray, translation: np.ndarray | list[float]) 
     return out
 
 
+def planar_transform(x: float, y: float, yaw: float) -> np.ndarray:
+    """4x4 transform of a frame on the ground plane at ``(x, y)`` metres, turned by ``yaw``
+    radians about z (counter-clockwise, seen from above)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return make_transform(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), [x, y, 0.0])
+
+
 def transform_from_pose(
     translation: np.ndarray | list[float], rotation_wxyz: np.ndarray | list[float]
 ) -> np.ndarray:

@@ -19,8 +19,9 @@ import logging
 
 import pytest
 import torch
+from test_model import MICRO  # a 3x5 feature map per camera, a 20x10 BEV grid
 
-from maptr_ros.model import MapTRConfig, build_model, get_config
+from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.model import kernels as kernels_module
 from maptr_ros.model.attention import DeformableAttention, TemporalSelfAttention, sample
 from maptr_ros.model.example_inputs import example_inputs
@@ -132,19 +133,6 @@ def test_temporal_self_attention_through_the_kernel(batch: int) -> None:
     query, pos, ref_points, _ = _attention_inputs(batch, h * w, c, h, w, 2)
     args = (query, pos, (h, w), ref_points)
     torch.testing.assert_close(_kernel(attn, *args), _pytorch(attn, *args), atol=FP32_TOL, rtol=0)
-
-
-#: A small GKT network: a 3x5 feature map per camera, a 20x10 BEV grid.
-MICRO = get_config("small").replace(
-    name="micro-kernels",
-    image_scale=0.1,
-    input_size=(96, 160),
-    bev_h=20,
-    bev_w=10,
-    embed_dims=64,
-    ffn_dims=128,
-    num_queries=10,
-)
 
 
 def _gkt(config: MapTRConfig) -> torch.nn.Module:

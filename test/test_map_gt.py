@@ -15,14 +15,16 @@ from maptr_ros.camera.nuscenes_rig import (
 from maptr_ros.classes import MapClass
 from maptr_ros.data.map_gt import CLIP_MARGIN, MapLayers, extract_map_elements
 from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
-from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
+from maptr_ros.frames import (
+    PC_RANGE,
+    apply_transform,
+    invert_transform,
+    planar_transform,
+)
 from maptr_ros.geometry import signed_area
 
-
-def _flat_pose(x: float, y: float, yaw: float) -> np.ndarray:
-    """A BEV pose in the global frame: BEV x axis at ``yaw`` from the global x axis."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), [x, y, 0.0])
+#: A BEV pose in the global frame: BEV x axis at ``yaw`` from the global x axis.
+_flat_pose = planar_transform
 
 
 def _to_bev(T_global_from_bev: np.ndarray, pts_global: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from maptr_ros.classes import MapClass
-from maptr_ros.frames import make_transform
+from maptr_ros.frames import planar_transform
 from maptr_ros.tracking import (
     ElementTracker,
     TrackerParams,
@@ -14,11 +14,8 @@ from maptr_ros.tracking import (
     chamfer_matrix,
 )
 
-
-def yaw_pose(x: float, y: float, yaw: float) -> np.ndarray:
-    """``(4, 4)`` ``T_odom_from_base`` of a vehicle at (x, y) heading ``yaw``."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), np.array([x, y, 0.0]))
+#: ``T_odom_from_base`` of a vehicle at (x, y) heading ``yaw``.
+yaw_pose = planar_transform
 
 
 def line_odom(x0: float, y0: float, x1: float, y1: float, k: int = 20) -> np.ndarray:
