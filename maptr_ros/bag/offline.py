@@ -32,11 +32,11 @@ from maptr_ros.ros.tf_buffer import TransformBuffer
 from maptr_ros.ros.topics import (
     ELEMENTS_TOPIC,
     ELEMENTS_TYPE,
-    IMAGE_INPUT_TYPES,
     MARKERS_TOPIC,
     MARKERS_TYPE,
     TF_STATIC_TOPIC,
     TF_TOPIC,
+    image_input_type,
     parse_camera_topic,
 )
 from maptr_ros.runtime.predictor import (
@@ -100,7 +100,7 @@ def run_offline(
                 continue
             camera, kind = found
             try:
-                input_type = IMAGE_INPUT_TYPES.get(message.msgtype, "raw")
+                input_type = image_input_type(message.msgtype)
                 camera_set = camera_messages.on_message(
                     camera, kind, message.decode(), message.log_time_ns, input_type
                 )

@@ -30,7 +30,7 @@ from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
 from maptr_ros.ros.topics import (
     ELEMENTS_TOPIC,
     GT_TOPIC,
-    IMAGE_INPUT_TYPES,
+    image_input_type,
     parse_camera_topic,
 )
 from maptr_ros.stamps import nearest_stamp
@@ -170,7 +170,7 @@ class _NearestInputs:
         gap = abs(stamp - int(self.out_stamps[i]))
         if self._best_gap.get((i, camera), self.window_ns + 1) <= gap:
             return None
-        input_type = IMAGE_INPUT_TYPES.get(message.msgtype, "raw")
+        input_type = image_input_type(message.msgtype)
         return i, gap, self.camera_input.frame(camera, decoded, message.log_time_ns, input_type)
 
 

@@ -25,9 +25,6 @@ from maptr_ros.ros.tf_buffer import TransformError
 
 #: The fixed frames tried, in order, when none is configured (REP-105).
 DEFAULT_ODOM_FRAMES: tuple[str, ...] = ("map", "odom")
-#: How long a set waits for an ego pose at its stamp that has not arrived yet, seconds (the
-#: node passes its ``tf_timeout``).
-POSE_WAIT_S = TF_TIMEOUT_S
 
 
 def fallback_can_bus() -> np.ndarray:
@@ -54,7 +51,7 @@ class CanBusInput:
         base_frame: str = "base_link",
         odom_frames: Sequence[str] = DEFAULT_ODOM_FRAMES,
         report: Reporter = no_report,
-        wait_s: float = POSE_WAIT_S,
+        wait_s: float = TF_TIMEOUT_S,  # the node passes its tf_timeout
     ) -> None:
         self.lookup = lookup
         self.base_frame = base_frame

@@ -24,6 +24,13 @@ IMAGE_INPUT_TYPES: dict[str, str] = {
     "sensor_msgs/msg/CompressedImage": "compressed",
 }
 
+
+def image_input_type(msgtype: str) -> str:
+    """The camera input type of a bag's image message type (``raw`` for any other type:
+    its decoder then says what is wrong with the message)."""
+    return IMAGE_INPUT_TYPES.get(msgtype, "raw")
+
+
 #: Ground truth in bags made by ``maptr-bag convert``.
 GT_TOPIC = "/hd_map/gt"
 TF_TOPIC = "/tf"

@@ -11,6 +11,7 @@ images; its ``lidar2img`` follows from its calibrated size alone.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +176,7 @@ class Predictor:
         if backend == "int8":
             found = int8_observers(
                 self.model,
-                checkpoint_sha256(self.checkpoint_path),
+                self.checkpoint_sha256,
                 cpu_features,
                 calibration_frames,
             )
@@ -195,16 +196,18 @@ class Predictor:
         #: converted official checkpoint (``maptr-convert``), else None.
         self.origin: dict[str, Any] | None = dict(origin) if isinstance(origin, dict) else None
 
-    @property
+    @cached_property
+    def checkpoint_sha256(self) -> str:
+        """SHA-256 of the checkpoint file (read once: the int8 cache key and the model id)."""
+        return checkpoint_sha256(self.checkpoint_path)
+
+    @cached_property
     def model_id(self) -> str:
         """Config name and the first 8 hex digits of the checkpoint file's SHA-256, with
         ``official`` between them for weights converted from an official checkpoint
         (``nano-official-1a2b3c4d``)."""
-        if not hasattr(self, "_model_id"):
-            digest = checkpoint_sha256(self.checkpoint_path)[:8]
-            tag = "-official" if self.origin and self.origin.get("official") else ""
-            self._model_id = f"{self.config.name}{tag}-{digest}"
-        return self._model_id
+        tag = "-official" if self.origin and self.origin.get("official") else ""
+        return f"{self.config.name}{tag}-{self.checkpoint_sha256[:8]}"
 
     @property
     def uses_can_bus(self) -> bool:
