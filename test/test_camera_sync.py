@@ -87,3 +87,32 @@ def test_time_jumping_back_starts_a_new_timeline() -> None:
         sync.add(frame(cam, 0, 500))
     camera_set = sync.add(frame(CAMS[-1], 0, 500))
     assert camera_set is not None and camera_set.stamp_ns == 0
+
+
+def test_a_camera_delivering_late_still_completes_every_set() -> None:
+    # C's images arrive 250 ms after A's and B's of the same stamp (more than the slop, less
+    # than the timeout): with only the latest frame of each camera kept, no set would form
+    sync = CameraSynchronizer(CAMS, slop_s=0.03, timeout_s=1.0, queue_depth=4)
+    stamps_ms = [1000 + 100 * k for k in range(8)]
+    sets = []
+    for k, stamp in enumerate(stamps_ms):
+        for cam in ("A", "B"):
+            sets.append(sync.add(frame(cam, stamp, stamp)))
+        if k >= 2:  # C's frame of two periods ago arrives now
+            late = stamps_ms[k - 2]
+            sets.append(sync.add(frame("C", late, late + 250)))
+    formed = [s for s in sets if s is not None]
+    assert [s.stamp_ns // MS for s in formed] == stamps_ms[:6]
+    assert all(s.cameras == CAMS and s.missing == () for s in formed)
+    for s in formed:
+        assert len({f.stamp_ns for f in s.frames}) == 1  # each frame paired with its own stamp
+
+
+def test_kept_frames_are_bounded_by_the_queue_depth() -> None:
+    sync = CameraSynchronizer(CAMS, slop_s=0.03, timeout_s=10.0, queue_depth=3)
+    for k in range(50):
+        for cam in ("A", "B"):
+            sync.add(frame(cam, 1000 + 100 * k, 100 * k))
+    assert len(sync._kept["A"]) == len(sync._kept["B"]) == 3
+    # C lags by more than the depth covers: its frame finds no partner of its stamp
+    assert sync.add(frame("C", 1000 + 100 * 40, 4950)) is None

@@ -1,8 +1,12 @@
 """Grouping camera frames into synchronized sets (the project's own; no message_filters).
 
-The latest frame of every *active* camera is kept. A set is complete when those frames'
-stamps all lie within the slop; it is emitted once, with the newest stamp among them. A
-camera is active while its latest frame arrived less than ``timeout_s`` ago (wall clock).
+The last few frames of every camera are kept (``queue_depth``). Each arriving frame is
+tried as the pivot of a set: every other *active* camera contributes its kept frame nearest
+the pivot's stamp, and the set is complete when those stamps all lie within the slop; it is
+emitted once, with the newest stamp among them, and only when that stamp is newer than the
+last set's. A camera whose images arrive late (more than the slop behind the others) still
+completes sets from the others' kept frames when its frame arrives. A camera is active while
+its latest frame arrived less than ``timeout_s`` ago (wall clock).
 At start-up, and after every camera fell silent, each camera gets one timeout to send its
 first frame. A silent camera drops out and the set forms from the others; it rejoins with
 its next frame. Frames whose stamp is not newer than the camera's previous frame, or lies
@@ -11,6 +15,7 @@ more than ``max_skew_s`` away from the other active cameras, are rejected.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -73,6 +78,7 @@ class CameraSynchronizer:
         timeout_s: a camera silent for longer is left out of sets, seconds.
         max_skew_s: a frame further than this from the other cameras is rejected, seconds.
         min_cameras: the fewest cameras a set may have.
+        queue_depth: frames kept per camera to pair with late cameras' frames.
     """
 
     cameras: Sequence[str]
@@ -80,7 +86,9 @@ class CameraSynchronizer:
     timeout_s: float = 0.5
     max_skew_s: float = 2.0
     min_cameras: int = 1
+    queue_depth: int = 3
     _latest: dict[str, CameraFrame] = field(default_factory=dict)
+    _kept: dict[str, deque[CameraFrame]] = field(default_factory=dict)
     _last_set_stamp_ns: int = -1
     _first_received_ns: int | None = None
 
@@ -117,9 +125,11 @@ class CameraSynchronizer:
                 raise FrameRejected("stamp_skew", msg)
         if not others:  # start-up, or every camera fell silent: start over
             self._latest.clear()
+            self._kept.clear()
             self._first_received_ns = frame.received_ns
         self._latest[frame.camera] = frame
-        return self._try_complete(frame.received_ns)
+        self._kept.setdefault(frame.camera, deque(maxlen=max(1, self.queue_depth))).append(frame)
+        return self._try_complete(frame)
 
     def active_cameras(self, now_ns: int) -> list[str]:
         """Cameras whose latest frame arrived within the timeout, in camera order."""
@@ -140,15 +150,21 @@ class CameraSynchronizer:
             for c, f in self._latest.items()
         }
 
-    def _try_complete(self, now_ns: int) -> CameraSet | None:
+    def _nearest_kept(self, camera: str, stamp_ns: int) -> CameraFrame:
+        return min(self._kept[camera], key=lambda f: abs(f.stamp_ns - stamp_ns))
+
+    def _try_complete(self, pivot: CameraFrame) -> CameraSet | None:
         assert self._first_received_ns is not None
+        now_ns = pivot.received_ns
         starting = now_ns - self._first_received_ns <= int(self.timeout_s * 1e9)
         if starting and len(self._latest) < len(self.cameras):
             return None  # at start-up, give every camera one timeout to speak first
         active = self.active_cameras(now_ns)
         if len(active) < self.min_cameras:
             return None
-        frames = tuple(self._latest[c] for c in active)
+        frames = tuple(
+            pivot if c == pivot.camera else self._nearest_kept(c, pivot.stamp_ns) for c in active
+        )
         stamps = [f.stamp_ns for f in frames]
         if max(stamps) - min(stamps) > int(self.slop_s * 1e9):
             return None
