@@ -1,4 +1,5 @@
-"""``maptr-bag``: convert nuScenes to rosbag2, replay through the node, run offline, regress."""
+"""``maptr-bag``: convert nuScenes to rosbag2, replay through the node, run offline, regress,
+make a training dataset from recordings and a Lanelet2 map."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maptr_ros.bag.convert import convert
+from maptr_ros.bag.dataset import SYNC_TOLERANCE_S, DatasetOptions, write_dataset
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
 from maptr_ros.camera.rig_calibration import save_calibration
+from maptr_ros.data.lanelet2_map import parse_origin
 from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.errors import MaptrError, report_error
 
@@ -77,10 +80,36 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--pictures", type=int, default=3, help="PNG frames to write (3)")
     render.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD, help=SCORE_HELP)
 
+    _add_dataset_parser(verbs)
+
     calib = verbs.add_parser("calibration", help="write a bag's rig calibration as YAML")
     calib.add_argument("bag", help="input bag")
     calib.add_argument("--out", required=True, help="calibration YAML to write")
     return parser
+
+
+def _add_dataset_parser(verbs: argparse._SubParsersAction) -> None:
+    data = verbs.add_parser(
+        "dataset", help="a nuScenes-format training dataset from recorded bags and a Lanelet2 map"
+    )
+    data.add_argument("--bag", action="append", required=True, help="input bag (repeat)")
+    data.add_argument("--map", required=True, help="Lanelet2 map (.osm)")
+    data.add_argument(
+        "--origin", help="LAT,LON of the map frame's origin (UTM); default: local_x/local_y tags"
+    )
+    data.add_argument("--out", required=True, help="dataset root to create")
+    data.add_argument("--version", default="v1.0-recorded", help="table folder (%(default)s)")
+    data.add_argument("--rate", type=float, default=2.0, help="samples per second (2, nuScenes')")
+    data.add_argument("--map-frame", default="map", help="localisation's parent frame (map)")
+    data.add_argument("--base-frame", default="base_link", help="the vehicle frame (base_link)")
+    data.add_argument("--cameras", help="comma-separated camera names (default: every camera)")
+    data.add_argument("--val-fraction", type=float, default=0.0, help="share of scenes in val")
+    data.add_argument("--classes", help="YAML class table overriding the default (docs/data.md)")
+    data.add_argument(
+        "--sync-tolerance", type=float, default=SYNC_TOLERANCE_S,
+        help=f"largest image stamp distance from the sample's, s ({SYNC_TOLERANCE_S})",
+    )  # fmt: skip
+    data.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 SCORE_HELP = f"leave out elements scoring below this (default {SCORE_THRESHOLD})"
@@ -145,6 +174,18 @@ def _run(args: argparse.Namespace) -> int:
         print(f"wrote {summary.video} ({summary.frames} frames) and {len(summary.pictures)} PNGs")
         for problem in summary.problems:
             print(f"problem: {problem}", file=sys.stderr)
+        return 0
+    if args.verb == "dataset":
+        options = DatasetOptions(
+            version=args.version, rate_hz=args.rate, map_frame=args.map_frame,
+            base_frame=args.base_frame,
+            cameras=tuple(c for c in (args.cameras or "").split(",") if c),
+            val_fraction=args.val_fraction,
+            origin=parse_origin(args.origin) if args.origin else None,
+            classes=args.classes, sync_tolerance_s=args.sync_tolerance,
+        )  # fmt: skip
+        summary = write_dataset(args.bag, args.map, args.out, options, progress=not args.quiet)
+        print(summary.format())
         return 0
     save_calibration(args.out, rig_from_bag(args.bag))
     print(f"wrote {args.out}")

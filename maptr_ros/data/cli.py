@@ -1,7 +1,8 @@
 """Command-line entry points of the data tools.
 
 ``maptr-gt``: the ground truth of a nuScenes-format dataset in the reference's JSON layout.
-``maptr-synth``: a synthetic dataset in the nuScenes layout, and preview pictures of a dataset.
+``maptr-synth``: a synthetic dataset in the nuScenes layout, and preview pictures of a dataset;
+or (``--recording``) its scenes as a user records them: a Lanelet2 map and rosbag2 bags.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from maptr_ros.bag.synth_recording import IMAGE_HZ, MAP_FILE, TF_HZ, write_recordings
+from maptr_ros.camera.rig_calibration import load_calibration
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.synth.config import SynthConfig
 from maptr_ros.data.synth.preview import write_previews
@@ -97,6 +100,20 @@ def _synth_parser() -> argparse.ArgumentParser:
         help="LIDAR_TOP firings per turn of each of its 32 beams (default %(default)s)",
     )
     gen.add_argument("--workers", type=int, default=1, help="processes rendering scenes")
+    rec = parser.add_argument_group("recording")
+    rec.add_argument(
+        "--recording",
+        action="store_true",
+        help=f"write --out as recordings instead: {MAP_FILE} (Lanelet2) and one rosbag2 bag "
+        f"per scene (/tf {TF_HZ:.0f} Hz, JPEGs and camera_info {IMAGE_HZ:.0f} Hz), the inputs "
+        "of maptr-bag dataset",
+    )
+    rec.add_argument(
+        "--recording-rig",
+        metavar="RIG.yaml",
+        help="camera names and frame ids of the recordings (a rig calibration file); each is "
+        "rendered by the scene camera looking most nearly its way",
+    )
     prev = parser.add_argument_group("preview")
     prev.add_argument("--preview", metavar="DIR", help="also write preview PNGs to DIR")
     prev.add_argument("--preview-samples", type=int, default=3, help="how many previews")
@@ -120,6 +137,8 @@ def _synth_args_problem(args: argparse.Namespace) -> str | None:
         (args.workers >= 1, "--workers must be at least 1"),
         (args.lidar_azimuths >= 8, "--lidar-azimuths must be at least 8"),
         (bool(args.preview) or not args.preview_only, "--preview-only needs --preview DIR"),
+        (args.recording or not args.recording_rig, "--recording-rig needs --recording"),
+        (not (args.recording and args.preview), "--recording writes no dataset to preview"),
     )
     return next((msg for ok, msg in checks if not ok), None)
 
@@ -135,21 +154,13 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
         return 2
     root = Path(args.out)
     try:
+        if args.recording:
+            return _write_recordings(args)
         if not args.preview_only:
             if (root / args.version / "scene.json").exists() and not args.overwrite:
                 print(f"{prog} {root / args.version} exists (use --overwrite)", file=sys.stderr)
                 return 2
-            config = SynthConfig(
-                scenes=args.scenes,
-                seed=args.seed,
-                val_scenes=args.val_scenes,
-                image_scale=args.image_scale,
-                version=args.version,
-                scene_seconds=args.scene_seconds,
-                jpeg_quality=args.jpeg_quality,
-                night_fraction=args.night_fraction,
-                lidar_azimuths=args.lidar_azimuths,
-            )
+            config = _config(args)
             generate_dataset(root, config, workers=args.workers, progress=not args.quiet)
             if not args.quiet:
                 n = config.scenes * config.samples_per_scene
@@ -160,6 +171,30 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
                 print(f"wrote {len(paths)} previews to {args.preview}")
     except MaptrError as err:
         return report_error("maptr-synth", err)
+    return 0
+
+
+def _config(args: argparse.Namespace) -> SynthConfig:
+    return SynthConfig(
+        scenes=args.scenes,
+        seed=args.seed,
+        val_scenes=args.val_scenes,
+        image_scale=args.image_scale,
+        version=args.version,
+        scene_seconds=args.scene_seconds,
+        jpeg_quality=args.jpeg_quality,
+        night_fraction=args.night_fraction,
+        lidar_azimuths=args.lidar_azimuths,
+    )
+
+
+def _write_recordings(args: argparse.Namespace) -> int:
+    rig = load_calibration(args.recording_rig) if args.recording_rig else None
+    bags = write_recordings(args.out, _config(args), rig, progress=not args.quiet)
+    if not args.quiet:
+        flags = " ".join(f"--bag {b}" for b in bags)
+        print(f"wrote {len(bags)} bags and {Path(args.out) / MAP_FILE}; make a dataset with:")
+        print(f"  maptr-bag dataset {flags} --map {Path(args.out) / MAP_FILE} --out DATASET")
     return 0
 
 

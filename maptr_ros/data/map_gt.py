@@ -11,7 +11,10 @@ brought into the BEV frame (``maptr_ros.frames``). Then, per class:
   range (so rings stay closed) and merged with ``linemerge``.
 * ``boundary``: the rings of the union of the ``road_segment`` and ``lane`` polygons, oriented
   the same way, clipped with a box 0.2 m smaller than the range (the parts along the patch
-  edge drop out, leaving open polylines) and merged with ``linemerge``.
+  edge drop out, leaving open polylines) and merged with ``linemerge``; and the lines of the
+  ``boundary_line`` layer (road borders and curbs of a Lanelet2 map, which are lines, not
+  polygon outlines; not a nuScenes layer, empty there), each clipped with the same box and
+  merged the same way.
 
 Only the yaw of the LiDAR pose is used, as in the reference; roll and pitch are ignored, so
 the elements lie in a levelled copy of the BEV frame. The projections (``lidar2img``) use the
@@ -40,6 +43,8 @@ from maptr_ros.geometry import is_closed
 DIVIDER_LAYERS: tuple[str, ...] = ("road_divider", "lane_divider")
 PED_CROSSING_LAYERS: tuple[str, ...] = ("ped_crossing",)
 BOUNDARY_LAYERS: tuple[str, ...] = ("road_segment", "lane")
+#: Boundaries that are lines as they are (``maptr_ros.data.lanelet2_gt``), not in nuScenes.
+BOUNDARY_LINE_LAYERS: tuple[str, ...] = ("boundary_line",)
 #: How much the ped-crossing clip box grows and the boundary clip box shrinks, metres.
 CLIP_MARGIN: float = 0.2
 
@@ -78,8 +83,9 @@ class MapLayers:
         Lines without nodes and invalid polygons are skipped, as in the reference.
         """
         layers: dict[str, LayerGeometry] = {}
-        for name in DIVIDER_LAYERS:
-            lines = [map_api.extract_line(rec["line_token"]) for rec in getattr(map_api, name)]
+        for name in (*DIVIDER_LAYERS, *BOUNDARY_LINE_LAYERS):
+            records = getattr(map_api, name, [])  # the devkit's maps have no boundary_line
+            lines = [map_api.extract_line(rec["line_token"]) for rec in records]
             layers[name] = LayerGeometry.from_geoms([g for g in lines if not g.is_empty])
         for name in (*PED_CROSSING_LAYERS, *BOUNDARY_LAYERS):
             polys = [
@@ -120,7 +126,8 @@ class JsonMap:
         self._xy = {n["token"]: (n["x"], n["y"]) for n in obj["node"]}
         self._lines = {r["token"]: r for r in obj["line"]}
         self._polygons = {r["token"]: r for r in obj["polygon"]}
-        for name in (*DIVIDER_LAYERS, *PED_CROSSING_LAYERS, *BOUNDARY_LAYERS):
+        layers = (*DIVIDER_LAYERS, *PED_CROSSING_LAYERS, *BOUNDARY_LAYERS, *BOUNDARY_LINE_LAYERS)
+        for name in layers:
             setattr(self, name, obj.get(name, []))
 
     def extract_line(self, line_token: str) -> LineString:
@@ -213,10 +220,7 @@ def contours(polys: Sequence[Polygon], clip: Polygon) -> list[LineString]:
     union = shapely.union_all(np.asarray(polys, dtype=object))
     out: list[LineString] = []
     for ring in _oriented_rings(union):
-        clipped = ring.intersection(clip)
-        if isinstance(clipped, MultiLineString):
-            clipped = shapely.line_merge(clipped)
-        out.extend(_lines(clipped))
+        out.extend(clipped_lines(ring, clip))
     return out
 
 
@@ -259,7 +263,21 @@ def extract_map_elements(
     for ln in contours(peds, _clip_box(pc_range, CLIP_MARGIN)):
         elements.append(_element(MapClass.PED_CROSSING, ln))
 
+    inner_box = _clip_box(pc_range, -CLIP_MARGIN)
     roads = _polygons(np.concatenate([local(n) for n in BOUNDARY_LAYERS]))
-    for ln in contours(roads, _clip_box(pc_range, -CLIP_MARGIN)):
+    for ln in contours(roads, inner_box):
         elements.append(_element(MapClass.BOUNDARY, ln))
+    for name in BOUNDARY_LINE_LAYERS:
+        for geom in local(name):
+            elements.extend(
+                _element(MapClass.BOUNDARY, ln) for ln in clipped_lines(geom, inner_box)
+            )
     return elements
+
+
+def clipped_lines(line: shapely.Geometry, clip: Polygon) -> list[LineString]:
+    """A line clipped by ``clip``, its pieces merged where they meet (as ``contours`` does)."""
+    clipped = line.intersection(clip)
+    if isinstance(clipped, MultiLineString):
+        clipped = shapely.line_merge(clipped)
+    return _lines(clipped)

@@ -86,6 +86,7 @@ class _Edge:
 
     parent: str
     static: bool
+    cache_ns: float = CACHE_SECONDS * 1e9
     stamps: list[int] = field(default_factory=list)
     translations: list[np.ndarray] = field(default_factory=list)
     rotations: list[np.ndarray] = field(default_factory=list)
@@ -94,7 +95,7 @@ class _Edge:
         if self.static:
             self.stamps, self.translations, self.rotations = [stamp_ns], [translation], [rotation]
             return
-        cache_ns = int(CACHE_SECONDS * 1e9)
+        cache_ns = self.cache_ns
         if self.stamps and stamp_ns < self.stamps[-1] - cache_ns:
             self.stamps, self.translations, self.rotations = [], [], []  # time jumped back
         index = bisect_left(self.stamps, stamp_ns)
@@ -130,9 +131,14 @@ class _Edge:
 
 
 class TransformBuffer:
-    """Transforms from ``tf2_msgs/TFMessage`` s, looked up by frame names (thread-safe)."""
+    """Transforms from ``tf2_msgs/TFMessage`` s, looked up by frame names (thread-safe).
 
-    def __init__(self) -> None:
+    ``cache_seconds``: how much history of every dynamic edge is kept (``math.inf``: all of
+    it, for looking up anywhere in a whole recording).
+    """
+
+    def __init__(self, cache_seconds: float = CACHE_SECONDS) -> None:
+        self._cache_ns = float(cache_seconds) * 1e9
         self._edges: dict[str, _Edge] = {}
         self._cond = threading.Condition()
 
@@ -153,7 +159,7 @@ class TransformBuffer:
                 stamp_ns = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
                 edge = self._edges.get(child)
                 if edge is None or edge.static != static or edge.parent != header.frame_id:
-                    edge = self._edges[child] = _Edge(str(header.frame_id), static)
+                    edge = self._edges[child] = _Edge(str(header.frame_id), static, self._cache_ns)
                 edge.add(stamp_ns, np.array([t.x, t.y, t.z], dtype=np.float64), rotation / norm)
             self._cond.notify_all()
 

@@ -1,8 +1,11 @@
-"""The 13 nuScenes tables of a synthetic dataset (``<dataroot>/<version>/*.json``)."""
+"""The 13 nuScenes tables of a dataset (``<dataroot>/<version>/*.json``): synthetic scenes,
+and recordings (``maptr_ros.bag.dataset``), with any camera names."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +55,29 @@ def yaw_quaternion(yaw: float) -> list[float]:
     return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
 
 
-def static_tables(key: str) -> dict[str, list[dict]]:
-    """``category``, ``attribute``, ``visibility`` and ``sensor`` records."""
+@dataclass(frozen=True)
+class SensorFrame:
+    """One sensor's data of a sample: its file, its own timestamp and the ego pose then.
+
+    Attributes:
+        filename: path relative to the dataroot (empty for a sensor without a file).
+        width, height: image size, pixels (0 x 0 for the LiDAR).
+        timestamp_us: the sensor's timestamp, microseconds.
+        translation: ``(3,)`` ego position in the map frame at that time, metres.
+        rotation_wxyz: ``(4,)`` ego rotation quaternion in the map frame at that time.
+    """
+
+    filename: str
+    width: int
+    height: int
+    timestamp_us: int
+    translation: Sequence[float]
+    rotation_wxyz: Sequence[float]
+
+
+def static_tables(key: str, cameras: Sequence[str] = CAMERA_NAMES) -> dict[str, list[dict]]:
+    """``category``, ``attribute``, ``visibility`` and ``sensor`` records (``cameras`` and
+    ``LIDAR_TOP``)."""
     return {
         "category": [
             {"token": make_token(key, "category", n), "name": n, "description": d}
@@ -73,26 +97,38 @@ def static_tables(key: str) -> dict[str, list[dict]]:
                 "channel": ch,
                 "modality": "camera" if ch != LIDAR_NAME else "lidar",
             }
-            for ch in (*CAMERA_NAMES, LIDAR_NAME)
+            for ch in (*cameras, LIDAR_NAME)
         ],
     }
 
 
 class SceneTables:
-    """Records of one scene: log, scene, samples, sample data, poses, calibration, boxes."""
+    """Records of one scene: log, scene, samples, sample data, poses, calibration, boxes.
 
-    def __init__(self, key: str, index: int, name: str, location: str, offset: np.ndarray) -> None:
+    ``logfile`` (default: a synthetic n015 name), ``date`` and ``vehicle`` fill its ``log``.
+    """
+
+    def __init__(
+        self,
+        key: str,
+        index: int,
+        name: str,
+        location: str,
+        offset: np.ndarray,
+        logfile: str | None = None,
+        date: str = "2018-08-01",
+        vehicle: str = "n015",
+    ) -> None:
         self.key, self.index, self.name, self.location = key, index, name, location
         self.offset = np.asarray(offset, dtype=np.float64)
         self.rec: dict[str, list[dict]] = {t: [] for t in TABLES}
         self.log_token = self.tok("log")
-        date = "2018-08-01"
-        self.logfile = f"n015-{date}-12-00-00+0800-synth{index:04d}"
+        self.logfile = logfile or f"n015-{date}-12-00-00+0800-synth{index:04d}"
         self.rec["log"].append(
             {
                 "token": self.log_token,
                 "logfile": self.logfile,
-                "vehicle": "n015",
+                "vehicle": vehicle,
                 "date_captured": date,
                 "location": location,
             }
@@ -109,8 +145,9 @@ class SceneTables:
     def add_calibration(
         self, cameras: dict[str, CameraModel], lidar_t: np.ndarray, lidar_q: np.ndarray
     ) -> None:
-        """One ``calibrated_sensor`` record per sensor (cameras with written-image intrinsics)."""
-        for ch in (*CAMERA_NAMES, LIDAR_NAME):
+        """One ``calibrated_sensor`` record per sensor (cameras with written-image intrinsics),
+        the cameras in the order of ``cameras``."""
+        for ch in (*cameras, LIDAR_NAME):
             tok = self.tok("calibrated_sensor", ch)
             self.calib[ch] = tok
             if ch == LIDAR_NAME:
@@ -141,12 +178,22 @@ class SceneTables:
         ``files`` maps channel -> (relative filename, width, height); 0 x 0 for the LiDAR.
         """
         ts = timestamp_us(self.index, t)
+        translation = [float(xy[0] + self.offset[0]), float(xy[1] + self.offset[1]), 0.0]
+        frames = {
+            ch: SensorFrame(filename, width, height, ts, translation, rotation_wxyz)
+            for ch, (filename, width, height) in files.items()
+        }
+        return self.add_frames(k, ts, frames)
+
+    def add_frames(self, k: int, timestamp: int, frames: dict[str, SensorFrame]) -> str:
+        """A key frame at ``timestamp`` (microseconds): ``sample``, and per sensor its
+        ``sample_data`` and ``ego_pose`` at the sensor's own time; returns the sample token."""
         tok = self.tok("sample", k)
         prev = self.rec["sample"][-1] if self.rec["sample"] else None
         self.rec["sample"].append(
             {
                 "token": tok,
-                "timestamp": ts,
+                "timestamp": int(timestamp),
                 "prev": prev["token"] if prev else "",
                 "next": "",
                 "scene_token": self.tok("scene"),
@@ -154,18 +201,14 @@ class SceneTables:
         )
         if prev:
             prev["next"] = tok
-        for ch, (filename, width, height) in files.items():
+        for ch, frame in frames.items():
             pose_tok = self.tok("ego_pose", k, ch)
             self.rec["ego_pose"].append(
                 {
                     "token": pose_tok,
-                    "timestamp": ts,
-                    "rotation": rotation_wxyz,
-                    "translation": [
-                        float(xy[0] + self.offset[0]),
-                        float(xy[1] + self.offset[1]),
-                        0.0,
-                    ],
+                    "timestamp": int(frame.timestamp_us),
+                    "rotation": [float(v) for v in frame.rotation_wxyz],
+                    "translation": [float(v) for v in frame.translation],
                 }
             )
             sd_tok = self.tok("sample_data", k, ch)
@@ -175,12 +218,12 @@ class SceneTables:
                 "sample_token": tok,
                 "ego_pose_token": pose_tok,
                 "calibrated_sensor_token": self.calib[ch],
-                "timestamp": ts,
+                "timestamp": int(frame.timestamp_us),
                 "fileformat": "pcd" if ch == LIDAR_NAME else "jpg",
                 "is_key_frame": True,
-                "height": height,
-                "width": width,
-                "filename": filename,
+                "height": frame.height,
+                "width": frame.width,
+                "filename": frame.filename,
                 "prev": last["token"] if last else "",
                 "next": "",
             }
