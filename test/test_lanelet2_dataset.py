@@ -100,8 +100,8 @@ def straight_road_map(path: Path, local_tags: bool = False) -> Path:
     lmap.add(Lanelet(getId(), left, middle, AttributeMap(road)))
     cw_left = line([(100.0, -3.5), (100.0, 3.5)], {"type": "virtual"})
     cw_right = line([(104.0, -3.5), (104.0, 3.5)], {"type": "virtual"})
-    lmap.add(Lanelet(getId(), cw_left, cw_right, AttributeMap({"type": "lanelet",
-                                                               "subtype": "crosswalk"})))  # fmt: skip
+    crosswalk = {"type": "lanelet", "subtype": "crosswalk"}
+    lmap.add(Lanelet(getId(), cw_left, cw_right, AttributeMap(crosswalk)))
     lmap.add(line([(20.0, 8.0), (180.0, 8.0)], {"type": "line_thin", "subtype": "solid"}))
     lmap.add(line([(60.0, -3.5), (60.0, 0.0)], {"type": "stop_line"}))
     lanelet2.io.write(str(path), lmap, UtmProjector(lanelet2.io.Origin(*ORIGIN)))
@@ -119,7 +119,8 @@ def write_drive_bag(
 ) -> Path:
     """A bag of a drive along the road's right lane (y = -1.75) at 10 m/s: ``/tf_static``
     (base_link to each camera, the nuScenes mounting), ``/tf`` at 50 Hz, and 10 Hz tiny JPEGs
-    with ``camera_info`` (the second and later cameras stamped ``stagger_s`` late: an unsynchronised clock)."""
+    with ``camera_info`` (the second and later cameras stamped ``stagger_s`` late: a clock
+    out of step)."""
     from sensor_msgs.msg import CompressedImage
     from std_msgs.msg import Header
     from tf2_msgs.msg import TFMessage
@@ -140,7 +141,7 @@ def write_drive_bag(
             static.append(
                 transform_msg(
                     base_cam.T_base_from_sensor, "base_link", f"{cam}_optical", ns_to_stamp(t0)
-                )  # fmt: skip
+                )
             )
         bag.write("/tf_static", TFMessage(transforms=static), t0)
         for tick in range(int(seconds * 50) + 1):
