@@ -31,7 +31,7 @@ from maptr_ros.ros.messages import ns_to_stamp
 
 
 def jpegs(count: int, rng: np.random.Generator) -> list[bytes]:
-    """Street-like 1600 x 900 JPEGs (smooth shading, edges, grain) of about 150-250 KB."""
+    """Street-like 1600 x 900 JPEGs (smooth shading, edges, grain) of about 300 KB (nuScenes': 150-250 KB)."""
     out = []
     for _ in range(count):
         low = rng.uniform(40, 200, (9, 16, 3)).astype(np.float32)
@@ -39,11 +39,12 @@ def jpegs(count: int, rng: np.random.Generator) -> list[bytes]:
         for _ in range(60):
             p = rng.integers(0, [1600, 900], 2)
             q = p + rng.integers(-300, 300, 2)
-            cv2.line(img, tuple(int(v) for v in p), tuple(int(v) for v in q),
-                     tuple(float(v) for v in rng.uniform(0, 255, 3)), int(rng.integers(1, 6)))  # fmt: skip
+            color = tuple(float(v) for v in rng.uniform(0, 255, 3))
+            width = int(rng.integers(1, 6))
+            cv2.line(img, tuple(int(v) for v in p), tuple(int(v) for v in q), color, width)
         img += rng.normal(0, 6, img.shape).astype(np.float32)
-        ok, buf = cv2.imencode(".jpg", np.clip(img, 0, 255).astype(np.uint8),
-                               [cv2.IMWRITE_JPEG_QUALITY, 88])  # fmt: skip
+        pixels = np.clip(img, 0, 255).astype(np.uint8)
+        _, buf = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, 88])
         out.append(buf.tobytes())
     return out
 
