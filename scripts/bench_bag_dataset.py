@@ -31,7 +31,7 @@ from maptr_ros.ros.messages import ns_to_stamp
 
 
 def jpegs(count: int, rng: np.random.Generator) -> list[bytes]:
-    """Street-like 1600 x 900 JPEGs (smooth shading, edges, grain) of about 300 KB (nuScenes': 150-250 KB)."""
+    """Street-like 1600 x 900 JPEGs (shading, edges, grain), about 300 KB (nuScenes': 200)."""
     out = []
     for _ in range(count):
         low = rng.uniform(40, 200, (9, 16, 3)).astype(np.float32)
