@@ -212,6 +212,17 @@ def test_straight_road_ground_truth_is_where_the_geometry_says(road_map: Path, t
             assert np.allclose(pts.min(0), [100.0, -3.5], atol=1e-4)
             assert np.allclose(pts.max(0), [104.0, 3.5], atol=1e-4)
     assert {Path(p).parent.name for p in reader[0].image_paths} == set(CAMERA_NAMES)
+    # The training dataset and maptr-bag convert take it as they take nuScenes.
+    from maptr_ros.bag.io import read_bag
+    from maptr_ros.data.dataset import MapDataset
+
+    item = MapDataset(out, VERSION, image_scale=1.0, cache_dir=tmp_path / "cache")[6]
+    assert item["images"].shape[:2] == (6, 3)
+    assert sorted(item["gt_labels"].tolist()) == [0, 1, 2, 2]  # near the crosswalk
+    assert bag_main(["convert", "--dataroot", str(out), "--version", VERSION,
+                     "--out", str(tmp_path / "converted")]) == 0  # fmt: skip
+    gt = [m for m in read_bag(tmp_path / "converted", ["/hd_map/gt"])]
+    assert len(gt) == 7
 
 
 def test_local_xy_tags_need_no_origin_and_classes_file_overrides(tmp_path: Path):

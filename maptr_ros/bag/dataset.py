@@ -279,7 +279,10 @@ def _location(map_name: str) -> str:
 
 
 def plan_dataset(
-    bags: Sequence[str | Path], map_path: str | Path, options: DatasetOptions
+    bags: Sequence[str | Path],
+    map_path: str | Path,
+    options: DatasetOptions,
+    progress: bool = False,
 ) -> tuple[list[BagPlan], Lanelet2Elements, MapLayers, DatasetSummary]:
     """Read the map and the bags and check everything; nothing is written."""
     if options.rate_hz <= 0:
@@ -298,7 +301,7 @@ def plan_dataset(
         raise BagError(msg)
     plans = []
     for bag in bags:
-        rec = scan_recording(bag, options.cameras or None)
+        rec = scan_recording(bag, options.cameras or None, progress)
         _check_localisation(rec, options)
         rig = _rig(rec, options, summary.warnings)
         samples = _plan_samples(rec, options, summary.skipped)
@@ -439,7 +442,7 @@ def write_dataset(
     if not bags:
         msg = "no bag given (--bag)"
         raise BagError(msg)
-    plans, elements, _, summary = plan_dataset(bags, map_path, options)
+    plans, elements, _, summary = plan_dataset(bags, map_path, options, progress)
     summary.out = out
     summary.cameras = tuple(plans[0].recording.cameras)
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.io import ReadReport, read_bag
@@ -98,8 +99,22 @@ def _take_camera_info(stream: CameraStream, info: Any, path: Path) -> None:
     stream.frame_id = str(info.header.frame_id) or stream.frame_id
 
 
-def scan_recording(path: str | Path, cameras: Sequence[str] | None = None) -> Recording:
-    """Read a bag's image stamps, camera calibration and TF (``cameras``: only these).
+def message_count(path: Path) -> int | None:
+    """How many messages a bag's metadata says it holds (None when it cannot say)."""
+    from rosbags.rosbag2 import Reader
+
+    try:
+        with Reader(path) as reader:
+            return int(reader.message_count)
+    except Exception:  # a damaged bag: read_bag reports what is wrong with it
+        return None
+
+
+def scan_recording(
+    path: str | Path, cameras: Sequence[str] | None = None, progress: bool = False
+) -> Recording:
+    """Read a bag's image stamps, camera calibration and TF (``cameras``: only these), with a
+    progress bar if asked.
 
     Raises BagError for a bag that cannot be read, one without a camera, or a named camera
     that is not in it.
@@ -113,7 +128,10 @@ def scan_recording(path: str | Path, cameras: Sequence[str] | None = None) -> Re
     dynamic: set[str] = set()
     static: set[str] = set()
     wanted = set(cameras) if cameras else None
-    for message in read_bag(path, report=report):
+    total = message_count(path) if progress else None
+    messages = tqdm(read_bag(path, report=report), total=total, desc=f"reading {path.name}",
+                    unit="msg", disable=not progress, leave=False)  # fmt: skip
+    for message in messages:
         if message.msgtype in IMAGE_INPUT_TYPES:
             name = camera_of_topic(message.topic)
             if wanted is not None and name not in wanted:

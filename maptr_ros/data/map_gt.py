@@ -267,7 +267,7 @@ def extract_map_elements(
     roads = _polygons(np.concatenate([local(n) for n in BOUNDARY_LAYERS]))
     for ln in contours(roads, inner_box):
         elements.append(_element(MapClass.BOUNDARY, ln))
-    for name in BOUNDARY_LINE_LAYERS:
+    for name in (n for n in BOUNDARY_LINE_LAYERS if n in layers.layers):  # optional layers
         for geom in local(name):
             elements.extend(
                 _element(MapClass.BOUNDARY, ln) for ln in clipped_lines(geom, inner_box)
