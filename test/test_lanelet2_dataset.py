@@ -116,16 +116,17 @@ def write_drive_bag(
     tf: bool = True,
     info: bool = True,
     stagger_s: float = 0.0,
+    raw: bool = False,
 ) -> Path:
     """A bag of a drive along the road's right lane (y = -1.75) at 10 m/s: ``/tf_static``
     (base_link to each camera, the nuScenes mounting), ``/tf`` at 50 Hz, and 10 Hz tiny JPEGs
     with ``camera_info`` (the second and later cameras stamped ``stagger_s`` late: a clock
-    out of step)."""
+    out of step; ``raw``: rgb8 ``Image`` s instead)."""
     from sensor_msgs.msg import CompressedImage
     from std_msgs.msg import Header
     from tf2_msgs.msg import TFMessage
 
-    from maptr_ros.bag.convert import camera_info_msg, transform_msg
+    from maptr_ros.bag.convert import camera_info_msg, raw_image_msg, transform_msg
     from maptr_ros.bag.io import BagWriter
     from maptr_ros.frames import planar_transform
     from maptr_ros.ros.messages import ns_to_stamp
@@ -159,8 +160,12 @@ def write_drive_bag(
                     k = NUSCENES_CAMERAS["CAM_FRONT"].camera_matrix * (width / 1600)
                     k[2, 2] = 1.0
                     bag.write(f"/{cam}/camera_info", camera_info_msg(k, width, height, header), t)
-                image = CompressedImage(header=header, format="jpeg", data=jpeg.tobytes())
-                bag.write(f"/{cam}/image_raw/compressed", image, t)
+                if raw:
+                    image = raw_image_msg(jpeg.tobytes(), header, cam)
+                    bag.write(f"/{cam}/image_raw", image, t)
+                else:
+                    image = CompressedImage(header=header, format="jpeg", data=jpeg.tobytes())
+                    bag.write(f"/{cam}/image_raw/compressed", image, t)
     return path
 
 
@@ -225,15 +230,18 @@ def test_straight_road_ground_truth_is_where_the_geometry_says(road_map: Path, t
     assert len(gt) == 7
 
 
-def test_local_xy_tags_need_no_origin_and_classes_file_overrides(tmp_path: Path):
+def test_local_xy_tags_raw_images_and_a_class_table(tmp_path: Path):
     road_map = straight_road_map(tmp_path / "tagged.osm", local_tags=True)
-    bag = write_drive_bag(tmp_path / "drive", seconds=1.0)
+    bag = write_drive_bag(tmp_path / "drive", seconds=1.0, raw=True)
     classes = tmp_path / "classes.yaml"
     classes.write_text("boundary:\n  line_types: [road_border]\n")  # the curb is no boundary
     out = tmp_path / "ds"
     assert run_dataset("--bag", str(bag), "--map", str(road_map), "--out", str(out),
                        "--classes", str(classes)) == 0  # fmt: skip
-    reader = NuScenesReader(out, VERSION, camera_names=())
+    reader = NuScenesReader(out, VERSION, camera_names=("CAM_FRONT", "CAM_BACK"))
+    assert len(reader) == 3
+    for path in reader[0].image_paths:  # raw images are written as JPEG
+        assert path.endswith(".jpg") and cv2.imread(path).shape == (36, 64, 3)
     for record in reader:
         bounds = [e for e in reader.map_elements(record) if e.class_id == MapClass.BOUNDARY]
         (border,) = bounds

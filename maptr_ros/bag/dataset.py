@@ -343,17 +343,18 @@ def _split(names: list[str], fraction: float, warnings: list[str]) -> dict[str, 
     return {"train": names[: len(names) - n_val], "val": names[len(names) - n_val :]}
 
 
-def _write_image(stream: CameraStream, message: object, path: Path) -> None:
+def _write_image(stream: CameraStream, message: object, paths: list[Path]) -> None:
     if stream.image_format == "raw":
         rgb = raw_image_to_rgb(message.decode())  # type: ignore[attr-defined]
         ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
-            msg = f"JPEG encoding failed for {path}"
+            msg = f"JPEG encoding failed for {paths[0]}"
             raise BagError(msg)
         data = buf.tobytes()
     else:
         data = bytes(message.decode().data)  # type: ignore[attr-defined]
-    path.write_bytes(data)
+    for path in paths:
+        path.write_bytes(data)
 
 
 def _write_bag(
@@ -362,7 +363,7 @@ def _write_bag(
     """The images and table records of one bag's scenes."""
     rec, rig = plan.recording, plan.rig
     bag_name = rec.path.name
-    wanted: dict[tuple[str, int], Path] = {}
+    wanted: dict[tuple[str, int], list[Path]] = {}  # an image two samples share: two files
     tables: list[SceneTables] = []
     lidar_t, lidar_q = np.asarray(rig.bev.translation), np.asarray(rig.bev.rotation_wxyz)
     cameras = {
@@ -389,7 +390,7 @@ def _write_bag(
             for cam, stamp in s.camera_stamps.items():
                 ext = _EXTENSIONS[rec.cameras[cam].image_format]
                 rel = f"samples/{cam}/{logfile}__{cam}__{stamp // 1000}{ext}"
-                wanted[(cam, stamp)] = root / rel
+                wanted.setdefault((cam, stamp), []).append(root / rel)
                 frames[cam] = _frame(
                     rel, cameras[cam].width, cameras[cam].height, stamp, s.poses[cam]
                 )
@@ -399,17 +400,17 @@ def _write_bag(
         tables.append(st)
         summary.scenes.append(name)
         summary.samples += len(scene)
-    for path in {p.parent for p in wanted.values()}:
-        path.mkdir(parents=True, exist_ok=True)
+    for folder in {p.parent for paths in wanted.values() for p in paths}:
+        folder.mkdir(parents=True, exist_ok=True)
     topics = [c.topic for c in rec.cameras.values()]
     for message in read_bag(rec.path, topics=topics):
         key_ = (camera_of_topic(message.topic), header_stamp_ns(message.data))
-        path = wanted.pop(key_, None)
-        if path is None:
+        paths = wanted.pop(key_, None)
+        if paths is None:
             continue
-        _write_image(rec.cameras[key_[0]], message, path)
-        summary.images += 1
-        bar.update()
+        _write_image(rec.cameras[key_[0]], message, paths)
+        summary.images += len(paths)
+        bar.update(len(paths))
     if wanted:
         msg = f"bag {rec.path}: {len(wanted)} images vanished between two reads of it"
         raise BagError(msg)
