@@ -354,3 +354,25 @@ def test_synthetic_recording_round_trip(tmp_path: Path):
     assert expected_total > 20
     assert matched_total >= 0.99 * expected_total
     assert not extras, [CLASS_NAMES[e.class_id] for e in extras]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("lanes: {}\n", "unknown class 'lanes'"),
+        ("divider:\n  line_type: [line_thin]\n", "divider takes the keys"),
+        ("boundary:\n  line_types: road_border\n", "must be a list of strings"),
+        ("divider:\n  areas: [crosswalk]\n", "divider takes line strings only"),
+    ],
+)
+def test_a_bad_class_table_is_one_line(road_map: Path, tmp_path: Path, capsys, text, expected):
+    classes = tmp_path / "classes.yaml"
+    classes.write_text(text)
+    bag = write_drive_bag(tmp_path / "drive", seconds=0.5)
+    out = tmp_path / "ds"
+    assert run_dataset("--bag", str(bag), "--map", str(road_map), "--origin",
+                       f"{ORIGIN[0]},{ORIGIN[1]}", "--classes", str(classes),
+                       "--out", str(out)) != 0  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert expected in err and len(err.splitlines()) == 1
+    assert not out.exists()
