@@ -230,14 +230,16 @@ def test_straight_road_ground_truth_is_where_the_geometry_says(road_map: Path, t
     assert len(gt) == 7
 
 
-def test_local_xy_tags_raw_images_and_a_class_table(tmp_path: Path):
+def test_local_xy_tags_raw_images_renamed_cameras_and_a_class_table(tmp_path: Path):
     road_map = straight_road_map(tmp_path / "tagged.osm", local_tags=True)
-    bag = write_drive_bag(tmp_path / "drive", seconds=1.0, raw=True)
+    bag = write_drive_bag(tmp_path / "drive", ("front_cam", "rear_cam"), seconds=1.0, raw=True)
     classes = tmp_path / "classes.yaml"
     classes.write_text("boundary:\n  line_types: [road_border]\n")  # the curb is no boundary
     out = tmp_path / "ds"
     assert run_dataset("--bag", str(bag), "--map", str(road_map), "--out", str(out),
-                       "--classes", str(classes)) == 0  # fmt: skip
+                       "--classes", str(classes),
+                       "--cameras", "front_cam=CAM_FRONT,rear_cam=CAM_BACK") == 0  # fmt: skip
+    # Renamed to nuScenes channels: the reader takes them as it takes nuScenes' cameras.
     reader = NuScenesReader(out, VERSION, camera_names=("CAM_FRONT", "CAM_BACK"))
     assert len(reader) == 3
     for path in reader[0].image_paths:  # raw images are written as JPEG

@@ -102,7 +102,11 @@ def _add_dataset_parser(verbs: argparse._SubParsersAction) -> None:
     data.add_argument("--rate", type=float, default=2.0, help="samples per second (2, nuScenes')")
     data.add_argument("--map-frame", default="map", help="localisation's parent frame (map)")
     data.add_argument("--base-frame", default="base_link", help="the vehicle frame (base_link)")
-    data.add_argument("--cameras", help="comma-separated camera names (default: every camera)")
+    data.add_argument(
+        "--cameras",
+        help="comma-separated cameras to take, in this order, each NAME or NAME=CHANNEL to rename "
+        "it in the dataset (e.g. cam_front=CAM_FRONT; default: every camera, names kept)",
+    )
     data.add_argument("--val-fraction", type=float, default=0.0, help="share of scenes in val")
     data.add_argument("--classes", help="YAML class table overriding the default (docs/data.md)")
     data.add_argument(
@@ -176,10 +180,12 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 0
     if args.verb == "dataset":
+        cameras = [c.strip() for c in (args.cameras or "").split(",") if c.strip()]
         options = DatasetOptions(
             version=args.version, rate_hz=args.rate, map_frame=args.map_frame,
             base_frame=args.base_frame,
-            cameras=tuple(c for c in (args.cameras or "").split(",") if c),
+            cameras=tuple(c.partition("=")[0] for c in cameras),
+            channels={c.partition("=")[0]: c.partition("=")[2] for c in cameras if "=" in c},
             val_fraction=args.val_fraction,
             origin=parse_origin(args.origin) if args.origin else None,
             classes=args.classes, sync_tolerance_s=args.sync_tolerance,

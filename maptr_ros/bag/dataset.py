@@ -26,7 +26,7 @@ import os
 import shutil
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -40,7 +40,6 @@ from maptr_ros.bag.io import read_bag
 from maptr_ros.bag.recording import (
     CameraStream,
     Recording,
-    camera_of_topic,
     header_stamp_ns,
     scan_recording,
 )
@@ -81,13 +80,15 @@ _EXTENSIONS = {"jpeg": ".jpg", "png": ".png", "raw": ".jpg"}
 
 @dataclass(frozen=True)
 class DatasetOptions:
-    """How to make the dataset (the flags of ``maptr-bag dataset``)."""
+    """How to make the dataset (the flags of ``maptr-bag dataset``); ``channels`` renames
+    cameras (bag camera name to the dataset's channel name, e.g. ``CAM_FRONT``)."""
 
     version: str = "v1.0-recorded"
     rate_hz: float = 2.0
     map_frame: str = "map"
     base_frame: str = "base_link"
     cameras: tuple[str, ...] = ()
+    channels: dict[str, str] = field(default_factory=dict)
     val_fraction: float = 0.0
     origin: tuple[float, float] | None = None
     classes: str | Path | None = None
@@ -170,7 +171,7 @@ def _rig(rec: Recording, options: DatasetOptions, warnings: list[str]) -> RigCal
     cameras: dict[str, SensorCalibration] = {}
     frame_ids: dict[str, str] = {}
     for name, cam in rec.cameras.items():
-        info_topic = f"/{name}/camera_info"
+        info_topic = f"/{cam.topic.strip('/').split('/')[0]}/camera_info"
         if cam.intrinsics is None:
             msg = (
                 f"bag {rec.path}: camera {name} has images but no camera_info ({info_topic}); "
@@ -291,6 +292,10 @@ def plan_dataset(
     if not 0.0 <= options.val_fraction < 1.0:
         msg = f"--val-fraction must be in [0, 1), got {options.val_fraction}"
         raise BagError(msg)
+    renamed = list(options.channels.values())
+    if len(set(renamed)) != len(renamed) or "" in renamed:
+        msg = f"--cameras renames cameras to empty or repeated names: {options.channels}"
+        raise BagError(msg)
     lmap = load_lanelet2_map(map_path, options.origin)
     elements = select_elements(lmap, load_class_table(options.classes))
     location = _location(lmap.name)
@@ -302,6 +307,14 @@ def plan_dataset(
     plans = []
     for bag in bags:
         rec = scan_recording(bag, options.cameras or None, progress)
+        renamed = {
+            options.channels.get(n, n): replace(c, name=options.channels.get(n, n))
+            for n, c in rec.cameras.items()
+        }
+        if len(renamed) < len(rec.cameras):
+            msg = f"bag {bag}: --cameras renames a camera to the name of another"
+            raise BagError(msg)
+        rec.cameras = renamed
         _check_localisation(rec, options)
         rig = _rig(rec, options, summary.warnings)
         samples = _plan_samples(rec, options, summary.skipped)
@@ -390,7 +403,7 @@ def _write_bag(
             for cam, stamp in s.camera_stamps.items():
                 ext = _EXTENSIONS[rec.cameras[cam].image_format]
                 rel = f"samples/{cam}/{logfile}__{cam}__{stamp // 1000}{ext}"
-                wanted.setdefault((cam, stamp), []).append(root / rel)
+                wanted.setdefault((rec.cameras[cam].topic, stamp), []).append(root / rel)
                 frames[cam] = _frame(
                     rel, cameras[cam].width, cameras[cam].height, stamp, s.poses[cam]
                 )
@@ -402,13 +415,12 @@ def _write_bag(
         summary.samples += len(scene)
     for folder in {p.parent for paths in wanted.values() for p in paths}:
         folder.mkdir(parents=True, exist_ok=True)
-    topics = [c.topic for c in rec.cameras.values()]
-    for message in read_bag(rec.path, topics=topics):
-        key_ = (camera_of_topic(message.topic), header_stamp_ns(message.data))
-        paths = wanted.pop(key_, None)
+    streams = {c.topic: c for c in rec.cameras.values()}
+    for message in read_bag(rec.path, topics=list(streams)):
+        paths = wanted.pop((message.topic, header_stamp_ns(message.data)), None)
         if paths is None:
             continue
-        _write_image(rec.cameras[key_[0]], message, paths)
+        _write_image(streams[message.topic], message, paths)
         summary.images += len(paths)
         bar.update(len(paths))
     if wanted:
