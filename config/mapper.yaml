@@ -46,5 +46,7 @@ mapper:
     calibration_file: ''
     # seconds between /diagnostics messages [0.05, 60.0] (run time)
     diagnostics_period: 1.0
+    # configure and activate at start-up; false: wait for lifecycle transitions
+    autostart: true
     # shift every output point forward by this (tests only) [-100.0, 100.0] (run time)
     debug_offset_m: 0.0

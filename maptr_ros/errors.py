@@ -20,10 +20,14 @@ class MaptrError(Exception):
     """A problem with what the user gave (a file, a value, a folder), said in one line."""
 
 
+def first_line(error: BaseException) -> str:
+    """The first line of an error's message (the class name for an empty one)."""
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
 def error_line(prog: str, error: BaseException) -> str:
     """``<prog>: error: <first line of the message>`` (the class name for an empty one)."""
-    first = (str(error).strip().splitlines() or [type(error).__name__])[0]
-    return f"{prog}: error: {first}"
+    return f"{prog}: error: {first_line(error)}"
 
 
 def report_error(prog: str, error: BaseException, status: int = USAGE_EXIT) -> int:

@@ -70,6 +70,19 @@ class RosTestGraph:
             lambda: self.node.count_subscribers(topic) > 0, timeout, f"subscriber of {topic}"
         )
 
+    def call(self, service_type: type, name: str, request: Any, timeout: float = 30.0) -> Any:
+        """Call service ``name`` from the helper node and return its response; raises
+        TimeoutError when the service is not there or does not answer within ``timeout``."""
+        client = self.node.create_client(service_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f"no service {name} within {timeout:.0f} s")
+            future = client.call_async(request)
+            wait_until(future.done, timeout, f"{name} to answer")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
 
 @dataclass
 class Collector:

@@ -415,20 +415,9 @@ def _parameter(name: str, value: object) -> Parameter:
     return Parameter(name=name, value=v)
 
 
-def call(ros_graph, service_type, name: str, request):
-    client = ros_graph.node.create_client(service_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=30.0)
-        future = client.call_async(request)
-        wait_until(future.done, 30.0, f"{name} to answer")
-        return future.result()
-    finally:
-        ros_graph.node.destroy_client(client)
-
-
 def set_parameters(ros_graph, **values) -> list:
     request = SetParameters.Request(parameters=[_parameter(k, v) for k, v in values.items()])
-    return call(ros_graph, SetParameters, "/mapper/set_parameters", request).results
+    return ros_graph.call(SetParameters, "/mapper/set_parameters", request).results
 
 
 def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driver, ros_graph):
@@ -451,7 +440,7 @@ def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driv
     results = set_parameters(ros_graph, sync_slop=0.03, camera_timeout=2.0, diagnostics_period=0.3)
     assert all(r.successful for r in results), [r.reason for r in results]
     request = GetParameters.Request(names=["sync_slop", "camera_timeout", "input_qos"])
-    values = call(ros_graph, GetParameters, "/mapper/get_parameters", request).values
+    values = ros_graph.call(GetParameters, "/mapper/get_parameters", request).values
     assert [values[0].double_value, values[1].double_value] == [0.03, 2.0]
     assert values[2].string_value == "auto"
     try:

@@ -60,6 +60,16 @@ class LatestSetMailbox:
                 self._processed += 1
             else:
                 self._failed += 1
+            self._cond.notify_all()
+
+    def drain(self, timeout_s: float) -> bool:
+        """Drop the set waiting (counted as dropped) and wait up to ``timeout_s`` for the one
+        in progress; True when none is left in progress."""
+        with self._cond:
+            if self._set is not None:
+                self._set = None
+                self._dropped += 1
+            return self._cond.wait_for(lambda: self._in_progress == 0, timeout_s)
 
     def close(self) -> None:
         """Wake the worker for good: ``take`` returns None from now on."""

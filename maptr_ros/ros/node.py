@@ -24,16 +24,17 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
 from maptr_ros.camera.rig_calibration import default_calibration_path, load_calibration
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
-from maptr_ros.errors import MaptrError, report_error
+from maptr_ros.errors import MaptrError, first_line, report_error
 from maptr_ros.ros.camera_health import CameraHealth
 from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
@@ -44,12 +45,17 @@ from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
 from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
-from maptr_ros.ros.node_params import PARAMETERS, declare_parameters, unknown_parameter_warning
+from maptr_ros.ros.node_params import (
+    PARAMETERS,
+    RUNTIME,
+    declare_parameters,
+    unknown_parameter_warning,
+)
 from maptr_ros.ros.qos_match import MatchedSubscription
 from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stamped_tf import StampedTf
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
-from maptr_ros.ros.tf_listener import tf_listener
+from maptr_ros.ros.tf_listener import TransformLookup, tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
 from maptr_ros.runtime.predictor import Predictor, default_checkpoint
 
@@ -63,6 +69,13 @@ STALL_FIXES = (
 )
 #: The interpreter's thread switch interval in the node process, seconds.
 GIL_SWITCH_INTERVAL_S = 0.0005
+#: How long deactivate waits for the camera set in progress, seconds.
+DRAIN_TIMEOUT_S = 10.0
+#: How long cleanup waits for the worker thread to end, seconds.
+WORKER_JOIN_S = 1.5
+#: How long the process lives on after the shutdown transition, seconds: the answer to the
+#: ``change_state`` request that asked for it is still to be delivered.
+SHUTDOWN_GRACE_S = 1.0
 #: The synchroniser's attribute for each run-time sync parameter.
 _SYNC_ATTRIBUTES = {
     "sync_slop": "slop_s",
@@ -74,28 +87,151 @@ _SYNC_ATTRIBUTES = {
 __all__ = ["NODE_NAME", "PARAMETERS", "MapperNode", "main"]
 
 
-class MapperNode(Node):
-    """Runs MapTR on synchronized camera sets and publishes the vector map."""
+class MapperNode(LifecycleNode):
+    """Runs MapTR on synchronized camera sets and publishes the vector map.
+
+    A managed node: constructed, it has its parameters and nothing else (unconfigured);
+    ``configure`` loads the rig and the model and creates the publishers and the worker
+    (inactive); ``activate`` subscribes to the cameras and publishes (active); ``deactivate``
+    stops that and keeps the model; ``cleanup`` unloads it. ``start`` does configure and
+    activate at once (the ``autostart`` parameter).
+    """
 
     def __init__(self, predictor_factory=None) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True)
         for name in declare_parameters(self):
             self.get_logger().warning(unknown_parameter_warning(name))
+        self.autostart: bool = bool(self._param("autostart"))
+        self._predictor_factory = predictor_factory or Predictor
+        #: Models loaded by this node so far (one per configure; ``/diagnostics``).
+        self.model_loads = 0
+        #: What the last configure that failed raised (None: none failed).
+        self.configure_error: BaseException | None = None
+        self._log_configure_errors = True
+        #: Done when the node has been shut down (``finalized``): ``main`` then exits.
+        self.finalized = Future()
+        self._sync_lock = threading.Lock()
+        self._clear_configured()
+        self._clear_active()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def start(self) -> None:
+        """Configure and activate now (``autostart``).
+
+        Raises:
+            MaptrError: what configure raised (a bad checkpoint, calibration file, cameras);
+                the node is left unconfigured.
+        """
+        self._log_configure_errors = False  # the caller reports it
+        try:
+            configured = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        finally:
+            self._log_configure_errors = True
+        if not configured:
+            raise self.configure_error or MaptrError("configure failed")
+        self.trigger_activate()
+
+    # lifecycle transitions (the standard lifecycle_msgs services call these) --------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the rig and the model; a failure leaves the node unconfigured, said in one
+        line."""
+        try:
+            self._configure()
+        except Exception as exc:  # a bad file must not end the node: it stays unconfigured
+            self._release()
+            self.configure_error = exc
+            if self._log_configure_errors:
+                reason = first_line(exc)
+                if not isinstance(exc, MaptrError):
+                    reason = f"{type(exc).__name__}: {reason}"
+                self.get_logger().error(f"configure failed, still unconfigured: {reason}")
+            return TransitionCallbackReturn.FAILURE
+        self.configure_error = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Enable the publishers, subscribe to the cameras, start the timers."""
+        super().on_activate(state)  # the lifecycle publishers
+        self._activate()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop taking images and publishing; the model stays loaded."""
+        self._deactivate()
+        super().on_deactivate(state)
+        self.get_logger().info("mapper inactive: model kept, not subscribed, not publishing")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Unload the model and destroy the publishers."""
+        self._release()
+        self.get_logger().info("mapper unconfigured: model unloaded")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop and unload, from any state; ``main`` then exits."""
+        self._deactivate()
+        self._release()
+        self.get_logger().info("mapper shut down")
+        self.finalized.set_result(True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: stop and unload, back to unconfigured."""
+        self.get_logger().error(f"transition from {state.label} failed: the node is unconfigured")
+        self._deactivate()
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    # what the transitions do ------------------------------------------------------------
+
+    def _clear_configured(self) -> None:
+        """What configure builds, absent (unconfigured)."""
+        self.predictor = self.inference = self.rig = None
+        self.model_id = ""
+        self.stats: NodeStats | None = None
+        self._mailbox: LatestSetMailbox | None = None
+        self._worker: threading.Thread | None = None
+        self._publishers_made: list = []
+        self.tf: TransformLookup | None = None
+
+    def _clear_active(self) -> None:
+        """What activate builds, absent (inactive)."""
+        self.sync: CameraSynchronizer | None = None
+        self.camera_messages: CameraMessages | None = None
+        self.health: CameraHealth | None = None
+        self.inputs: dict[str, MatchedSubscription] = {}
+        self._qos_timer = self._diagnostics_timer = None
+
+    def _configure(self) -> None:
+        """Load the rig and the model, check them against each other, create the publishers
+        (not publishing until activated) and start the worker.
+
+        Raises:
+            MaptrError: a bad checkpoint or calibration file, cameras the model or the rig
+                does not have.
+        """
         p = self._param
         self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
         calibration_file = p("calibration_file")
         self.rig = load_calibration(calibration_file or default_calibration_path())
-
         checkpoint = p("checkpoint") or str(default_checkpoint())
-        factory = predictor_factory or Predictor
-        self.predictor = factory(
+        load_start = time.monotonic()
+        self.predictor = self._predictor_factory(
             checkpoint,
             device=p("device"),
             precision=p("precision"),
             backend=p("backend"),
             calibration_frames=RENDERED_FRAMES,
         )
+        load_s = time.monotonic() - load_start
+        self.model_loads += 1
         self.inference = MapInference(
             self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")
         )
@@ -104,46 +240,83 @@ class MapperNode(Node):
 
         self.stats = NodeStats(self.cameras)
         self.cpu_per_set = SetCpuTime()
-        self.health = CameraHealth(self.cameras)
         self._geometry_sources(calibration_file)
-        self.sync = CameraSynchronizer(
-            self.cameras,
-            slop_s=p("sync_slop"),
-            timeout_s=p("camera_timeout"),
-            max_skew_s=p("max_stamp_skew"),
-            min_cameras=p("min_cameras"),
-        )
-        self._sync_lock = threading.Lock()
-        self.camera_messages = CameraMessages(
-            CameraInput(self.rig, self.predictor.config.input_size), self.sync, self._sync_lock
-        )
         self._mailbox = LatestSetMailbox()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.elements_pub = self.create_publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
-        self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, reliable)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        publisher = self.create_lifecycle_publisher
+        self.elements_pub = publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
+        self.markers_pub = publisher(MarkerArray, MARKERS_TOPIC, reliable)
+        self.diagnostics_pub = publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._publishers_made = [self.elements_pub, self.markers_pub, self.diagnostics_pub]
+        self._worker = threading.Thread(
+            target=self._run_worker, args=(self._mailbox,), name="maptr-worker", daemon=True
+        )
+        self._worker.start()
+        self.get_logger().info(
+            f"mapper configured: model {self.model_id} on "
+            f"{getattr(self.predictor, 'device', '?')} loaded in {load_s:.1f} s "
+            f"(model loads: {self.model_loads})"
+        )
+        int8_calibration = getattr(self.predictor, "int8_calibration", None)
+        if int8_calibration:
+            self.get_logger().info(f"int8 backbone and neck: {int8_calibration}")
+
+    def _activate(self) -> None:
+        """A fresh synchroniser and camera health, the camera subscriptions and the timers."""
+        p = self._param
+        with self._sync_lock:
+            self.sync = CameraSynchronizer(
+                self.cameras,
+                slop_s=p("sync_slop"),
+                timeout_s=p("camera_timeout"),
+                max_skew_s=p("max_stamp_skew"),
+                min_cameras=p("min_cameras"),
+            )
+        self.camera_messages = CameraMessages(
+            CameraInput(self.rig, self.predictor.config.input_size), self.sync, self._sync_lock
+        )
+        self.health = CameraHealth(self.cameras)
         self.inputs = self._subscribe_inputs()
-        self.create_timer(QOS_REFRESH_S, self._refresh_qos)
+        self._qos_timer = self.create_timer(QOS_REFRESH_S, self._refresh_qos)
         self._diagnostics_timer = self.create_timer(
             p("diagnostics_period"), self._publish_diagnostics
         )
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._worker = threading.Thread(target=self._run_worker, name="maptr-worker", daemon=True)
-        self._worker.start()
         self.get_logger().info(
             f"mapper ready: model {self.model_id} on {getattr(self.predictor, 'device', '?')}, "
             f"cameras {', '.join(self.cameras)} ({p('input_type')} images, input_qos "
             f"{p('input_qos')}), extrinsics from {self.extrinsics_source} ({self.tf.backend}), "
             f"output {ELEMENTS_TOPIC} in {self.output_frame}"
         )
-        int8_calibration = getattr(self.predictor, "int8_calibration", None)
-        if int8_calibration:
-            self.get_logger().info(f"int8 backbone and neck: {int8_calibration}")
 
-    def _param(self, name: str):
-        return self.get_parameter(name).value
+    def _deactivate(self) -> None:
+        """Unsubscribe, stop the timers, drop the set waiting and let the worker finish the
+        one in progress (its map still goes out). Does nothing when not active."""
+        for subscription in self.inputs.values():
+            subscription.close()
+        for timer in (self._qos_timer, self._diagnostics_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        if self._mailbox is not None and not self._mailbox.drain(DRAIN_TIMEOUT_S):
+            self.get_logger().warning(
+                f"the camera set in progress did not finish within {DRAIN_TIMEOUT_S:.0f} s: "
+                "its map is not published"
+            )
+        with self._sync_lock:
+            self._clear_active()
+
+    def _release(self) -> None:
+        """Stop the worker, destroy the publishers and TF listener, drop the model. Does
+        nothing when unconfigured."""
+        if self._mailbox is not None:
+            self._mailbox.close()
+        if self._worker is not None:
+            self._worker.join(timeout=WORKER_JOIN_S)
+        for publisher in self._publishers_made:
+            self.destroy_lifecycle_publisher(publisher)
+        if self.tf is not None:
+            self.tf.close()
+        self._clear_configured()
 
     def _geometry_sources(self, calibration_file: str) -> None:
         """TF, where the extrinsics come from, and the can_bus input (models that take it)."""
@@ -207,30 +380,33 @@ class MapperNode(Node):
 
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes (ranges and read-only flags are checked by rclpy)."""
+        cameras = len(self._param("cameras"))
         for param in params:
-            if param.name == "min_cameras" and int(param.value) > len(self.cameras):
-                reason = f"min_cameras {param.value} is more than the {len(self.cameras)} cameras"
+            if param.name == "min_cameras" and int(param.value) > cameras:
+                reason = f"min_cameras {param.value} is more than the {cameras} cameras"
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
-        """Put run-time changes into effect (from the next camera set on)."""
+        """Put run-time changes into effect (from the next camera set on; what is not built
+        yet, unconfigured or inactive, reads them when it is)."""
         for param in params:
             name, value = param.name, param.value
-            if name == "score_threshold":
+            if name not in RUNTIME:
+                continue
+            if name == "score_threshold" and self.inference is not None:
                 self.inference.score_threshold = float(value)
-            elif name == "debug_offset_m":
+            elif name == "debug_offset_m" and self.inference is not None:
                 self.inference.debug_offset_m = float(value)
             elif name in _SYNC_ATTRIBUTES:
                 with self._sync_lock:
-                    setattr(self.sync, _SYNC_ATTRIBUTES[name], value)
-            elif name == "diagnostics_period":
+                    if self.sync is not None:
+                        setattr(self.sync, _SYNC_ATTRIBUTES[name], value)
+            elif name == "diagnostics_period" and self._diagnostics_timer is not None:
                 self.destroy_timer(self._diagnostics_timer)
                 self._diagnostics_timer = self.create_timer(
                     float(value), self._publish_diagnostics
                 )
-            else:
-                continue
             self.get_logger().info(f"parameter {name} is now {value!r}")
 
     # callbacks --------------------------------------------------------------------------
@@ -279,20 +455,21 @@ class MapperNode(Node):
 
     # inference --------------------------------------------------------------------------
 
-    def _run_worker(self) -> None:
+    def _run_worker(self, mailbox: LatestSetMailbox) -> None:
+        """The worker thread, from configure to cleanup: runs the sets of ``mailbox``."""
         while True:
-            camera_set, queued_ms = self._mailbox.take()
+            camera_set, queued_ms = mailbox.take()
             if camera_set is None:
                 return
             try:
                 self._process(camera_set, queued_ms)
             except Exception as exc:  # a failure on one set must not stop the node
-                self._mailbox.done(ok=False)
+                mailbox.done(ok=False)
                 self.get_logger().error(
                     f"inference failed: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0
                 )
             else:
-                self._mailbox.done(ok=True)
+                mailbox.done(ok=True)
 
     def _process(self, camera_set: CameraSet, queued_ms: float = 0.0) -> None:
         cpu_start_ns = time.thread_time_ns()
@@ -328,6 +505,7 @@ class MapperNode(Node):
         values = self.stats.snapshot()
         values.update(self._mailbox.accounting())
         values["accounting"] = ACCOUNTING
+        values["model_loads"] = self.model_loads
         with self._sync_lock:
             now_ns = time.monotonic_ns()
             active = self.sync.active_cameras(now_ns)
@@ -381,13 +559,14 @@ class MapperNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the set in progress) and destroy the node."""
-        self._mailbox.close()
-        self._worker.join(timeout=1.5)
+        self._deactivate()
+        self._release()
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
-    """Console script ``mapper`` (``ros2 run maptr_ros mapper``)."""
+    """Console script ``mapper`` (``ros2 run maptr_ros mapper``): configured and active at
+    once (``autostart``), or waiting for lifecycle transitions; it exits when shut down."""
     # The worker's Python (between torch kernels) holds the GIL for up to a switch interval
     # whenever the executor wants it; at Python's default 5 ms, 60 images/s of callbacks
     # starve and the subscriptions' histories overflow. 0.5 ms keeps them served.
@@ -403,6 +582,8 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()  # before the node: a signal may come any time after
     try:
         node = MapperNode()
+        if node.autostart:
+            node.start()
     except KeyboardInterrupt:  # interrupted while loading the model
         shutdown_rclpy()
         return
@@ -418,7 +599,9 @@ def main(args: list[str] | None = None) -> None:
         raise
     try:
         executor.add_node(node)
-        executor.spin()
+        executor.spin_until_future_complete(node.finalized)
+        if node.finalized.done():  # shut down through lifecycle_msgs: answer, then exit
+            executor.spin_until_future_complete(Future(), timeout_sec=SHUTDOWN_GRACE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

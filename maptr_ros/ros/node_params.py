@@ -110,6 +110,11 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "diagnostics_period", 1.0, "seconds between /diagnostics messages", (0.05, 60.0), True
     ),
     ParameterSpec(
+        "autostart",
+        True,
+        "configure and activate at start-up; false: wait for lifecycle transitions",
+    ),
+    ParameterSpec(
         "debug_offset_m",
         0.0,
         "shift every output point forward by this (tests only)",

@@ -78,6 +78,10 @@ class MatchedSubscription:
             f"subscribing {self.reliability_name}"
         )
 
+    def close(self) -> None:
+        """Destroy the subscription (the node stops taking this topic)."""
+        self.node.destroy_subscription(self.subscription)
+
     def _offers(self) -> list[ReliabilityPolicy]:
         infos = self.node.get_publishers_info_by_topic(self.topic)
         return [info.qos_profile.reliability for info in infos]

@@ -39,6 +39,10 @@ class TransformLookup(Protocol):
         """``T_target_from_source`` at ``stamp_ns`` (None: the newest); TransformError."""
         ...
 
+    def close(self) -> None:
+        """Stop listening (destroy the subscriptions)."""
+        ...
+
 
 class OwnTfListener:
     """``/tf`` and ``/tf_static`` into a ``TransformBuffer`` through the node's subscriptions."""
@@ -49,16 +53,28 @@ class OwnTfListener:
         self.buffer = TransformBuffer()
         from tf2_msgs.msg import TFMessage
 
-        node.create_subscription(TFMessage, TF_TOPIC, self.buffer.add, TF_QOS)
-        node.create_subscription(
-            TFMessage, TF_STATIC_TOPIC, lambda m: self.buffer.add(m, static=True), TF_STATIC_QOS
-        )
+        self._node = node
+        self._subscriptions = [
+            node.create_subscription(TFMessage, TF_TOPIC, self.buffer.add, TF_QOS),
+            node.create_subscription(
+                TFMessage,
+                TF_STATIC_TOPIC,
+                lambda m: self.buffer.add(m, static=True),
+                TF_STATIC_QOS,
+            ),
+        ]
 
     def lookup(
         self, target: str, source: str, stamp_ns: int | None = None, timeout_s: float = 0.0
     ) -> Transform:
         """See ``TransformBuffer.lookup``."""
         return self.buffer.lookup(target, source, stamp_ns, timeout_s)
+
+    def close(self) -> None:
+        """Destroy the ``/tf`` and ``/tf_static`` subscriptions."""
+        for subscription in self._subscriptions:
+            self._node.destroy_subscription(subscription)
+        self._subscriptions = []
 
 
 class Tf2RosListener:
@@ -70,6 +86,10 @@ class Tf2RosListener:
         self._tf2 = tf2_ros
         self.buffer = tf2_ros.Buffer()  # type: ignore[attr-defined]
         self.listener = tf2_ros.TransformListener(self.buffer, node)  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        """Unregister the listener (its subscriptions)."""
+        self.listener.unregister()
 
     def lookup(
         self, target: str, source: str, stamp_ns: int | None = None, timeout_s: float = 0.0
