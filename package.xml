@@ -28,6 +28,7 @@
        pip from requirements.txt (see README, "On a ROS 2 install"). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>lifecycle_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -114,7 +114,7 @@ fi
 
 step "checking the install"
 AMENT_PREFIX_PATH="$venv" "$venv/bin/python" -c \
-  "import rclpy, torch, maptr_msgs.msg, tf2_msgs.msg, maptr_ros; print('rclpy, torch', torch.__version__, 'and the messages import')"
+  "import rclpy, rclpy.lifecycle, lifecycle_msgs.srv, torch, maptr_msgs.msg, tf2_msgs.msg, maptr_ros; print('rclpy, torch', torch.__version__, 'and the messages import')"
 
 echo "$digest" >"$stamp"
 echo "setup: done ($venv)"

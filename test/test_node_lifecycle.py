@@ -4,10 +4,12 @@ runs it."""
 
 from __future__ import annotations
 
+import gc
 import shutil
 import signal
 import subprocess
 import time
+import weakref
 from pathlib import Path
 
 import cv2
@@ -18,6 +20,7 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
 from maptr_msgs.msg import MapElementArray
 from nuscenes_tiny import VERSION, write_dataset
+from rclpy.lifecycle import TransitionCallbackReturn
 from ros_harness import console_script, launched, wait_until
 from sensor_msgs.msg import CompressedImage
 from test_node import (
@@ -337,3 +340,30 @@ def test_compressed_input_and_corrupt_jpeg(ros_graph, checkpoint, tmp_path):
         answer = next(m for m in outputs.messages if stamp_of(m) == after)
         assert len(answer.elements) == 50
         assert process.poll() is None
+
+
+def test_cleanup_lets_the_model_go(checkpoint):
+    """After cleanup nothing holds the model any more (it would keep its memory, on a GPU
+    gigabytes); deactivate keeps it. The node in this process, its transitions called
+    directly."""
+    import rclpy
+
+    from maptr_ros.ros.node import MapperNode
+
+    params = [f"checkpoint:={checkpoint}", "autostart:=false", "device:=cpu", "backend:=eager"]
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", *(a for p in params for a in ("-p", p))], context=context)
+    node = MapperNode(context=context)
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        model = weakref.ref(node.predictor)
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        gc.collect()
+        assert model() is not None
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        gc.collect()
+        assert model() is None
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

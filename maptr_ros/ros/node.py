@@ -11,6 +11,12 @@ as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
 accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
 publishers' offers (``maptr_ros.ros.qos_match``).
+
+A managed (lifecycle) node: configure loads the rig and the model, activate subscribes and
+publishes, deactivate stops that and keeps the model, cleanup unloads it; ``autostart``
+(the default) runs configure and activate at start-up. The transitions are the
+``on_<transition>`` methods; what each builds or tears down is in ``_configure``,
+``_activate``, ``_deactivate`` and ``_release``.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from maptr_msgs.msg import MapElementArray
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -97,8 +104,10 @@ class MapperNode(LifecycleNode):
     activate at once (the ``autostart`` parameter).
     """
 
-    def __init__(self, predictor_factory=None) -> None:
-        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+    def __init__(self, predictor_factory=None, context: Context | None = None) -> None:
+        super().__init__(
+            NODE_NAME, context=context, automatically_declare_parameters_from_overrides=True
+        )
         for name in declare_parameters(self):
             self.get_logger().warning(unknown_parameter_warning(name))
         self.autostart: bool = bool(self._param("autostart"))
@@ -195,10 +204,12 @@ class MapperNode(LifecycleNode):
         self.predictor = self.inference = self.rig = None
         self.model_id = ""
         self.stats: NodeStats | None = None
+        self.tf: TransformLookup | None = None
+        self.extrinsics = self.stamped_tf = self.can_bus = None
         self._mailbox: LatestSetMailbox | None = None
         self._worker: threading.Thread | None = None
-        self._publishers_made: list = []
-        self.tf: TransformLookup | None = None
+        self._publishers: list = []  # made by configure, destroyed by cleanup
+        self.elements_pub = self.markers_pub = self.diagnostics_pub = None
 
     def _clear_active(self) -> None:
         """What activate builds, absent (inactive)."""
@@ -244,11 +255,9 @@ class MapperNode(LifecycleNode):
         self._mailbox = LatestSetMailbox()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        publisher = self.create_lifecycle_publisher
-        self.elements_pub = publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
-        self.markers_pub = publisher(MarkerArray, MARKERS_TOPIC, reliable)
-        self.diagnostics_pub = publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self._publishers_made = [self.elements_pub, self.markers_pub, self.diagnostics_pub]
+        self.elements_pub = self._publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
+        self.markers_pub = self._publisher(MarkerArray, MARKERS_TOPIC, reliable)
+        self.diagnostics_pub = self._publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._worker = threading.Thread(
             target=self._run_worker, args=(self._mailbox,), name="maptr-worker", daemon=True
         )
@@ -261,6 +270,12 @@ class MapperNode(LifecycleNode):
         int8_calibration = getattr(self.predictor, "int8_calibration", None)
         if int8_calibration:
             self.get_logger().info(f"int8 backbone and neck: {int8_calibration}")
+
+    def _publisher(self, msg_type: type, topic: str, qos: QoSProfile | int):
+        """A lifecycle publisher (publishes only while active), destroyed by cleanup."""
+        publisher = self.create_lifecycle_publisher(msg_type, topic, qos)
+        self._publishers.append(publisher)
+        return publisher
 
     def _activate(self) -> None:
         """A fresh synchroniser and camera health, the camera subscriptions and the timers."""
@@ -312,7 +327,7 @@ class MapperNode(LifecycleNode):
             self._mailbox.close()
         if self._worker is not None:
             self._worker.join(timeout=WORKER_JOIN_S)
-        for publisher in self._publishers_made:
+        for publisher in self._publishers:
             self.destroy_lifecycle_publisher(publisher)
         if self.tf is not None:
             self.tf.close()
