@@ -125,3 +125,29 @@ def test_a_set_the_worker_has_not_taken_is_replaced_by_a_newer_one_and_counted_d
         "sets_formed": 4, "sets_processed": 1, "sets_dropped": 2,
         "inference_errors": 1, "sets_in_flight": 0,
     }  # fmt: skip
+
+
+def test_drain_drops_the_waiting_set_and_waits_for_the_one_in_progress():
+    """What deactivate does with the mailbox: the set waiting is dropped (counted), the one
+    being processed is finished by the worker before ``drain`` returns."""
+    mailbox = LatestSetMailbox()
+    mailbox.put(_set(1))
+    taken, _ = mailbox.take()  # the worker holds set 1
+    mailbox.put(_set(2))  # set 2 waits
+    finished = threading.Event()
+
+    def finish() -> None:
+        finished.wait()
+        mailbox.done(ok=True)
+
+    worker = threading.Thread(target=finish)
+    worker.start()
+    assert not mailbox.drain(timeout_s=0.05)  # set 1 still in progress
+    finished.set()
+    assert mailbox.drain(timeout_s=30.0)  # the timeout only catches a hang
+    worker.join()
+    assert taken is not None and taken.stamp_ns == 1
+    assert mailbox.accounting() == {
+        "sets_formed": 2, "sets_processed": 1, "sets_dropped": 1,
+        "inference_errors": 0, "sets_in_flight": 0,
+    }  # fmt: skip
