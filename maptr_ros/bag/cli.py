@@ -68,6 +68,11 @@ def _parser() -> argparse.ArgumentParser:
     regress.add_argument("--golden", help="golden output bag to compare frame by frame")
     regress.add_argument("--min-map", type=float, help="fail below this mAP (percent)")
     regress.add_argument("--tolerance", type=float, default=0.1, help="metres an element may move")
+    regress.add_argument(
+        "--min-consistency",
+        type=float,
+        help="fail below this frame-to-frame consistency of the outputs (percent)",
+    )
     regress.add_argument("--json", help="write the report here")
 
     render = verbs.add_parser("render", help="MP4 and PNGs of recorded outputs over the input")
@@ -132,7 +137,10 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 1 if result["problems"] else 0
     if args.verb == "regress":
-        report = regress(args.outputs, args.gt, args.golden, args.min_map, args.tolerance)
+        report = regress(
+            args.outputs, args.gt, args.golden, args.min_map, args.tolerance,
+            min_consistency=args.min_consistency,
+        )  # fmt: skip
         print(report.format())
         if args.json:
             Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))

@@ -24,10 +24,15 @@ from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.elements import MapElement
 from maptr_ros.evaluation import evaluate
 from maptr_ros.evaluation.chamfer import chamfer_distance
+from maptr_ros.evaluation.temporal import Frame, TemporalResult, temporal_figures
+from maptr_ros.frames import make_transform, quaternion_to_matrix
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.messages import msg_to_elements, stamp_to_ns
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC
+from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, TF_TOPIC
 from maptr_ros.stamps import nearest_stamp
+
+#: Frames further apart than this (seconds) belong to different drives (key frames: 0.5 s).
+MAX_GAP_S: float = 1.0
 
 
 @dataclass
@@ -57,11 +62,20 @@ class RegressionReport:
     min_map: float | None
     frame_diffs: list[FrameDiff] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    temporal: TemporalResult | None = None
+    min_consistency: float | None = None
 
     @property
     def map_ok(self) -> bool:
         """mAP at or above the required minimum (or no minimum)."""
         return self.min_map is None or self.map_result.map_pct >= self.min_map
+
+    @property
+    def consistency_ok(self) -> bool:
+        """Frame-to-frame consistency at or above the required minimum (or no minimum)."""
+        if self.min_consistency is None:
+            return True
+        return self.temporal is not None and self.temporal.consistency.pct >= self.min_consistency
 
     @property
     def regressed_frames(self) -> list[FrameDiff]:
@@ -71,7 +85,9 @@ class RegressionReport:
     @property
     def passed(self) -> bool:
         """True when the mAP is high enough, no frame regressed and the bags were readable."""
-        return self.map_ok and not self.regressed_frames and not self.problems
+        return (
+            self.map_ok and self.consistency_ok and not self.regressed_frames and not self.problems
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready summary."""
@@ -81,6 +97,8 @@ class RegressionReport:
             "frames_with_gt": self.frames_with_gt,
             "min_map": self.min_map,
             "map": self.map_result.to_dict(),
+            "min_consistency": self.min_consistency,
+            "temporal": self.temporal.to_dict() if self.temporal is not None else None,
             "regressed_frames": [vars(d) for d in self.regressed_frames],
             "frames_compared": len(self.frame_diffs),
             "problems": self.problems,
@@ -93,6 +111,13 @@ class RegressionReport:
         lines.append(
             f"mAP {self.map_result.map_pct:.2f} over {self.frames_with_gt} frames: {verdict}"
         )
+        if self.temporal is not None:
+            lines.append(self.temporal.format())
+        if self.min_consistency is not None:
+            verdict = (
+                "ok" if self.consistency_ok else f"BELOW the minimum {self.min_consistency:.1f}"
+            )
+            lines.append(f"consistency against the minimum: {verdict}")
         if self.frame_diffs:
             bad = self.regressed_frames
             lines.append(f"golden: {len(self.frame_diffs)} frames compared, {len(bad)} regressed")
@@ -115,13 +140,54 @@ class RegressionReport:
 
 def _frames(
     bag: str | Path, topic: str, T_base_from_bev: np.ndarray, report: ReadReport
-) -> dict[int, list[MapElement]]:
-    """Every ``MapElementArray`` of a topic, by header stamp, as BEV elements."""
+) -> tuple[dict[int, list[MapElement]], dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Every ``MapElementArray`` of a topic, by header stamp, as BEV elements; their element
+    ids where the messages have them; and the ego poses of the bag's ``/tf``
+    (``T_map_from_base``, by stamp)."""
     frames: dict[int, list[MapElement]] = {}
-    for message in read_bag(bag, [topic], report=report):
+    ids: dict[int, np.ndarray] = {}
+    poses: dict[int, np.ndarray] = {}
+    for message in read_bag(bag, [topic, TF_TOPIC], report=report):
         msg = message.decode()
-        frames[stamp_to_ns(msg.header.stamp)] = msg_to_elements(msg, T_base_from_bev)
-    return frames
+        if message.topic == TF_TOPIC:
+            for tf in msg.transforms:
+                if tf.child_frame_id == "base_link":
+                    t, q = tf.transform.translation, tf.transform.rotation
+                    rot = quaternion_to_matrix([q.w, q.x, q.y, q.z])
+                    poses[stamp_to_ns(tf.header.stamp)] = make_transform(rot, [t.x, t.y, t.z])
+            continue
+        stamp = stamp_to_ns(msg.header.stamp)
+        frames[stamp] = msg_to_elements(msg, T_base_from_bev)
+        if msg.elements and all(hasattr(e, "id") for e in msg.elements):
+            ids[stamp] = np.array([e.id for e in msg.elements], dtype=np.uint32)
+    return frames, ids, poses
+
+
+def _temporal(
+    gt_stamps: list[int],
+    preds: dict[str, list[MapElement]],
+    gts: dict[str, list[MapElement]],
+    ids: dict[str, np.ndarray],
+    poses: dict[int, np.ndarray],
+    T_base_from_bev: np.ndarray,
+    window_ns: int,
+) -> TemporalResult | None:
+    """The temporal figures of the output frames with ground truth and an ego pose."""
+    pose_stamps = np.array(sorted(poses), dtype=np.int64)
+    frames: list[Frame] = []
+    drive, last = 0, None
+    for stamp in sorted(gt_stamps):
+        i = nearest_stamp(pose_stamps, stamp, window_ns)
+        if str(stamp) not in preds or i is None:
+            continue
+        if last is not None and stamp - last > MAX_GAP_S * 1e9:
+            drive += 1
+        last = stamp
+        T_map_from_bev = poses[int(pose_stamps[i])] @ T_base_from_bev
+        frames.append(Frame(str(stamp), f"drive {drive}", T_map_from_bev))
+    if len(frames) < 2:
+        return None
+    return temporal_figures(frames, preds, gts, pred_ids=ids or None)
 
 
 def _pair_stamps(a: list[int], b: list[int], window_ns: int) -> dict[int, int]:
@@ -166,14 +232,17 @@ def regress(
     min_map: float | None = None,
     tolerance_m: float = 0.1,
     match_window_s: float = 0.25,
+    min_consistency: float | None = None,
 ) -> RegressionReport:
-    """Score the node's recorded outputs against a bag's ground truth (and a golden run)."""
+    """Score the node's recorded outputs against a bag's ground truth (and a golden run),
+    with their temporal figures where the ground-truth bag has ego poses; ``min_consistency``
+    (percent) fails a frame-to-frame consistency below it."""
     problems: list[str] = []
     reports = {name: ReadReport(Path(p)) for name, p in (("out", output_bag), ("gt", gt_bag))}
     # the outputs were computed from the ground-truth bag: its rig holds for all of them
     T_base_from_bev = rig_from_bag(gt_bag).T_base_from_bev
-    outputs = _frames(output_bag, ELEMENTS_TOPIC, T_base_from_bev, reports["out"])
-    gts = _frames(gt_bag, GT_TOPIC, T_base_from_bev, reports["gt"])
+    outputs, output_ids, _ = _frames(output_bag, ELEMENTS_TOPIC, T_base_from_bev, reports["out"])
+    gts, _, poses = _frames(gt_bag, GT_TOPIC, T_base_from_bev, reports["gt"])
     if not gts:
         msg = f"bag {gt_bag} has no {GT_TOPIC} messages: no ground truth to score against"
         raise BagError(msg)
@@ -182,10 +251,14 @@ def regress(
     gt_by_token = {str(stamp): gts[stamp] for stamp in gts}
     preds = {str(stamp): outputs[pairs[stamp]] for stamp in gts if stamp in pairs}
     result = evaluate(preds, gt_by_token)
+    ids = {str(s): output_ids[pairs[s]] for s in gts if s in pairs and pairs[s] in output_ids}
+    temporal = _temporal(list(gts), preds, gt_by_token, ids, poses, T_base_from_bev, window)
+    if temporal is None:
+        problems.append(f"no temporal figures: fewer than 2 output frames with a {TF_TOPIC} pose")
     diffs: list[FrameDiff] = []
     if golden_bag is not None:
         reports["golden"] = ReadReport(Path(golden_bag))
-        golden = _frames(golden_bag, ELEMENTS_TOPIC, T_base_from_bev, reports["golden"])
+        golden = _frames(golden_bag, ELEMENTS_TOPIC, T_base_from_bev, reports["golden"])[0]
         golden_pairs = _pair_stamps(list(golden), list(outputs), window)
         for stamp in sorted(golden):
             if stamp not in golden_pairs:
@@ -196,4 +269,6 @@ def regress(
             )
     for report in reports.values():
         problems.extend(report.problems)
-    return RegressionReport(len(outputs), len(preds), result, min_map, diffs, problems)
+    return RegressionReport(
+        len(outputs), len(preds), result, min_map, diffs, problems, temporal, min_consistency
+    )

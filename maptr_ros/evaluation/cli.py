@@ -10,7 +10,11 @@ Two routes:
   JSON files for the reference's tools.
 
 Either prints the table (AP per class at each threshold, AP per class, mAP, in percent) and,
-with ``--json OUT``, writes it. ``--pr-plot``, ``--vis-dir`` and ``--video`` draw pictures
+with ``--json OUT``, writes it. Where the samples' scenes and ego poses are known (the
+checkpoint route, or the file route with ``--dataroot`` and ``--version``), it also gives the
+temporal figures (``maptr_ros.evaluation.temporal``: frame-to-frame consistency, id switches
+per 100 frames, C-mAP), printed and under ``"temporal"`` in the JSON; ``--no-temporal``
+leaves them out. ``--pr-plot``, ``--vis-dir`` and ``--video`` draw pictures
 (``maptr_ros.evaluation.plots``).
 """
 
@@ -26,7 +30,14 @@ from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import SCORE_THRESHOLD, MapElement
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.evaluation import plots
+from maptr_ros.evaluation.compare import sample_records
 from maptr_ros.evaluation.evaluator import THRESHOLDS, EvalError, EvalResult, evaluate
+from maptr_ros.evaluation.temporal import (
+    TemporalParams,
+    TemporalResult,
+    frames_from_records,
+    temporal_figures,
+)
 from maptr_ros.formats.reference_json import (
     load_gt_json,
     load_results_json,
@@ -50,7 +61,11 @@ def _parser() -> argparse.ArgumentParser:
 
     model = parser.add_argument_group("from a checkpoint and a dataset")
     model.add_argument("--checkpoint", type=Path, help="checkpoint written by maptr-train")
-    model.add_argument("--dataroot", type=Path, help="nuScenes-format dataset folder")
+    model.add_argument(
+        "--dataroot",
+        type=Path,
+        help="nuScenes-format dataset folder (with --pred/--gt: for the temporal figures)",
+    )
     model.add_argument("--version", help="table folder, e.g. v1.0-trainval or v1.0-mini")
     model.add_argument("--split", default="val", help="split name or 'all' (default: val)")
     model.add_argument("--device", default="auto", help="cpu, cuda, cuda:1 or auto")
@@ -81,6 +96,11 @@ def _parser() -> argparse.ArgumentParser:
         help="Chamfer thresholds in metres (default: 0.5 1.0 1.5)",
     )
     ev.add_argument("--json", type=Path, help="write the table as JSON here")
+    ev.add_argument(
+        "--no-temporal",
+        action="store_true",
+        help="leave out the temporal figures (consistency, id switches, C-mAP)",
+    )
     ev.add_argument(
         "--score-threshold",
         type=float,
@@ -117,6 +137,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> st
     if from_files:
         if args.pred is None or args.gt is None:
             parser.error("--pred and --gt go together")
+        if (args.dataroot is None) != (args.version is None):
+            parser.error("--dataroot and --version go together")
         return "files"
     if args.dataroot is None or args.version is None:
         parser.error("--checkpoint needs --dataroot and --version")
@@ -140,6 +162,24 @@ def _predict_with_checkpoint(
     )
     run = predict_split(args.checkpoint, args.dataroot, args.version, args.split, settings)
     return run.preds, run.gts, run.records
+
+
+def _temporal(
+    args: argparse.Namespace,
+    preds: ElementsByToken,
+    gts: ElementsByToken,
+    records: list[SampleRecord] | None,
+) -> TemporalResult | None:
+    """The temporal figures, where the samples' scenes and poses are known."""
+    if args.no_temporal:
+        return None
+    if records is None:
+        print("temporal figures: need the samples' scenes and ego poses (--dataroot, --version)")
+        return None
+    params = TemporalParams(
+        thresholds=tuple(args.thresholds), score_threshold=_picture_threshold(args)
+    )
+    return temporal_figures(frames_from_records(records), preds, gts, params)
 
 
 def _vis_tokens(spec: Sequence[str], tokens: Sequence[str]) -> list[str]:
@@ -211,11 +251,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 save_results_json(args.save_results, preds, {"checkpoint": str(args.checkpoint)})
             if args.save_gt is not None:
                 save_gt_json(args.save_gt, gts)
+        if records is None and args.dataroot is not None and not args.no_temporal:
+            records = sample_records(args.dataroot, args.version, list(gts))
         result = evaluate(preds, gts, thresholds=args.thresholds)
         print(result.format_table())
+        temporal = _temporal(args, preds, gts, records)
+        if temporal is not None:
+            print(temporal.format())
         if args.json is not None:
+            table = result.to_dict()
+            if temporal is not None:
+                table["temporal"] = temporal.to_dict()
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+            args.json.write_text(json.dumps(table, indent=2) + "\n")
         _pictures(args, result, preds, gts, records)
     except MaptrError as err:
         return report_error("maptr-eval", err)

@@ -21,6 +21,7 @@ import numpy as np
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.data.image_cache import default_cache_root
 from maptr_ros.data.nuscenes import DatasetError, NuScenesReader
+from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.evaluation.bootstrap import BootstrapResult, format_comparison, scene_bootstrap
@@ -77,8 +78,8 @@ def _runs(parser: argparse.ArgumentParser, specs: Sequence[str]) -> dict[str, Pa
     return runs
 
 
-def sample_scenes(dataroot: Path, version: str, tokens: Sequence[str]) -> list[str]:
-    """The scene name of each sample token, from the dataset's tables.
+def sample_records(dataroot: Path, version: str, tokens: Sequence[str]) -> list[SampleRecord]:
+    """The dataset's record of each sample token (its scene, time and ego pose).
 
     Raises:
         EvalError: a token is not a sample of the dataset.
@@ -89,12 +90,21 @@ def sample_scenes(dataroot: Path, version: str, tokens: Sequence[str]) -> list[s
         )
     except DatasetError as err:
         raise EvalError(str(err)) from None
-    scene_of = {r.sample_token: r.scene_name for r in reader.records}
-    missing = [t for t in tokens if t not in scene_of]
+    by_token = {r.sample_token: r for r in reader.records}
+    missing = [t for t in tokens if t not in by_token]
     if missing:
         msg = f"{len(missing)} ground-truth sample(s) not in {dataroot} (first: {missing[0]!r})"
         raise EvalError(msg)
-    return [scene_of[t] for t in tokens]
+    return [by_token[t] for t in tokens]
+
+
+def sample_scenes(dataroot: Path, version: str, tokens: Sequence[str]) -> list[str]:
+    """The scene name of each sample token, from the dataset's tables.
+
+    Raises:
+        EvalError: a token is not a sample of the dataset.
+    """
+    return [r.scene_name for r in sample_records(dataroot, version, tokens)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -138,6 +138,8 @@ class _ClassData:
     pred_scores: np.ndarray  # (Np,) float64
     gt_pts: list[np.ndarray]  # Ng arrays (K_j, 2)
     gt_sample: np.ndarray  # (Ng,) int64
+    pred_index: np.ndarray  # (Np,) int64 position in its sample's list of predictions
+    gt_index: np.ndarray  # (Ng,) int64 position in its sample's list of GT elements
 
 
 def _check_tokens(
@@ -180,15 +182,19 @@ def _gather(
     pred_cls: list[int] = []
     pred_sample: list[int] = []
     pred_score: list[float] = []
+    gt_index: list[int] = []
+    pred_index: list[int] = []
     for s, (token, gt_elements) in enumerate(gts.items()):
         gt_pts += [e.pts_bev for e in gt_elements]
         gt_cls += [e.class_id for e in gt_elements]
         gt_sample += [s] * len(gt_elements)
+        gt_index += range(len(gt_elements))
         elements = preds.get(token, ())
         pred_pts += [e.pts_bev for e in elements]
         pred_cls += [e.class_id for e in elements]
         pred_sample += [s] * len(elements)
         pred_score += [e.score for e in elements]
+        pred_index += range(len(elements))
     # The reference skips predictions of fewer than 2 points.
     usable = np.fromiter(map(len, pred_pts), dtype=np.int64, count=len(pred_pts)) >= 2
     p_cls = np.array(pred_cls, dtype=np.int64)
@@ -196,6 +202,8 @@ def _gather(
     p_score = np.array(pred_score, dtype=np.float64)
     g_cls = np.array(gt_cls, dtype=np.int64)
     g_sample = np.array(gt_sample, dtype=np.int64)
+    p_index = np.array(pred_index, dtype=np.int64)
+    g_index = np.array(gt_index, dtype=np.int64)
     out = []
     for c in range(NUM_CLASSES):
         pm = np.flatnonzero((p_cls == c) & usable)
@@ -207,6 +215,8 @@ def _gather(
                 pred_scores=p_score[pm],
                 gt_pts=[gt_pts[i] for i in gm.tolist()],
                 gt_sample=g_sample[gm],
+                pred_index=p_index[pm],
+                gt_index=g_index[gm],
             )
         )
     return out
@@ -326,12 +336,20 @@ class ClassDetections:
         tp: ``(T, Np)`` float32 true-positive flags at each threshold (false positive
             where 0).
         gt_sample: ``(Ng,)`` int64 sample index of each GT element.
+        matched_gt: ``(T, Np)`` int64 the GT element (index into this class's, as
+            ``gt_sample``) each true positive matched at each threshold, -1 for a false
+            positive; None where not kept (re-scored copies).
+        pred_index: ``(Np,)`` int64 each prediction's position in its sample's list.
+        gt_index: ``(Ng,)`` int64 each GT element's position in its sample's list.
     """
 
     pred_sample: np.ndarray
     pred_scores: np.ndarray
     tp: np.ndarray
     gt_sample: np.ndarray
+    matched_gt: np.ndarray | None = None
+    pred_index: np.ndarray | None = None
+    gt_index: np.ndarray | None = None
 
 
 def match_detections(
@@ -357,7 +375,13 @@ def match_detections(
         tp = np.zeros((len(thresholds), len(data.pred_scores)), dtype=np.float32)
         for k, thr in enumerate(thresholds):
             tp[k] = tp_fp(best_gt, best_dist, rank, thr)[0]
-        out.append(ClassDetections(data.pred_sample, data.pred_scores, tp, data.gt_sample))
+        matched = np.where(tp > 0, best_gt[None, :], -1)
+        out.append(
+            ClassDetections(
+                data.pred_sample, data.pred_scores, tp, data.gt_sample,
+                matched, data.pred_index, data.gt_index,
+            )
+        )  # fmt: skip
     return out
 
 
