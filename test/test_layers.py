@@ -106,6 +106,7 @@ LIGHT_MODULES: tuple[str, ...] = (
     "maptr_ros.evaluation.cli",
     "maptr_ros.evaluation.compare",
     "maptr_ros.evaluation.plots",
+    "maptr_ros.evaluation.temporal",
     "maptr_ros.bag.cli",
     "maptr_ros.ros.camera_input",
     "maptr_ros.runtime.device_policy",

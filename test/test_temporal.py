@@ -214,6 +214,7 @@ def test_maptr_eval_prints_and_saves_the_temporal_figures(tmp_path, capsys) -> N
     assert temporal["id_switches"] >= 0
     # the file route gives the same figures from the dataset's poses, and none without them
     files = ["--pred", str(tmp_path / "r.json"), "--gt", str(tmp_path / "gt.json")]
+    files += ["--score-threshold", "0.0"]
     rc = eval_main([*files, "--dataroot", str(root), "--version", VERSION, "--json", str(out)])
     assert rc == 0 and json.loads(out.read_text())["temporal"] == temporal
     capsys.readouterr()

@@ -159,14 +159,14 @@ class TemporalResult:
         p = self.params
         c, g = self.consistency, self.gt_consistency
         per_class = ", ".join(
-            f"{name} {v:.1f}" for name, v in zip(CLASS_NAMES, c.class_pct, strict=True)
+            f"{name} {_pct(v)}" for name, v in zip(CLASS_NAMES, c.class_pct, strict=True)
         )
         return "\n".join(
             [
                 f"temporal figures ({self.num_frames} frames, {self.num_drives} drive(s), "
                 f"predictions scoring >= {p.score_threshold:g}, ids: {self.ids_source})",
-                f"  consistency: {c.pct:.1f} % of {int(c.counted.sum())} elements seen again "
-                f"within {p.consistency_m:g} m ({per_class}); ground truth {g.pct:.1f} %",
+                f"  consistency: {_pct(c.pct)} of {int(c.counted.sum())} elements seen again "
+                f"within {p.consistency_m:g} m ({per_class}); ground truth {_pct(g.pct)}",
                 f"  id switches: {self.id_switches} ({self.id_switches_per_100:.2f} per 100 "
                 f"frames, matching at {p.switch_threshold_m:g} m)",
                 f"  C-mAP {self.cmap_result.map_pct:.2f} (mAP of the same predictions "
@@ -209,6 +209,11 @@ class TemporalResult:
             },
             "mAP_same_predictions": self.map_result.map_pct,
         }
+
+
+def _pct(value: float) -> str:
+    """A percentage for people, ``n/a`` for nan (nothing counted)."""
+    return "n/a" if np.isnan(value) else f"{value:.1f} %"
 
 
 def consecutive_pairs(frames: Sequence[Frame]) -> list[tuple[Frame, Frame]]:
