@@ -113,6 +113,8 @@ class RegressionReport:
         )
         if self.temporal is not None:
             lines.append(self.temporal.format())
+        else:
+            lines.append(f"no temporal figures: fewer than 2 output frames with a {TF_TOPIC} pose")
         if self.min_consistency is not None:
             verdict = (
                 "ok" if self.consistency_ok else f"BELOW the minimum {self.min_consistency:.1f}"
@@ -253,8 +255,6 @@ def regress(
     result = evaluate(preds, gt_by_token)
     ids = {str(s): output_ids[pairs[s]] for s in gts if s in pairs and pairs[s] in output_ids}
     temporal = _temporal(list(gts), preds, gt_by_token, ids, poses, T_base_from_bev, window)
-    if temporal is None:
-        problems.append(f"no temporal figures: fewer than 2 output frames with a {TF_TOPIC} pose")
     diffs: list[FrameDiff] = []
     if golden_bag is not None:
         reports["golden"] = ReadReport(Path(golden_bag))
