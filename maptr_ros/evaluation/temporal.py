@@ -35,7 +35,7 @@ import numpy as np
 from maptr_ros.classes import CLASS_NAMES, NUM_CLASSES
 from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import SCORE_THRESHOLD, MapElement
-from maptr_ros.evaluation.chamfer import chamfer_distance
+from maptr_ros.evaluation.chamfer import box_distance, chamfer_distance
 from maptr_ros.evaluation.evaluator import (
     EVAL_POINTS,
     THRESHOLDS,
@@ -261,16 +261,33 @@ def pair_consistency(
     pts_a = apply_transform(T_b_from_a, pts_a)[..., :2] if len(pts_a) else pts_a
     class_b = np.array([e.class_id for e in elements_b], dtype=np.int64)
     usable_b = in_b.any(axis=1) & np.array([len(e.pts_bev) >= 2 for e in elements_b], bool)
+    parts_b = [pts_b[j][in_b[j]] for j in range(len(elements_b))]
+    boxes_b = [_box(p) for p in parts_b]
+    lo_b = np.array([b[0] for b in boxes_b]).reshape(-1, 2)
+    hi_b = np.array([b[1] for b in boxes_b]).reshape(-1, 2)
     for i, e in enumerate(elements_a):
         if len(e.pts_bev) < 2 or in_a[i].sum() < params.min_points:
             continue
         counted[e.class_id] += 1
         part = pts_a[i][in_a[i]]
-        for j in np.flatnonzero((class_b == e.class_id) & usable_b).tolist():
-            if chamfer_distance(part, pts_b[j][in_b[j]]) <= params.consistency_m:
+        lo, hi = _box(part)
+        candidates = np.flatnonzero((class_b == e.class_id) & usable_b)
+        # the gap between two point sets' boxes is a lower bound of their Chamfer distance:
+        # the nearest boxes first, none beyond the threshold
+        gaps = box_distance(lo, hi, lo_b[candidates], hi_b[candidates])
+        order = np.argsort(gaps, kind="stable")
+        for j in candidates[order[gaps[order] <= params.consistency_m]].tolist():
+            if chamfer_distance(part, parts_b[j]) <= params.consistency_m:
                 seen[e.class_id] += 1
                 break
     return seen, counted
+
+
+def _box(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bounding box ``(lo, hi)``, each ``(2,)``, of points ``(K, 2)`` (empty: inverted)."""
+    if not len(pts):
+        return np.full(2, np.inf), np.full(2, -np.inf)
+    return pts.min(axis=0), pts.max(axis=0)
 
 
 def consistency(
