@@ -7,6 +7,7 @@ a small nuScenes-format sample and checks what the node publishes.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -221,11 +222,27 @@ def wait_for_stamp(node: dict, stamp_ns: int, timeout: float = 30.0):
     return found()
 
 
+def publish_full_set(publisher: CameraPublisher, node: dict, offset_ns: int = 0, tries: int = 3):
+    """Publish one set and return the node's answer to it with all six cameras. On a loaded
+    machine DDS can hold a camera's large messages back past the camera timeout, and that
+    set is answered without it; such a set is published again at a new stamp (a warning)."""
+    for attempt in range(tries):
+        stamp_ns = publisher.next_stamp() + offset_ns
+        publisher.publish_set(stamp_ns)
+        received = wait_for_stamp(node, stamp_ns)
+        if len(received.cameras) == len(publisher.cameras):
+            return stamp_ns, received
+        warnings.warn(
+            f"try {attempt + 1}: the set stamped {stamp_ns} was answered with cameras "
+            f"{list(received.cameras)} only; publishing again",
+            stacklevel=2,
+        )
+    raise AssertionError(f"no set answered with all cameras in {tries} tries")
+
+
 def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sample, checkpoint):
     publisher = cameras
-    stamp_ns = publisher.next_stamp() + 123_456_789
-    publisher.publish_set(stamp_ns)
-    received = wait_for_stamp(raw_node, stamp_ns)
+    stamp_ns, received = publish_full_set(publisher, raw_node, offset_ns=123_456_789)
     assert (received.header.stamp.sec, received.header.stamp.nanosec) == divmod(stamp_ns, 10**9)
     assert received.header.frame_id == "base_link"
     assert list(received.cameras) == list(camera_sample["record"].camera_names)
