@@ -52,18 +52,19 @@ def network_lidar2img(camera_input: CameraInput, msg: Image | CompressedImage, c
     return frame.image.shape[:2], lidar2img[config.camera_names.index(CAMERA)]
 
 
-@pytest.mark.parametrize(("config_name", "reduction"), [("nano", 4), ("small", 8), ("tiny", 2)])
+@pytest.mark.parametrize(("config_name", "reduction"), [("nano", 1), ("small", 4), ("tiny", 2)])
 def test_the_same_camera_raw_and_compressed_gets_the_same_lidar2img(
     config_name: str, reduction: int
 ) -> None:
     config = get_config(config_name)
-    camera_input = CameraInput(nuscenes_rig(), config.input_size)
+    camera_input = CameraInput(nuscenes_rig(), config.input_size, config.resize_filter)
     camera_input.on_camera_info(CAMERA, camera_info())
     rgb = camera_picture()
     raw_size, raw_l2i = network_lidar2img(camera_input, raw_message(rgb), config)
     jpeg_size, jpeg_l2i = network_lidar2img(camera_input, jpeg_message(rgb), config)
     assert raw_size == (900, 1600)
-    # The JPEG is decoded at a reduced size (libjpeg rounds the size up) ...
+    # The JPEG is decoded at the reduction the resize chain allows (nano's bilinear 1/5:
+    # none; small's area 1/8.33: its two halvings; tiny's bilinear 1/2: one) ...
     assert jpeg_size == (-(-900 // reduction), 1600 // reduction)
     # ... and still projects exactly as the full image: principal points included.
     np.testing.assert_array_equal(jpeg_l2i, raw_l2i)
@@ -77,10 +78,10 @@ def test_the_same_camera_raw_and_compressed_gets_the_same_lidar2img(
 
 
 def test_a_frame_keeps_its_calibrated_intrinsics_and_size() -> None:
-    camera_input = CameraInput(nuscenes_rig(), get_config("nano").input_size)
+    camera_input = CameraInput(nuscenes_rig(), get_config("small").input_size)
     camera_input.on_camera_info(CAMERA, camera_info(800, 450))
     frame = camera_input.frame(CAMERA, jpeg_message(camera_picture(800, 450)), 7, "compressed")
-    assert frame.image.shape == (225, 400, 3)  # decoded at half size for a 320x180 input
+    assert frame.image.shape == (225, 400, 3)  # decoded at half size for a 192x108 input
     assert frame.camera_size == (800, 450) and frame.received_ns == 7
     np.testing.assert_allclose(frame.intrinsics, np.asarray(camera_info(800, 450).k).reshape(3, 3))
     with pytest.raises(InvalidMessageError, match="aspect") as info:

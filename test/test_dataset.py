@@ -258,17 +258,20 @@ def test_cache_checks_the_recorded_image_size(tiny_root, tmp_path):
 def test_fast_jpeg_decode_is_close_and_cached_apart(tmp_path):
     from maptr_ros.camera.preprocess import jpeg_reduction
 
-    assert jpeg_reduction((1600, 900), (320, 180)) == 4
-    assert jpeg_reduction((1600, 900), (800, 450)) == 2
+    assert jpeg_reduction((1600, 900), (320, 180)) == 1  # a box of 5: no 2 x 2 step
+    assert jpeg_reduction((1600, 900), (400, 225)) == 4  # a box of 4
+    assert jpeg_reduction((1600, 900), (192, 108)) == 4  # two halvings, then area
+    assert jpeg_reduction((1600, 900), (800, 450), "bilinear") == 2
+    assert jpeg_reduction((1600, 900), (320, 180), "bilinear") == 1
     assert jpeg_reduction((320, 180), (320, 180)) == 1
     # A smooth picture, like a camera image (the fixture's blocky noise is not).
     yy, xx = np.mgrid[0:900, 0:1600]
     smooth = np.stack([xx * 0.15, yy * 0.25, (xx + yy) * 0.1], -1).astype(np.uint8)
     path = tmp_path / "smooth.jpg"
     cv2.imwrite(str(path), smooth)
-    full = ImageCache(tmp_path / "c").load(path, (320, 180), source_size=(1600, 900))
+    full = ImageCache(tmp_path / "c").load(path, (192, 108), source_size=(1600, 900))
     fast_cache = ImageCache(tmp_path / "c", fast_jpeg=True)
-    fast = fast_cache.load(path, (320, 180), source_size=(1600, 900))
+    fast = fast_cache.load(path, (192, 108), source_size=(1600, 900))
     assert fast_cache.misses == 1  # not served the full decode's file
     assert np.abs(fast.astype(int) - full.astype(int)).mean() < 1.5
 

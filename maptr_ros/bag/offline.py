@@ -81,7 +81,9 @@ def run_offline(
     inference.check_cameras(cameras)
     config = predictor.config
     sync = CameraSynchronizer(cameras, slop_s=sync_slop, timeout_s=1.0, max_skew_s=2.0)
-    camera_messages = CameraMessages(CameraInput(rig, config.input_size), sync)
+    camera_messages = CameraMessages(
+        CameraInput(rig, config.input_size, config.resize_filter), sync
+    )
     report = ReadReport(Path(bag))
     bad: Counter[str] = Counter()
     camera_names = set(cameras)

@@ -107,13 +107,23 @@ def resize_image(
         raise ValueError(msg)
     if resize_filter == "bilinear" or size[0] >= w:
         return cv2.resize(image, tuple(size), interpolation=cv2.INTER_LINEAR)
-    whole_ratio = w % size[0] == 0 and h % size[1] == 0  # a box filter, no halvings
-    while not whole_ratio and w % 2 == h % 2 == 0 and w >= 2 * size[0] and h >= 2 * size[1]:
+    for _ in range(_halvings((w, h), size)):
         w, h = w // 2, h // 2
         image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
     if (w, h) == tuple(size):
         return image
     return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+
+
+def _halvings(source_size: tuple[int, int], size: tuple[int, int]) -> int:
+    """How many exact halvings ``resize_image``'s area filter does before its last step."""
+    w, h = source_size
+    if w % size[0] == 0 and h % size[1] == 0:  # a whole ratio: one box filter, no halvings
+        return 0
+    n = 0
+    while w % 2 == h % 2 == 0 and w >= 2 * size[0] and h >= 2 * size[1]:
+        w, h, n = w // 2, h // 2, n + 1
+    return n
 
 
 def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
@@ -122,14 +132,38 @@ def scale_image(image: np.ndarray, scale: float) -> np.ndarray:
     return resize_image(image, scaled_size(w, h, scale))
 
 
-def jpeg_reduction(source_size: tuple[int, int], size: tuple[int, int]) -> int:
-    """The largest JPEG decode reduction (8, 4, 2, else 1) that still leaves at least ``size``
-    ``(width, height)`` of a ``source_size`` image: decoding at that reduction loses nothing
-    an image resized to ``size`` shows (libjpeg's DCT scaling, several times faster)."""
-    for r in (8, 4, 2):
-        if source_size[0] // r >= size[0] and source_size[1] // r >= size[1]:
-            return r
-    return 1
+def jpeg_reduction(
+    source_size: tuple[int, int], size: tuple[int, int], resize_filter: str = "area"
+) -> int:
+    """The JPEG decode reduction (8, 4, 2, else 1) of a ``source_size`` image bound for
+    ``size`` (both ``(width, height)``) after which ``resize_image`` gives what it gives from
+    the full decode (within the DCT's rounding): the reduced decode enters its chain.
+
+    libjpeg's DCT-scaled decode at 1/r is (nearly: exactly at 1/8, the blocks' DC terms) the
+    mean of r x r blocks, so it may only stand in for steps of ``resize_image``'s chain that
+    are such means: its exact halvings (area, a ratio that is not whole), a factor of a
+    whole-ratio box (area), or bilinear at exactly 1/2 (whose taps average 2 x 2). The source
+    sides must divide by r, so the decode has no partial last row or column. A coarser
+    decode followed by a resize to ``size`` (what this returned before) blurs and shifts the
+    picture: 2.3 grey levels from the full decode, 1600 x 900 to 192 x 108
+    (``scripts/resolution_gap.py``).
+    """
+    w, h = source_size
+    if size[0] >= w or size[1] >= h:
+        return 1
+    if resize_filter == "bilinear":
+        exact_half = (w, h) == (2 * size[0], 2 * size[1])
+        return 2 if exact_half else 1
+    if w % size[0] == 0 and h % size[1] == 0:
+        kx, ky = w // size[0], h // size[1]
+        return next((r for r in (8, 4, 2) if kx % r == 0 and ky % r == 0), 1)
+    return 2 ** min(_halvings(source_size, size), 3)
+
+
+def reduced_size(source_size: tuple[int, int], reduction: int) -> tuple[int, int]:
+    """``(width, height)`` of a ``source_size`` JPEG decoded at ``1 / reduction`` (libjpeg
+    rounds up)."""
+    return -(-source_size[0] // reduction), -(-source_size[1] // reduction)
 
 
 def lidar2img_matrix(

@@ -71,11 +71,12 @@ def read_scaled(
     With ``source_size`` (w, h, as recorded) the decoded size is checked against the record
     (projections are scaled from it): a mismatch raises ``ValueError``. With ``fast_jpeg``
     too, a JPEG is decoded at a reduced size where that still leaves at least ``size``
-    (about 2.5x faster for 1600x900 -> 320x180; pixels differ slightly from a full decode).
+    (the reduction enters ``resize_image``'s chain: the pixels are the full decode's within
+    the DCT's rounding; 1600x900 -> 192x108 decodes at 1/4, about 2.4x faster).
     """
     is_jpeg = path.suffix.lower() in (".jpg", ".jpeg")
     use_r = fast_jpeg and source_size is not None and is_jpeg
-    r = jpeg_reduction(source_size, size) if use_r else 1
+    r = jpeg_reduction(source_size, size, resize_filter) if use_r else 1
     img = read_rgb(path, r)
     if source_size is not None:
         expected = (-(-source_size[0] // r), -(-source_size[1] // r))
@@ -117,7 +118,7 @@ class ImageCache:
 
     def _key_path(self, path: Path, size: tuple[int, int], resize_filter: str) -> Path:
         st = path.stat()
-        mode = "fast" if self.fast_jpeg else "full"
+        mode = "fast-chain" if self.fast_jpeg else "full"  # fast-chain: jpeg_reduction's rule
         key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{size[0]}x{size[1]}|{mode}"
         key += f"|{resize_filter}|{RESIZE_VERSION}"
         digest = hashlib.sha1(key.encode()).hexdigest()

@@ -33,11 +33,17 @@ class CameraInput:
     Args:
         rig: the calibration (extrinsics, and intrinsics used until a CameraInfo arrives).
         input_size: the network's ``(H, W)`` input, to pick the JPEG decode reduction.
+        resize_filter: the network's ``resize_filter``: the reduction is one its resize
+            chain allows (``maptr_ros.camera.preprocess.jpeg_reduction``), so a JPEG reaches
+            the network as its full decode would.
     """
 
-    def __init__(self, rig: RigCalibration, input_size: Sequence[int]) -> None:
+    def __init__(
+        self, rig: RigCalibration, input_size: Sequence[int], resize_filter: str = "area"
+    ) -> None:
         self.rig = rig
         self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.resize_filter = resize_filter
         self._camera_info: dict[str, tuple[np.ndarray, int, int]] = {}
 
     def on_camera_info(self, camera: str, msg: Any) -> None:
@@ -80,14 +86,13 @@ class CameraInput:
         return calib.camera_matrix, calib.width, calib.height
 
     def _jpeg_reduction(self, camera: str) -> int:
-        """The JPEG decode reduction that leaves at least the camera's size in the network."""
+        """The JPEG decode reduction whose decode enters the network's resize chain."""
         try:
             _, width, height = self._calibration(camera)
         except InvalidMessageError:
             return 1
-        return jpeg_reduction(
-            (width, height), network_image_size((width, height), self.input_size)
-        )
+        size = network_image_size((width, height), self.input_size)
+        return jpeg_reduction((width, height), size, self.resize_filter)
 
     @staticmethod
     def _check_aspect(camera: str, image: np.ndarray, full_w: int, full_h: int) -> None:

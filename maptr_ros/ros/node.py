@@ -115,7 +115,13 @@ class MapperNode(Node):
         )
         self._sync_lock = threading.Lock()
         self.camera_messages = CameraMessages(
-            CameraInput(self.rig, self.predictor.config.input_size), self.sync, self._sync_lock
+            CameraInput(
+                self.rig,
+                self.predictor.config.input_size,
+                self.predictor.config.resize_filter,
+            ),
+            self.sync,
+            self._sync_lock,
         )
         self._mailbox = LatestSetMailbox()
 
