@@ -50,12 +50,14 @@ from maptr_ros.camera.preprocess import (
 from maptr_ros.can_bus import can_bus_of_track
 from maptr_ros.data.augment import (
     AugmentConfig,
+    camera_appearance,
+    camera_source_image,
     grid_mask,
     perturb_extrinsics,
     photometric_distortion,
 )
 from maptr_ros.data.dense_targets import DenseTargetConfig, sample_targets
-from maptr_ros.data.image_cache import ImageCache, default_cache_root
+from maptr_ros.data.image_cache import ImageCache, default_cache_root, read_rgb
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.sample_record import SampleRecord
 from maptr_ros.elements import MapElement
@@ -244,7 +246,17 @@ class MapDataset(Dataset):
         for i, path in enumerate(rec.image_paths):
             full = rec.image_sizes[i]
             size = self.image_size or scaled_size(*full, self.image_scale)
-            img = self.cache.load(path, size, full, self.resize_filter)
+            from_source = (
+                aug is not None
+                and aug.source_resolution_prob > 0
+                and rng.uniform() < aug.source_resolution_prob
+            )
+            if from_source:
+                img = self._camera_source_image(path, full, size, rng)
+            else:
+                img = self.cache.load(path, size, full, self.resize_filter)
+            if aug is not None and aug.camera_appearance:
+                img = camera_appearance(img, rng, aug, jpeg=not from_source)
             h, w = img.shape[:2]
             sizes.append((h, w))
             lidar2img.append(lidar2img_matrix(rec.intrinsics[i], T_cam[i], full, (w, h)))
@@ -279,6 +291,15 @@ class MapDataset(Dataset):
             dense = self._dense_targets(rec, elements, camera_mask, sizes, batch.shape[-2:])
             out.update({key: torch.from_numpy(value) for key, value in dense.items()})
         return out
+
+    def _camera_source_image(
+        self, path: Path, source_size: tuple[int, int], size: tuple[int, int], rng
+    ) -> np.ndarray:
+        """``augment.camera_source_image`` of an image file (decoded on every call, not
+        cached; ``read_rgb`` raises ``DatasetFileError`` for an unreadable file)."""
+        return camera_source_image(
+            lambda r: read_rgb(path, r), source_size, size, rng, self.augment, self.resize_filter
+        )
 
     def _dense_targets(
         self,

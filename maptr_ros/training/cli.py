@@ -94,6 +94,12 @@ def _add_data_flags(data: argparse._ArgumentGroup) -> None:
         help="photometric distortion and GridMask on training images (default on)",
     )
     data.add_argument(
+        "--camera-robust",
+        action=argparse.BooleanOptionalAction,
+        help="with --augment, also the camera-appearance augmentations: source resolution, "
+        "JPEG quality, blur, exposure, white balance, noise (default off; docs/training.md)",
+    )
+    data.add_argument(
         "--permutation-group",
         choices=PERMUTATION_GROUPS,
         help="GT orders of polygons: full (paper, default), v2 (reference), fixed (ablation)",

@@ -53,6 +53,9 @@ class TrainConfig:
         sync_bn: under DDP on CUDA, synchronise backbone BatchNorm statistics over the ranks
             (SyncBatchNorm needs CUDA; CPU ranks normalise their own micro-batches).
         augment: random training augmentations of the dataset (photometric, GridMask).
+        camera_robust: with ``augment``, also the camera-appearance augmentations
+            (``maptr_ros.data.augment.CAMERA_ROBUST``: source resolution, JPEG quality, blur,
+            exposure, white balance, noise), for models meant for any camera.
         num_workers: DataLoader worker processes per rank.
         seed: seeds model init, data order and dropout.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
@@ -102,6 +105,7 @@ class TrainConfig:
     freeze_backbone_bn: bool | None = None
     sync_bn: bool = True
     augment: bool = True
+    camera_robust: bool = False
     num_workers: int = 2
     seed: int = 0
     device: str = "auto"

@@ -29,6 +29,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint, model_payload, save_checkpoint
 from maptr_ros.data import dataset as map_dataset
+from maptr_ros.data.augment import CAMERA_ROBUST
 from maptr_ros.data.dense_targets import DenseTargetConfig
 from maptr_ros.model import MapTRConfig, build_model, get_config
 from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
@@ -175,6 +176,8 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             depth=model_config.aux_depth,
         )
 
+    robust = CAMERA_ROBUST if cfg.camera_robust else None  # None: the defaults when training
+
     def make(root: str, split: str, train: bool) -> Dataset:
         return map_dataset.MapDataset(
             root,
@@ -187,6 +190,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             camera_names=model_config.camera_names,
             permutation_group=cfg.permutation_group,
             train=train,
+            augment=robust if train else None,
             pc_range=model_config.pc_range,
             dense_targets=dense if train else None,
         )
