@@ -41,7 +41,11 @@ class SplitPredictions:
 
 @dataclass(frozen=True)
 class InferenceSettings:
-    """How the checkpoint runs: ``Predictor`` settings and the data loading."""
+    """How the checkpoint runs: ``Predictor`` settings and the data loading.
+
+    ``limit``: only the first N samples; ``scenes``: only the samples of the first N scenes
+    (in the dataset's order); both: the first ``limit`` of those.
+    """
 
     device: str = "auto"
     precision: str = "fp32"
@@ -50,6 +54,7 @@ class InferenceSettings:
     workers: int = 2
     limit: int | None = None
     score_threshold: float = 0.0
+    scenes: int | None = None
 
 
 def predict_split(
@@ -95,6 +100,9 @@ def _predict_split(
         verbose=True,
     )
     indices = list(range(len(dataset)))
+    if settings.scenes is not None:
+        names = list(dict.fromkeys(r.scene_name for r in dataset.records))[: settings.scenes]
+        indices = [i for i in indices if dataset.records[i].scene_name in set(names)]
     if settings.limit is not None:
         indices = indices[: settings.limit]
     loader = DataLoader(
