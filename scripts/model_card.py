@@ -172,11 +172,71 @@ def line_summary(stages: list[dict] | None = None) -> list[str]:
     ]
 
 
+#: ``scripts/generalisation.py``'s figure file: the model on fresh seeds at two image sizes.
+GENERALISATION = "generalisation"
+
+
+def _with_interval(node: dict) -> str:
+    low, high = node["interval_90"]
+    return f"{node['mAP']:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _signed_interval(node: dict | None) -> str:
+    if node is None:
+        return ""
+    low, high = node["interval_90"]
+    return f"{node['mAP']:+.1f} [{low:+.1f}, {high:+.1f}]"
+
+
+def generalisation_table(figures: Path = FIGURES) -> list[str]:
+    """mAP on fresh seeds at both image sizes (90 % scene-bootstrap intervals), the paired
+    difference, the worst set of a few scenes, the scene spread; then the worst scenes with
+    links to their pictures."""
+    table = _figure(figures, GENERALISATION)
+    sets = table["sets"]
+    full, low = sets[0]["full_size"], sets[0]["low_size"]
+    size = table["protocol"].rsplit(": ", 1)[-1]
+    header = ["set", "scenes", "samples", f"{full} mAP", f"{low} mAP",
+              f"{full} minus {low}", f"worst {size} at {full}", f"scene mAP at {full}: min / max",
+              f"worst {size} at {low}"]  # fmt: skip
+    rows = []
+
+    def worst(node: dict) -> str:
+        return "" if node["worst_subset"] is None else f"{node['worst_subset']['mAP']:.1f}"
+
+    for s in sets:
+        a, b = s["sizes"][full], s["sizes"][low]
+        spread = a["scene_mAP"].values()
+        rows.append([s["name"], s["scenes"], a["num_samples"], _with_interval(a),
+                     _with_interval(b), _signed_interval(s["difference"]), worst(a),
+                     f"{min(spread):.1f} / {max(spread):.1f}", worst(b)])  # fmt: skip
+    pool = table["pooled"]
+    a, b = pool["sizes"][full], pool["sizes"][low]
+    rows.append([f"pooled, {len(sets)} set(s) (mean of the sets: {a['mean_over_sets']:.1f} / "
+                 f"{b['mean_over_sets']:.1f})", sum(s["scenes"] for s in sets), a["num_samples"],
+                 f"**{_with_interval(a)}**", f"**{_with_interval(b)}**",
+                 _signed_interval(pool["difference"]), worst(a), "", worst(b)])  # fmt: skip
+    lines = _table(header, rows)
+    lines += ["", f"Worst scenes at {full} (their worst sample drawn: predictions over the "
+              "ground truth):", ""]  # fmt: skip
+    for w in table["worst_scenes"]:
+        values = ", ".join(f"{k} {v:.1f}" for k, v in w["mAP"].items())
+        links = []
+        for shown_size, paths in w["pictures"].items():
+            for path in paths:
+                kind = "cameras" if path.endswith("_cameras.jpg") else "BEV"
+                links.append(f"[{kind} {shown_size}](../{path})")
+        lines.append(f"- {w['set']}, {w['scene']}: mAP {values}; sample `{w['sample']}` "
+                     f"(mAP {w['sample_mAP']:.1f}) {' '.join(links)}")  # fmt: skip
+    return lines
+
+
 def regions(figures: Path = FIGURES, stages: list[dict] | None = None) -> dict[str, list[str]]:
     """Every generated region's lines, by name."""
     return {
         "results": results_table(figures),
         "comparison": comparison_table(figures),
+        "generalisation": generalisation_table(figures),
         "stages": stage_table(figures, stages),
         "line": line_summary(stages),
     }
