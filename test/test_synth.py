@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,8 @@ import pytest
 from shapely.geometry import Point
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, NUSCENES_CAMERAS
+from maptr_ros.camera.preprocess import resize_image
+from maptr_ros.data.image_cache import read_rgb
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig
 from maptr_ros.data.synth.writer import generate_dataset, plan_scene
 from maptr_ros.frames import transform_from_pose
@@ -266,3 +269,26 @@ def test_worlds_are_valid_for_many_seeds():
         xy = np.array([p.xy for p in plan.poses])
         assert all(road.contains(Point(p)) for p in xy)
         assert LineString(xy).length > 10.0
+
+
+def test_render_scale_writes_a_camera_of_the_written_size(tmp_path):
+    """Rendered at full size and area-averaged to 320 x 180: the same tables and projections
+    as a plain 320 x 180 set, pictures that are the 1600 x 900 render's."""
+    base = SynthConfig(scenes=1, seed=9101, scene_seconds=0.5)
+    plain = generate_dataset(tmp_path / "plain", replace(base, image_scale=0.2), progress=False)
+    camera = generate_dataset(
+        tmp_path / "camera", replace(base, image_scale=0.2, render_scale=1.0), progress=False
+    )
+    full = generate_dataset(tmp_path / "full", base, progress=False)
+    tables = ("calibrated_sensor.json", "sample_data.json", "ego_pose.json")
+    for name in tables:
+        a = (plain / "v1.0-synth" / name).read_text()
+        assert a == (camera / "v1.0-synth" / name).read_text(), name
+    jpg = sorted((camera / "samples" / "CAM_FRONT").glob("*.jpg"))[0].name
+    read = {r: read_rgb(r / "samples" / "CAM_FRONT" / jpg) for r in (plain, camera, full)}
+    assert read[camera].shape == read[plain].shape == (180, 320, 3)
+    reference = resize_image(read[full], (320, 180), "area")
+    to_camera = np.abs(read[camera].astype(int) - reference).mean()
+    to_plain = np.abs(read[plain].astype(int) - reference).mean()
+    # Measured: 2.0 against 5.3 grey levels (its JPEG at 320 x 180 is most of the 2.0).
+    assert to_camera < 3.0 and to_camera < to_plain / 2, (to_camera, to_plain)

@@ -85,6 +85,12 @@ def _synth_parser() -> argparse.ArgumentParser:
         default=d.image_scale,
         help="written image size relative to 1600x900 (intrinsics follow)",
     )
+    gen.add_argument(
+        "--render-scale",
+        type=float,
+        help="render at this scale, then area-average to --image-scale before the JPEG "
+        "(a camera of the written size; default: render at --image-scale)",
+    )
     gen.add_argument("--scene-seconds", type=float, default=d.scene_seconds, help="scene length")
     gen.add_argument(
         "--night-fraction", type=float, default=d.night_fraction, help="share of low-light scenes"
@@ -114,6 +120,10 @@ def _synth_args_problem(args: argparse.Namespace) -> str | None:
         (args.scenes >= 1, "--scenes must be at least 1"),
         (0 <= args.val_scenes <= args.scenes, "--val-scenes must be in [0, --scenes]"),
         (0.05 <= args.image_scale <= 1.0, "--image-scale must be in [0.05, 1]"),
+        (
+            args.render_scale is None or args.image_scale <= args.render_scale <= 1.0,
+            "--render-scale must be in [--image-scale, 1]",
+        ),
         (args.scene_seconds > 0, "--scene-seconds must be positive"),
         (1 <= args.jpeg_quality <= 100, "--jpeg-quality must be in [1, 100]"),
         (0.0 <= args.night_fraction <= 1.0, "--night-fraction must be in [0, 1]"),
@@ -144,6 +154,7 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
                 seed=args.seed,
                 val_scenes=args.val_scenes,
                 image_scale=args.image_scale,
+                render_scale=args.render_scale,
                 version=args.version,
                 scene_seconds=args.scene_seconds,
                 jpeg_quality=args.jpeg_quality,

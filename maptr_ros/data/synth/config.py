@@ -27,6 +27,10 @@ class SynthConfig:
         seed: master seed; scene ``i`` draws from ``numpy.random.default_rng([seed, i])``.
         val_scenes: how many of the scenes go to the ``val`` split (the last ones).
         image_scale: written images are ``1600 * scale`` x ``900 * scale``; intrinsics follow.
+        render_scale: render at this scale and area-average to ``image_scale`` before the
+            JPEG: what a camera of the written size shows of the full-detail world (the
+            renderer's textures, noise and edges at its own scale, averaged). None: render
+            at ``image_scale`` (coarser textures below 1.0: ``texture.GroundPainter``).
         version: the table folder name (``<out>/<version>/*.json``).
         scene_seconds: duration of each scene.
         keyframe_hz: sample rate (nuScenes key frames: 2 Hz).
@@ -40,6 +44,7 @@ class SynthConfig:
     seed: int = 0
     val_scenes: int = 0
     image_scale: float = 1.0
+    render_scale: float | None = None
     version: str = "v1.0-synth"
     scene_seconds: float = 20.0
     keyframe_hz: float = 2.0

@@ -69,6 +69,14 @@ def scene_cameras(rng: np.random.Generator, image_scale: float) -> dict[str, Cam
     return out
 
 
+def rescaled_camera(camera: CameraModel, image_scale: float, scale: float) -> CameraModel:
+    """``camera`` (written at ``image_scale``) for images at ``scale`` of 1600 x 900."""
+    k = camera.K.copy()
+    k[:2] *= scale / image_scale
+    width, height = round(IMAGE_WIDTH * scale), round(IMAGE_HEIGHT * scale)
+    return CameraModel(camera.name, camera.translation, camera.rotation_wxyz, k, width, height)
+
+
 def lidar_calibration() -> tuple[np.ndarray, np.ndarray]:
     """``LIDAR_TOP`` translation ``(3,)`` and rotation ``(4,)`` (w, x, y, z), sensor to ego."""
     return np.asarray(NUSCENES_LIDAR.translation), np.asarray(NUSCENES_LIDAR.rotation_wxyz)

@@ -23,12 +23,18 @@ import numpy as np
 from tqdm import tqdm
 
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.camera.preprocess import resize_image
 from maptr_ros.data.synth.camera_renderer import SceneRenderer
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
 from maptr_ros.data.synth.lidar import LidarPattern, LidarScanner
 from maptr_ros.data.synth.lighting import scene_lighting
 from maptr_ros.data.synth.mapexp import MapBuilder, make_token
-from maptr_ros.data.synth.sensors import CameraModel, lidar_calibration, scene_cameras
+from maptr_ros.data.synth.sensors import (
+    CameraModel,
+    lidar_calibration,
+    rescaled_camera,
+    scene_cameras,
+)
 from maptr_ros.data.synth.tables import (
     TABLES,
     SceneTables,
@@ -147,7 +153,14 @@ def make_scene(
     plan = plan_scene(config, index)
     world = plan.world
     light = scene_lighting(plan.rng, plan.night)
-    renderer = SceneRenderer(world, plan.cameras, light, plan.rng, config.image_scale)
+    render_scale = config.render_scale or config.image_scale
+    render_cameras = plan.cameras
+    if render_scale != config.image_scale:
+        render_cameras = {
+            n: rescaled_camera(c, config.image_scale, render_scale)
+            for n, c in plan.cameras.items()
+        }
+    renderer = SceneRenderer(world, render_cameras, light, plan.rng, render_scale)
     key = f"synth/{config.seed}"
     name = scene_name(index)
     st = SceneTables(key, index, name, plan.location, plan.offset)
@@ -158,6 +171,11 @@ def make_scene(
     for k, pose in enumerate(plan.poses):
         ts = timestamp_us(index, pose.t)
         images = renderer.render(pose)
+        if render_scale != config.image_scale:  # a camera of the written size: area average
+            images = {
+                n: resize_image(im, (plan.cameras[n].width, plan.cameras[n].height), "area")
+                for n, im in images.items()
+            }
         files = _write_images(out, st, images, plan.cameras, ts, config.jpeg_quality)
         points = scanner.scan(
             pose.T_global_from_ego() @ T_ego_from_lidar,
