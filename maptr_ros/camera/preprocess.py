@@ -17,6 +17,11 @@ path:
   every source pixel when shrinking (what ``small`` and the older maptr_ros models were
   trained on). They are then normalised into ``(3, H, W)`` float32 and zero-padded at the
   bottom and right, which moves no pixel.
+* A JPEG is decoded at a reduced size only by ``jpeg_reduction``'s rule, whose decode enters
+  ``resize_image``'s chain: the dataset (the file decoded in full), the ``Predictor`` (any
+  decoded image) and the node (a compressed message decoded reduced) give one camera image
+  the same network input, exactly or within the DCT's rounding
+  (``test/test_input_resolution.py``).
 
 The random augmentations of training are in ``maptr_ros.data.augment``.
 """
