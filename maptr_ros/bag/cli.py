@@ -1,4 +1,5 @@
-"""``maptr-bag``: convert nuScenes to rosbag2, replay through the node, run offline, regress."""
+"""``maptr-bag``: convert nuScenes to rosbag2, replay through the node, run offline, regress,
+make a training dataset from recordings and a Lanelet2 map."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maptr_ros.bag.convert import convert
+from maptr_ros.bag.dataset import SYNC_TOLERANCE_S, DatasetOptions, write_dataset
 from maptr_ros.bag.errors import BagError
 from maptr_ros.bag.output_video import render_outputs
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.bag.regress import regress
 from maptr_ros.bag.replay import replay
 from maptr_ros.camera.rig_calibration import save_calibration
+from maptr_ros.data.lanelet2_map import parse_origin
 from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.errors import MaptrError, report_error
 
@@ -68,6 +71,11 @@ def _parser() -> argparse.ArgumentParser:
     regress.add_argument("--golden", help="golden output bag to compare frame by frame")
     regress.add_argument("--min-map", type=float, help="fail below this mAP (percent)")
     regress.add_argument("--tolerance", type=float, default=0.1, help="metres an element may move")
+    regress.add_argument(
+        "--min-consistency",
+        type=float,
+        help="fail below this frame-to-frame consistency of the outputs (percent)",
+    )
     regress.add_argument("--json", help="write the report here")
 
     render = verbs.add_parser("render", help="MP4 and PNGs of recorded outputs over the input")
@@ -77,10 +85,40 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--pictures", type=int, default=3, help="PNG frames to write (3)")
     render.add_argument("--score-threshold", type=float, default=SCORE_THRESHOLD, help=SCORE_HELP)
 
+    _add_dataset_parser(verbs)
+
     calib = verbs.add_parser("calibration", help="write a bag's rig calibration as YAML")
     calib.add_argument("bag", help="input bag")
     calib.add_argument("--out", required=True, help="calibration YAML to write")
     return parser
+
+
+def _add_dataset_parser(verbs: argparse._SubParsersAction) -> None:
+    data = verbs.add_parser(
+        "dataset", help="a nuScenes-format training dataset from recorded bags and a Lanelet2 map"
+    )
+    data.add_argument("--bag", action="append", required=True, help="input bag (repeat)")
+    data.add_argument("--map", required=True, help="Lanelet2 map (.osm)")
+    data.add_argument(
+        "--origin", help="LAT,LON of the map frame's origin (UTM); default: local_x/local_y tags"
+    )
+    data.add_argument("--out", required=True, help="dataset root to create")
+    data.add_argument("--version", default="v1.0-recorded", help="table folder (%(default)s)")
+    data.add_argument("--rate", type=float, default=2.0, help="samples per second (2, nuScenes')")
+    data.add_argument("--map-frame", default="map", help="localisation's parent frame (map)")
+    data.add_argument("--base-frame", default="base_link", help="the vehicle frame (base_link)")
+    data.add_argument(
+        "--cameras",
+        help="comma-separated cameras to take, in this order, each NAME or NAME=CHANNEL to rename "
+        "it in the dataset (e.g. cam_front=CAM_FRONT; default: every camera, names kept)",
+    )
+    data.add_argument("--val-fraction", type=float, default=0.0, help="share of scenes in val")
+    data.add_argument("--classes", help="YAML class table overriding the default (docs/data.md)")
+    data.add_argument(
+        "--sync-tolerance", type=float, default=SYNC_TOLERANCE_S,
+        help=f"largest image stamp distance from the sample's, s ({SYNC_TOLERANCE_S})",
+    )  # fmt: skip
+    data.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 SCORE_HELP = f"leave out elements scoring below this (default {SCORE_THRESHOLD})"
@@ -132,7 +170,10 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 1 if result["problems"] else 0
     if args.verb == "regress":
-        report = regress(args.outputs, args.gt, args.golden, args.min_map, args.tolerance)
+        report = regress(
+            args.outputs, args.gt, args.golden, args.min_map, args.tolerance,
+            min_consistency=args.min_consistency,
+        )  # fmt: skip
         print(report.format())
         if args.json:
             Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
@@ -145,6 +186,20 @@ def _run(args: argparse.Namespace) -> int:
         print(f"wrote {summary.video} ({summary.frames} frames) and {len(summary.pictures)} PNGs")
         for problem in summary.problems:
             print(f"problem: {problem}", file=sys.stderr)
+        return 0
+    if args.verb == "dataset":
+        cameras = [c.strip() for c in (args.cameras or "").split(",") if c.strip()]
+        options = DatasetOptions(
+            version=args.version, rate_hz=args.rate, map_frame=args.map_frame,
+            base_frame=args.base_frame,
+            cameras=tuple(c.partition("=")[0] for c in cameras),
+            channels={c.partition("=")[0]: c.partition("=")[2] for c in cameras if "=" in c},
+            val_fraction=args.val_fraction,
+            origin=parse_origin(args.origin) if args.origin else None,
+            classes=args.classes, sync_tolerance_s=args.sync_tolerance,
+        )  # fmt: skip
+        summary = write_dataset(args.bag, args.map, args.out, options, progress=not args.quiet)
+        print(summary.format())
         return 0
     save_calibration(args.out, rig_from_bag(args.bag))
     print(f"wrote {args.out}")
