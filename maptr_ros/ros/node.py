@@ -288,8 +288,11 @@ class MapperNode(LifecycleNode):
                 max_skew_s=p("max_stamp_skew"),
                 min_cameras=p("min_cameras"),
             )
+        config = self.predictor.config
         self.camera_messages = CameraMessages(
-            CameraInput(self.rig, self.predictor.config.input_size), self.sync, self._sync_lock
+            CameraInput(self.rig, config.input_size, config.resize_filter),
+            self.sync,
+            self._sync_lock,
         )
         self.health = CameraHealth(self.cameras)
         self.inputs = self._subscribe_inputs()
