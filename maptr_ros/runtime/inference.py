@@ -113,11 +113,19 @@ class _Features(nn.Module):
 
 
 class _Int8Features(nn.Module):
-    """Stage 1 of the ``int8`` path: the quantised backbone + neck (float32 in and out)."""
+    """Stage 1 of the ``int8`` path: the quantised backbone + neck, float32 in; out in
+    ``dtype``, the precision of the stages after it (None: float32).
 
-    def __init__(self, quantized: nn.Module) -> None:
+    Under bf16 the features leave in bf16: the encoder keeps its BEV queries in the
+    features' dtype, so float32 features would run the whole encoder and decoder residual
+    stream in float32, every bf16 linear casting its input and its output back (the
+    ``copy_`` at the top of the int8-bf16 profile).
+    """
+
+    def __init__(self, quantized: nn.Module, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.quantized = quantized
+        self.dtype = dtype
 
     def forward(self, images: torch.Tensor, camera_mask: torch.Tensor) -> torch.Tensor:
         b, n_cam = images.shape[:2]
@@ -126,6 +134,8 @@ class _Int8Features(nn.Module):
         x = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
         use_int8_engine()
         feats = self.quantized(x)  # (B * N_cam, C, Hf, Wf) float32
+        if self.dtype is not None:
+            feats = feats.to(self.dtype)
         return feats.reshape(b, n_cam, *feats.shape[1:])
 
 
@@ -212,7 +222,7 @@ class InferenceModel:
             quantized = quantize_backbone_neck(
                 model, calibration, features or detect_cpu_features()
             )
-            features_stage = _Int8Features(quantized)
+            features_stage = _Int8Features(quantized, precision_dtype(precision))
             del net.backbone, net.neck  # the float copies are not used
         modules = {
             "features": features_stage.eval(),
