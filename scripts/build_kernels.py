@@ -16,7 +16,9 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE = ROOT / "maptr_ros" / "model" / "csrc" / "sampling.cpp"
+CSRC = ROOT / "maptr_ros" / "model" / "csrc"
+#: The extension's sources; ``sampling.cpp`` defines the module.
+SOURCES = (CSRC / "sampling.cpp", CSRC / "attention.cpp")
 NAME = "maptr_ros.model._sampling_ext"
 
 
@@ -27,7 +29,7 @@ def build() -> None:
 
     extension = CppExtension(
         NAME,
-        [str(SOURCE.relative_to(ROOT))],
+        [str(source.relative_to(ROOT)) for source in SOURCES],
         extra_compile_args=["-O3", "-fopenmp"],
         extra_link_args=["-fopenmp"],
     )

@@ -4,7 +4,8 @@
 ``grid_sample``: every query samples a few learned offsets around its reference point on a
 feature map, bilinearly, and sums them with learned weights. ``TemporalSelfAttention`` is
 BEVFormer's variant on the BEV map, as the reference runs it without a previous BEV.
-``SelfAttention`` is plain multi-head attention through ``scaled_dot_product_attention``.
+``SelfAttention`` is plain multi-head attention through ``scaled_dot_product_attention``, or
+in bf16 on CPUs with AVX-512-BF16 the fused kernel of ``maptr_ros.model.kernels``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from maptr_ros.model.kernels import kernels_for
+from maptr_ros.model.kernels import attention_kernel, kernels_for
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -268,17 +269,39 @@ class SelfAttention(nn.Module):
         Queries and keys carry the positional encoding, values do not. ``attn_mask (Q, Q)``
         bool, True where query i may attend to key j (None: all).
         """
-        b, q, c = query.shape
         qk = query if query_pos is None else query + query_pos
+        dropout = self.dropout if self.training else 0.0
+        out = multi_head_attention(
+            self.q_proj(qk), self.k_proj(qk), self.v_proj(query), self.num_heads, attn_mask, dropout
+        )
+        return query + self.out_proj(out)
 
-        def heads(x: torch.Tensor) -> torch.Tensor:
-            return x.view(b, q, self.num_heads, c // self.num_heads).transpose(1, 2)
 
-        out = functional.scaled_dot_product_attention(
-            heads(self.q_proj(qk)),
-            heads(self.k_proj(qk)),
-            heads(self.v_proj(query)),
-            attn_mask=attn_mask,
-            dropout_p=self.dropout if self.training else 0.0,
-        )  # (B, heads, Q, C/heads)
-        return query + self.out_proj(out.transpose(1, 2).reshape(b, q, c))
+def multi_head_attention(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    heads: int,
+    attn_mask: torch.Tensor | None = None,
+    dropout_p: float = 0.0,
+) -> torch.Tensor:
+    """Scaled dot-product attention per head of ``q (B, L, C)`` over ``k, v (B, S, C)``
+    (head ``h`` on channels ``[h * C / heads, (h + 1) * C / heads)``) -> ``(B, L, C)``.
+
+    The fused bf16 kernel where it can run (bf16 CPU tensors, no mask, no dropout, no
+    autograd, a CPU with AVX-512-BF16: ``maptr_ros.model.kernels.attention_kernel``), else
+    ``scaled_dot_product_attention``, its oracle.
+    """
+    b, length, c = q.shape
+    if attn_mask is None and dropout_p == 0.0:
+        ext = attention_kernel(q, k, v, heads)
+        if ext is not None:
+            return ext.attention_bf16(q, k, v, heads, (c // heads) ** -0.5)
+
+    def split(x: torch.Tensor) -> torch.Tensor:  # (B, L, C) -> (B, heads, L, C / heads)
+        return x.view(b, x.shape[1], heads, c // heads).transpose(1, 2)
+
+    out = functional.scaled_dot_product_attention(
+        split(q), split(k), split(v), attn_mask=attn_mask, dropout_p=dropout_p
+    )  # (B, heads, L, C/heads)
+    return out.transpose(1, 2).reshape(b, length, c)

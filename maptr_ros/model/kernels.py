@@ -7,7 +7,8 @@ another version of the kernels, the network runs its PyTorch sampling, the oracl
 kernels, and says so once (a ``logging`` warning on the first use).
 
 The kernels run only where they can stand in for the PyTorch path: CPU tensors, no autograd
-(they have no backward), and not while tracing, compiling or exporting to ONNX. They are off
+(they have no backward), and not while tracing, compiling or exporting to ONNX; the fused
+bf16 self-attention (``csrc/attention.cpp``) also needs a CPU with AVX-512-BF16. They are off
 when the environment variable ``MAPTR_KERNELS`` is ``0``, and inside ``pytorch_sampling()``
 (the tests compare both paths, ``maptr-bench`` times both).
 """
@@ -24,7 +25,7 @@ from types import ModuleType
 import torch
 
 #: The interface version the Python side expects (``kKernelVersion`` in ``sampling.cpp``).
-KERNEL_VERSION = 1
+KERNEL_VERSION = 2
 #: The environment variable that turns the kernels off (``0``).
 ENV_SWITCH = "MAPTR_KERNELS"
 EXTENSION = "maptr_ros.model._sampling_ext"
@@ -99,3 +100,26 @@ def kernels_for(*tensors: torch.Tensor) -> ModuleType | None:
     if torch.jit.is_tracing() or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
         return None
     return extension()
+
+
+#: Head sizes the fused attention takes: multiples of 16 channels, up to 128.
+ATTENTION_HEAD_DIMS = range(16, 129, 16)
+
+
+def attention_kernel(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int
+) -> ModuleType | None:
+    """The extension if its fused bf16 attention can replace ``scaled_dot_product_attention``
+    for ``q (B, L, C)``, ``k, v (B, S, C)`` in ``heads`` heads (no mask, no dropout: the
+    caller's part), else None: bf16 tensors, a head size in ``ATTENTION_HEAD_DIMS``, at least
+    one key, and a CPU with AVX-512-BF16."""
+    if any(t.dtype != torch.bfloat16 or t.dim() != 3 for t in (q, k, v)):
+        return None
+    if q.shape[2] % heads or q.shape[2] // heads not in ATTENTION_HEAD_DIMS or k.shape[1] == 0:
+        return None
+    ext = kernels_for(q, k, v)
+    if ext is None:
+        return None
+    if "attention" not in _state:
+        _state["attention"] = bool(ext.attention_supported())
+    return ext if _state["attention"] else None

@@ -19,6 +19,8 @@
 
 #include <torch/extension.h>
 
+#include "attention.h"
+
 #include <ATen/Parallel.h>
 
 #include <cmath>
@@ -29,7 +31,7 @@
 namespace {
 
 // Bumped whenever an interface changes; the Python loader refuses a build with another value.
-constexpr int64_t kKernelVersion = 1;
+constexpr int64_t kKernelVersion = 2;
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define MAPTR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
@@ -296,4 +298,10 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
         "value (B, S, C) f32|bf16, index and weights (B, heads, cells, N_cam, taps) "
         "-> (B, cells, C) float32",
         py::arg("value"), py::arg("index"), py::arg("weights"));
+  m.def("attention_supported", &maptr::attention_supported,
+        "whether this CPU runs attention_bf16 (AVX-512-BF16)");
+  m.def("attention_bf16", &maptr::attention_bf16,
+        "softmax(q k^T * scale) v per head, no mask: q (B, L, C), k and v (B, S, C) bfloat16, "
+        "C / heads a multiple of 16 up to 128 -> (B, L, C) bfloat16",
+        py::arg("q"), py::arg("k"), py::arg("v"), py::arg("heads"), py::arg("scale"));
 }
