@@ -23,15 +23,25 @@ from test_model import MICRO  # a 3x5 feature map per camera, a 20x10 BEV grid
 
 from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.model import kernels as kernels_module
-from maptr_ros.model.attention import DeformableAttention, TemporalSelfAttention, sample
+from maptr_ros.model.attention import (
+    DeformableAttention,
+    TemporalSelfAttention,
+    multi_head_attention,
+    sample,
+)
 from maptr_ros.model.example_inputs import example_inputs
-from maptr_ros.model.kernels import kernels_for, pytorch_sampling
+from maptr_ros.model.kernels import attention_kernel, kernels_for, pytorch_sampling
 
 EXT = kernels_module.extension(warn=False)
 needs_kernels = pytest.mark.skipif(
     EXT is None,
     reason=f"fused CPU kernels not built ({kernels_module.unavailable_reason()}); "
     "scripts/setup_env.sh builds them",
+)
+
+needs_bf16_attention = pytest.mark.skipif(
+    EXT is None or not EXT.attention_supported(),
+    reason="the fused bf16 attention needs the built kernels and a CPU with AVX-512-BF16",
 )
 
 FP32_TOL = 1e-5
@@ -200,6 +210,98 @@ def test_whole_network_agrees_through_the_kernels() -> None:
     slow = _pytorch(model, images, lidar2img)
     for a, b in zip(fast, slow, strict=True):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
+
+
+def _sdpa_fp32(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int) -> torch.Tensor:
+    with pytorch_sampling():
+        return multi_head_attention(q.float(), k.float(), v.float(), heads)
+
+
+@needs_bf16_attention
+@pytest.mark.parametrize(
+    ("batch", "length", "keys", "channels", "heads", "spread"),
+    [
+        (1, 300, 300, 256, 4, 1.0),  # nano's head size, more rows than one task
+        (2, 37, 53, 64, 2, 1.0),  # batch 2, keys not a multiple of 16, cross-attention shapes
+        (1, 1, 1, 128, 1, 1.0),  # one query, one key: the value itself
+        (3, 20, 20, 256, 8, 1.0),  # tiny's head size (32)
+        (1, 50, 70, 64, 4, 12.0),  # peaked softmax: scores spread over hundreds
+        (1, 0, 5, 64, 4, 1.0),  # no queries
+    ],
+)
+def test_fused_attention_equals_scaled_dot_product(
+    batch: int, length: int, keys: int, channels: int, heads: int, spread: float
+) -> None:
+    gen = torch.Generator().manual_seed(length + keys)
+    q = (torch.randn(batch, length, channels, generator=gen) * spread).bfloat16()
+    k = (torch.randn(batch, keys, channels, generator=gen) * spread).bfloat16()
+    v = torch.randn(batch, keys, channels, generator=gen).bfloat16()
+    assert attention_kernel(q, k, v, heads) is not None
+    fast = _kernel(multi_head_attention, q, k, v, heads)
+    slow = _pytorch(multi_head_attention, q, k, v, heads)
+    assert fast.dtype == torch.bfloat16 and fast.shape == slow.shape == (batch, length, channels)
+    if length == 0:
+        return
+    exact = _sdpa_fp32(q, k, v, heads)
+    scale = float(v.float().abs().max())
+    torch.testing.assert_close(fast.float(), slow.float(), atol=1e-2 * scale, rtol=0)
+    assert (fast.float() - exact).abs().max() <= (slow.float() - exact).abs().max() * 1.1 + 1e-3
+    if keys == 1:  # softmax over one key is 1: the output is the value, exactly
+        assert torch.equal(fast, v.expand_as(fast))
+
+
+@needs_bf16_attention
+def test_fused_attention_extreme_scores() -> None:
+    """Scores of +-1e4 (one key takes all), equal scores (a plain mean), huge values."""
+    q = torch.zeros(1, 4, 32)
+    q[0, 0, 0] = 100.0
+    k = torch.zeros(1, 40, 32)
+    k[0, 7, 0] = 100.0
+    k[0, 8, 0] = -100.0
+    v = torch.randn(1, 40, 32) * 1e4
+    q, k, v = q.bfloat16(), k.bfloat16(), v.bfloat16()
+    fast = _kernel(multi_head_attention, q, k, v, 1)
+    assert torch.isfinite(fast).all()
+    assert torch.equal(fast[0, 0], v[0, 7])  # softmax is one-hot: e^-1e4 is 0
+    mean = v.float().mean(1)  # rows 1-3: all scores 0 -> the mean of the values
+    torch.testing.assert_close(fast[0, 1:].float(), mean.expand(3, -1), atol=1e-2 * 1e4, rtol=1e-2)
+
+
+@needs_bf16_attention
+def test_decoder_bf16_through_the_fused_attention() -> None:
+    torch.manual_seed(0)
+    model = build_model(MICRO).eval()
+    for module in model.modules():
+        if hasattr(module, "attention_weights"):
+            torch.nn.init.normal_(module.attention_weights.weight, std=0.05)
+    bev = torch.randn(2, MICRO.embed_dims, MICRO.bev_h, MICRO.bev_w)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        fast = _kernel(model.decoder, bev)
+        slow = _pytorch(model.decoder, bev)
+    exact = _pytorch(model.decoder, bev)
+    # Points within the bf16 paths' 2e-2; logits (about -4.6 from the prior) within 2 ulps of
+    # bf16 at that scale.
+    for a, b, ref, tol in zip(fast, slow, exact, (6.25e-2, 2e-2), strict=True):
+        torch.testing.assert_close(a.float(), b.float(), atol=tol, rtol=0)
+        torch.testing.assert_close(a.float(), ref.float(), atol=tol, rtol=0)
+
+
+def test_the_attention_cases_left_to_pytorch() -> None:
+    q = torch.zeros(1, 4, 64, dtype=torch.bfloat16)
+    assert attention_kernel(q.float(), q.float(), q.float(), 4) is None  # fp32
+    assert attention_kernel(q, q, q, 8) is None  # head size 8
+    assert attention_kernel(q, q[:, :0], q[:, :0], 4) is None  # no keys
+    with pytorch_sampling():
+        assert attention_kernel(q, q, q, 4) is None
+    # With a mask the module runs scaled_dot_product_attention: same result as without one
+    # that allows everything.
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 6, 64, generator=gen).bfloat16()
+    allow = torch.ones(6, 6, dtype=torch.bool)
+    with torch.no_grad():
+        masked = multi_head_attention(x, x, x, 4, allow)
+        unmasked = multi_head_attention(x, x, x, 4)
+    torch.testing.assert_close(masked.float(), unmasked.float(), atol=2e-2, rtol=0)
 
 
 def test_the_switch_and_the_cases_the_kernels_leave_to_pytorch(monkeypatch) -> None:
