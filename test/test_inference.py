@@ -32,7 +32,7 @@ from maptr_ros.camera.preprocess import CameraView, camera_set_inputs
 from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES, render_calibration_images
 from maptr_ros.export import main as export_main
-from maptr_ros.model import build_model, get_config
+from maptr_ros.model import build_model, get_config, kernels
 from maptr_ros.model.attention import DeformableAttention
 from maptr_ros.model.example_inputs import example_inputs
 from maptr_ros.model.kernels import pytorch_sampling
@@ -377,14 +377,31 @@ def test_deformable_attention_samples_every_head_in_one_call():
     assert counts[2] == counts[8]
 
 
-def test_decoder_self_attention_runs_the_fused_kernel_in_bf16(small_model):
+def test_decoder_self_attention_runs_a_fused_kernel_in_bf16(small_model):
+    """In bf16 the decoder's self-attention never takes the math path of
+    ``scaled_dot_product_attention``: the fused kernel of ``maptr_ros.model.kernels`` where it
+    runs (built, AVX-512-BF16), else PyTorch's flash kernel."""
     runner = InferenceModel(small_model, "eager", "bf16")
     bev = torch.randn(1, small_model.config.embed_dims, small_model.config.bev_h, 20)
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        runner.stages["decode"](bev)
-    names = {event.key for event in prof.key_averages()}
-    assert "aten::_scaled_dot_product_flash_attention_for_cpu" in names
-    assert "aten::_scaled_dot_product_attention_math" not in names
+
+    def operators() -> set[str]:
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            runner.stages["decode"](bev)
+        return {event.key for event in prof.key_averages()}
+
+    flash, math = (
+        "aten::_scaled_dot_product_flash_attention_for_cpu",
+        "aten::_scaled_dot_product_attention_math",
+    )
+    with pytorch_sampling():
+        names = operators()
+    assert flash in names and math not in names
+    ext = kernels.extension(warn=False)
+    names = operators()
+    if ext is not None and ext.attention_supported():
+        assert not any("scaled_dot_product" in name for name in names)
+    else:
+        assert flash in names and math not in names
 
 
 @needs_compiler

@@ -26,6 +26,7 @@ from maptr_ros.model import kernels as kernels_module
 from maptr_ros.model.attention import (
     DeformableAttention,
     TemporalSelfAttention,
+    deform_attend,
     multi_head_attention,
     sample,
 )
@@ -105,6 +106,41 @@ def test_deformable_kernel_edge_points() -> None:
     far = torch.full((1, 3, 2, 1, 2), 5.0)
     out = _kernel(sample, value[:1], (4, 6), far, torch.ones(1, 3, 2, 1))
     assert torch.equal(out, torch.zeros_like(out))
+
+
+@needs_kernels
+@pytest.mark.parametrize("seed", range(8))
+def test_deform_attend_kernel_equals_pytorch(seed: int) -> None:
+    """Softmax over runs of points, locations from reference points and offsets in cells,
+    samples and sum in one pass: against the same steps in PyTorch."""
+    value, shape, grid, _ = _random_case(seed)
+    gen = torch.Generator().manual_seed(100 + seed)
+    b, q, heads, points, _ = grid.shape
+    reference = torch.rand(b, q, 2, generator=gen) * 1.4 - 0.2
+    offsets = torch.randn(b, q, heads, points, 2, generator=gen) * 3.0
+    logits = torch.randn(b, q, heads, points, generator=gen) * 4.0
+    group = points // 2 if points % 2 == 0 and points > 1 else points  # two slots, or one
+    scale = group / points
+    args = (shape, reference, offsets, logits, group, scale)
+    ref = _pytorch(deform_attend, value, *args)
+    out = _kernel(deform_attend, value, *args)
+    assert out.dtype == torch.float32 and out.shape == ref.shape == (b, q, value.shape[2])
+    torch.testing.assert_close(out, ref, atol=FP32_TOL, rtol=0)
+    value16, offsets16, logits16 = value.bfloat16(), offsets.bfloat16(), logits.bfloat16()
+    args16 = (shape, reference, offsets16, logits16, group, scale)
+    out16 = _kernel(deform_attend, value16, *args16)
+    ref16 = _pytorch(deform_attend, value16, *args16)
+    assert out16.dtype == torch.bfloat16  # written in the values' dtype, rounded once
+    scale_v = float(value.abs().max()) if value.numel() else 1.0
+    torch.testing.assert_close(out16.float(), ref16.float(), atol=1e-2 * scale_v, rtol=0)
+
+
+@needs_kernels
+def test_deform_attend_rejects_bad_groups() -> None:
+    value = torch.randn(1, 12, 8)
+    offsets, logits = torch.zeros(1, 2, 2, 4, 2), torch.zeros(1, 2, 2, 4)
+    with pytest.raises(RuntimeError, match="groups"):
+        EXT.deform_attend(value, 3, 4, torch.zeros(1, 2, 2), offsets, logits, 3, 1.0)
 
 
 def _attention_inputs(b: int, q: int, c: int, h: int, w: int, seed: int) -> tuple:
@@ -193,9 +229,36 @@ def test_gkt_kernels_with_no_cells_and_bad_index() -> None:
     assert out.shape == (2, 0, 8)
     out = EXT.gkt_reference(value, index, torch.zeros(2, 0, 60), torch.zeros(2, 0, 6))
     assert out.shape == (2, 0, 8)
+    none_valid = torch.zeros(index.shape, dtype=torch.bool)
+    out = EXT.gkt_masked(value, index, none_valid, torch.zeros(2, 0, 60))
+    assert out.shape == (2, 0, 8)
     bad = torch.full((1, 4, 1, 1, 1), 30, dtype=torch.long)
     with pytest.raises(RuntimeError, match="outside"):
         EXT.gkt_weighted(value[:1], bad, torch.ones(bad.shape))
+    with pytest.raises(RuntimeError, match="outside"):
+        EXT.gkt_masked(value[:1], bad, bad >= 0, torch.ones(1, 1, 4))
+
+
+@needs_kernels
+def test_gkt_masked_kernel_softmax_per_camera() -> None:
+    """The masked softmax: over each camera's valid taps, the mean over the cameras with any
+    valid tap; a camera without one adds nothing; a cell no camera sees is zero."""
+    gen = torch.Generator().manual_seed(0)
+    value = torch.randn(1, 20, 4, generator=gen)
+    index = torch.randint(0, 20, (1, 1, 3, 2, 3), generator=gen)
+    # cell 0: one camera sees it, cell 1: two, cell 2: none
+    valid = torch.tensor([[[1, 1, 0], [0, 0, 0]], [[1, 0, 1], [0, 1, 1]], [[0, 0, 0], [0, 0, 0]]])
+    valid = valid[None, None].bool()
+    logits = torch.randn(1, 3, 3, generator=gen)
+    out = EXT.gkt_masked(value, index, valid, logits)
+    for cell in range(3):
+        want = torch.zeros(4)
+        cams = [n for n in range(2) if valid[0, 0, cell, n].any()]
+        for n in cams:
+            keep = valid[0, 0, cell, n]
+            w = torch.where(keep, logits[0, cell], torch.tensor(-torch.inf)).softmax(-1)
+            want += (w[:, None] * value[0, index[0, 0, cell, n]]).sum(0) / len(cams)
+        torch.testing.assert_close(out[0, cell], want, atol=FP32_TOL, rtol=0)
 
 
 @needs_kernels

@@ -94,13 +94,49 @@ class DeformableAttention(nn.Module):
         heads, points = self.num_heads, self.num_points
         q_in = query if query_pos is None else query + query_pos
         v = self.value_proj(value.flatten(2).transpose(1, 2))  # (B, H*W, C)
-        offsets = self.sampling_offsets(q_in).view(b, q, heads, points, 2).float()
-        weights = self.attention_weights(q_in).view(b, q, heads, points).float().softmax(-1)
-        # Offsets are in map cells; the grid spans [-1, 1] over the map.
-        grid = 2.0 * reference_points.float()[:, :, None, None, :] - 1.0
-        grid = grid + torch.stack([offsets[..., 0] * (2.0 / w), offsets[..., 1] * (2.0 / h)], -1)
-        out = sample(v, (h, w), grid, weights).to(query.dtype)
+        offsets = self.sampling_offsets(q_in).view(b, q, heads, points, 2)
+        logits = self.attention_weights(q_in).view(b, q, heads, points)
+        out = deform_attend(v, (h, w), reference_points, offsets, logits, points).to(query.dtype)
         return query + self.dropout(self.output_proj(out))
+
+
+def deform_attend(
+    value: torch.Tensor,
+    shape: tuple[int, int],
+    reference: torch.Tensor,
+    offsets: torch.Tensor,
+    logits: torch.Tensor,
+    group: int,
+    scale: float = 1.0,
+) -> torch.Tensor:
+    """Deformable attention's sampling from the raw outputs of its projections: the fused
+    CPU kernel where it can run (softmax, locations, samples and sum in one pass), else the
+    same steps in PyTorch through ``sample``.
+
+    Args:
+        value: ``(B, H * W, C)`` row-major map, channels innermost, head-major channels.
+        shape: the map's ``(H, W)``.
+        reference: ``(B, Q, 2)`` normalised ``(x, y)`` in [0, 1] of the map.
+        offsets: ``(B, Q, heads, points, 2)`` from the reference point, in map cells.
+        logits: ``(B, Q, heads, points)`` attention logits; the weights are their softmax over
+            each run of ``group`` points, times ``scale``.
+        group: points per softmax.
+        scale: factor of the weights.
+
+    Returns:
+        ``(B, Q, C)`` in ``value``'s dtype.
+    """
+    ext = kernels_for(value, offsets, logits)
+    if ext is not None and value.dtype in (torch.float32, torch.bfloat16):
+        h, w = shape
+        return ext.deform_attend(value, h, w, reference, offsets, logits, group, scale)
+    b, q, heads, points = logits.shape
+    weights = logits.float().view(b, q, heads, points // group, group).softmax(-1) * scale
+    location = reference.float()[:, :, None, None, :] + offsets.float() / offsets.new_tensor(
+        [shape[1], shape[0]], dtype=torch.float32
+    )
+    grid = 2.0 * location - 1.0  # grid_sample's [-1, 1] over the map
+    return sample(value, shape, grid, weights.view(b, q, heads, points)).to(value.dtype)
 
 
 def sample(
@@ -222,16 +258,12 @@ class TemporalSelfAttention(nn.Module):
         h, w = shape
         heads, slots, points = self.num_heads, self.num_slots, self.num_points
         both = torch.cat([query, query + query_pos], -1)
-        offsets = self.sampling_offsets(both).view(b, q, heads, slots * points, 2).float()
-        weights = self.attention_weights(both).view(b, q, heads, slots, points).float()
-        # Softmax per slot; the mean over slots folds into the weights.
-        weights = (weights.softmax(-1) / slots).view(b, q, heads, slots * points)
+        offsets = self.sampling_offsets(both).view(b, q, heads, slots * points, 2)
+        logits = self.attention_weights(both).view(b, q, heads, slots * points)
         value = self.value_proj(query)  # (B, H * W, C)
-        location = reference_points.float()[:, :, None, None, :] + offsets / offsets.new_tensor(
-            [w, h]
-        )
-        out = sample(value, (h, w), 2.0 * location - 1.0, weights).to(query.dtype)
-        return query + self.dropout(self.output_proj(out))
+        # Softmax per slot; the mean over slots folds into the weights.
+        out = deform_attend(value, (h, w), reference_points, offsets, logits, points, 1.0 / slots)
+        return query + self.dropout(self.output_proj(out.to(query.dtype)))
 
 
 class SelfAttention(nn.Module):
@@ -271,9 +303,8 @@ class SelfAttention(nn.Module):
         """
         qk = query if query_pos is None else query + query_pos
         dropout = self.dropout if self.training else 0.0
-        out = multi_head_attention(
-            self.q_proj(qk), self.k_proj(qk), self.v_proj(query), self.num_heads, attn_mask, dropout
-        )
+        q, k, v = self.q_proj(qk), self.k_proj(qk), self.v_proj(query)
+        out = multi_head_attention(q, k, v, self.num_heads, attn_mask, dropout)
         return query + self.out_proj(out)
 
 

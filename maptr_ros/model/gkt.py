@@ -24,8 +24,9 @@ weights (taps clamped onto the same pixel add up), followed by one batched matmu
 value features: no per-camera or per-tap Python loop. The matrix grows with the grid: 4 x
 3200 x 360 floats (18 MB) per sample for nano, 4 x 20000 x 2250 (720 MB) for tiny. On the
 CPU, where the fused kernels are built (``maptr_ros.model.kernels``), one pass gathers the
-taps of the cameras that see each cell instead (with the softmax, for ``reference``); the
-dense matrix is the PyTorch path and the kernel's oracle.
+taps of the cameras that see each cell instead, with the softmax (over all taps for
+``reference``, over each camera's valid taps for ``masked``); the dense matrix is the PyTorch
+path and the kernel's oracle.
 """
 
 from __future__ import annotations
@@ -317,8 +318,9 @@ class GKTCrossAttention(nn.Module):
                 seen = valid[:, 0, :, :, 0]  # (B, cells, N_cam), equal over heads and taps
                 scale = seen / seen.sum(-1, keepdim=True).clamp(min=1)
                 out = ext.gkt_reference(value, index, self.attention_weights(query), scale)
-            else:
-                out = ext.gkt_weighted(value, index, self.tap_weights(query, query_pos, valid))
+            else:  # the softmax over each camera's valid taps in the pass, too
+                logits = self.attention_weights(query + query_pos)
+                out = ext.gkt_masked(value, index, valid, logits)
             return query + self.dropout(self.output_proj(out.to(query.dtype)))
         weights = self.tap_weights(query, query_pos, valid)
 

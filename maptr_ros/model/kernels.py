@@ -25,7 +25,7 @@ from types import ModuleType
 import torch
 
 #: The interface version the Python side expects (``kKernelVersion`` in ``sampling.cpp``).
-KERNEL_VERSION = 2
+KERNEL_VERSION = 3
 #: The environment variable that turns the kernels off (``0``).
 ENV_SWITCH = "MAPTR_KERNELS"
 EXTENSION = "maptr_ros.model._sampling_ext"

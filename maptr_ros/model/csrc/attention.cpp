@@ -27,11 +27,10 @@
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define MAPTR_HAVE_BF16_ATTENTION 1
-// GCC 12's intrinsic headers trip -Wmaybe-uninitialized on their own undefined registers.
-#pragma GCC diagnostic push
+// GCC 12's intrinsic headers trip -Wmaybe-uninitialized on their own undefined registers
+// where they are inlined (here), so the warning is off for this file.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
-#pragma GCC diagnostic pop
 #endif
 
 namespace maptr {
