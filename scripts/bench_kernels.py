@@ -1,6 +1,8 @@
-"""Times nano's three sampling modules (the encoder's temporal self-attention and GKT
-cross-attention, one decoder cross-attention) with the fused CPU kernels and with the
-PyTorch sampling, in fp32 and under bf16 autocast, interleaved, medians in ms.
+"""Times nano's modules that the fused CPU kernels serve (the encoder's temporal
+self-attention and GKT cross-attention, ``reference`` and ``masked``, one decoder
+cross-attention and self-attention) with the kernels and with the PyTorch sampling, in fp32
+and under bf16 autocast, interleaved, medians in ms (the self-attention kernel is bf16 only:
+its fp32 row times PyTorch twice).
 
 Usage: ``python scripts/bench_kernels.py [--repeats 20] [--threads N]``
 """
@@ -31,6 +33,8 @@ def main() -> int:
     config = get_config("nano")
     model = build_model(config).eval()
     layer, dec = model.encoder.layers[0], model.decoder.layers[0]
+    masked = build_model(config.replace(gkt_sampling="masked")).eval()
+    masked_gkt = masked.encoder.layers[0].cross_attn
     cells, c = config.bev_h * config.bev_w, config.embed_dims
     q = config.num_queries * config.num_points
     query, pos = torch.randn(1, cells, c), torch.randn(1, cells, c)
@@ -46,7 +50,11 @@ def main() -> int:
         "encoder GKT cross-attention": lambda: layer.cross_attn(
             query, pos, features, lidar2img, config.input_size
         ),
+        "encoder GKT cross-attention, masked": lambda: masked_gkt(
+            query, pos, features, lidar2img, config.input_size
+        ),
         "decoder cross-attention (1 layer)": lambda: dec.cross_attn(dq, dpos, bev, dref),
+        "decoder self-attention (1 layer)": lambda: dec.self_attn(dq, dpos),
     }
     print(f"nano sampling modules, {torch.get_num_threads()} threads, median ms")
     print(f"{'module':<36}{'precision':>10}{'pytorch':>10}{'fused':>10}{'ratio':>8}")

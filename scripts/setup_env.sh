@@ -26,7 +26,7 @@ inputs_digest() {
     cat "$root/requirements.txt" "$root/constraints.txt" "$root/setup.py" "$root/setup.cfg"
     cat "$root/maptr_msgs/CMakeLists.txt" "$root/maptr_msgs/package.xml" "$root"/maptr_msgs/msg/*.msg
     cat "$root"/maptr_msgs/cmake/*.cmake "$root"/venv_interfaces/tf2_msgs/{CMakeLists.txt,package.xml,msg/*.msg}
-    cat "$root/scripts/build_kernels.py" "$root"/maptr_ros/model/csrc/*.cpp
+    cat "$root/scripts/build_kernels.py" "$root"/maptr_ros/model/csrc/*.cpp "$root"/maptr_ros/model/csrc/*.h
   } | sha256sum | cut -d' ' -f1
 }
 

@@ -15,7 +15,8 @@ check them):
   call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
 - ``int8``: the backbone and neck quantised to int8 (``maptr_ros.runtime.quantize``, oneDNN
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
-  ``eager`` in the chosen precision. CPU only. int8 + fp32: within 5e-3; int8 + bf16: 2e-2.
+  ``eager`` in the chosen precision (the features cast to it once). CPU only. int8 + fp32:
+  within 5e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
   callable per stage with static shapes; the encoder's inputs are made alike for every call
   (``can_bus`` always given, as a dense tensor, outside the compiled graph), so that calling
@@ -23,9 +24,11 @@ check them):
   call compiles (tens of seconds on a small CPU).
 - ``onnxruntime``: each stage exported to ONNX and run by ONNX Runtime (CPU, fp32).
 
-The decoder's self-attention is ``scaled_dot_product_attention``: in bf16 on the CPU it runs
-the fused flash-attention kernel; the deformable attention samples every head in one
-``grid_sample`` call.
+The decoder's self-attention in bf16 on a CPU with AVX-512-BF16 runs the fused kernel of
+``maptr_ros.model.kernels`` (elsewhere ``scaled_dot_product_attention``, on the CPU its flash
+kernel); the deformable attention and GKT sample through the fused kernels where they are
+built (else ``grid_sample`` and a dense matmul). Under ``int8`` + bf16 the quantised features
+leave in bf16, so that the encoder and decoder stay in bf16 between their linears.
 """
 
 from __future__ import annotations
