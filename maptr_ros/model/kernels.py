@@ -79,8 +79,8 @@ def enabled() -> bool:
 
 @contextlib.contextmanager
 def pytorch_sampling(active: bool = True) -> Iterator[None]:
-    """Within the block the PyTorch sampling runs even where the kernels are built (a no-op
-    when ``active`` is False)."""
+    """Within the block the PyTorch sampling and attention run even where the kernels are
+    built (a no-op when ``active`` is False)."""
     if not active:
         yield
         return
