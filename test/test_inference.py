@@ -112,6 +112,20 @@ def synthetic_inputs(predictor_fp32):
     return torch.from_numpy(images)[None], lidar2img, mask
 
 
+@needs_int8
+def test_int8_bf16_features_leave_in_bf16(small_model, calibration, synthetic_inputs):
+    """Under int8 + bf16 the quantised features are cast to bf16 once, so that the encoder and
+    decoder stay in bf16 between their linears (float32 features would keep both residual
+    streams in float32, each linear casting in and out); under int8 + fp32 they stay fp32."""
+    images, lidar2img, mask = synthetic_inputs
+    runner = InferenceModel(small_model, "int8", "bf16", calibration=calibration)
+    features = runner.stages["features"](images, mask)
+    assert features.dtype == torch.bfloat16
+    assert runner.stages["bev"](features, lidar2img, mask).dtype == torch.bfloat16
+    fp32 = InferenceModel(small_model, "int8", "fp32", calibration=calibration)
+    assert fp32.stages["features"](images, mask).dtype == torch.float32
+
+
 def test_folded_batchnorm_computes_the_same_network(small_model):
     folded = fold_batchnorm(small_model)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
