@@ -23,15 +23,26 @@ from test_model import MICRO  # a 3x5 feature map per camera, a 20x10 BEV grid
 
 from maptr_ros.model import MapTRConfig, build_model
 from maptr_ros.model import kernels as kernels_module
-from maptr_ros.model.attention import DeformableAttention, TemporalSelfAttention, sample
+from maptr_ros.model.attention import (
+    DeformableAttention,
+    TemporalSelfAttention,
+    deform_attend,
+    multi_head_attention,
+    sample,
+)
 from maptr_ros.model.example_inputs import example_inputs
-from maptr_ros.model.kernels import kernels_for, pytorch_sampling
+from maptr_ros.model.kernels import attention_kernel, kernels_for, pytorch_sampling
 
 EXT = kernels_module.extension(warn=False)
 needs_kernels = pytest.mark.skipif(
     EXT is None,
     reason=f"fused CPU kernels not built ({kernels_module.unavailable_reason()}); "
     "scripts/setup_env.sh builds them",
+)
+
+needs_bf16_attention = pytest.mark.skipif(
+    EXT is None or not EXT.attention_supported(),
+    reason="the fused bf16 attention needs the built kernels and a CPU with AVX-512-BF16",
 )
 
 FP32_TOL = 1e-5
@@ -95,6 +106,41 @@ def test_deformable_kernel_edge_points() -> None:
     far = torch.full((1, 3, 2, 1, 2), 5.0)
     out = _kernel(sample, value[:1], (4, 6), far, torch.ones(1, 3, 2, 1))
     assert torch.equal(out, torch.zeros_like(out))
+
+
+@needs_kernels
+@pytest.mark.parametrize("seed", range(8))
+def test_deform_attend_kernel_equals_pytorch(seed: int) -> None:
+    """Softmax over runs of points, locations from reference points and offsets in cells,
+    samples and sum in one pass: against the same steps in PyTorch."""
+    value, shape, grid, _ = _random_case(seed)
+    gen = torch.Generator().manual_seed(100 + seed)
+    b, q, heads, points, _ = grid.shape
+    reference = torch.rand(b, q, 2, generator=gen) * 1.4 - 0.2
+    offsets = torch.randn(b, q, heads, points, 2, generator=gen) * 3.0
+    logits = torch.randn(b, q, heads, points, generator=gen) * 4.0
+    group = points // 2 if points % 2 == 0 and points > 1 else points  # two slots, or one
+    scale = group / points
+    args = (shape, reference, offsets, logits, group, scale)
+    ref = _pytorch(deform_attend, value, *args)
+    out = _kernel(deform_attend, value, *args)
+    assert out.dtype == torch.float32 and out.shape == ref.shape == (b, q, value.shape[2])
+    torch.testing.assert_close(out, ref, atol=FP32_TOL, rtol=0)
+    value16, offsets16, logits16 = value.bfloat16(), offsets.bfloat16(), logits.bfloat16()
+    args16 = (shape, reference, offsets16, logits16, group, scale)
+    out16 = _kernel(deform_attend, value16, *args16)
+    ref16 = _pytorch(deform_attend, value16, *args16)
+    assert out16.dtype == torch.bfloat16  # written in the values' dtype, rounded once
+    scale_v = float(value.abs().max()) if value.numel() else 1.0
+    torch.testing.assert_close(out16.float(), ref16.float(), atol=1e-2 * scale_v, rtol=0)
+
+
+@needs_kernels
+def test_deform_attend_rejects_bad_groups() -> None:
+    value = torch.randn(1, 12, 8)
+    offsets, logits = torch.zeros(1, 2, 2, 4, 2), torch.zeros(1, 2, 2, 4)
+    with pytest.raises(RuntimeError, match="groups"):
+        EXT.deform_attend(value, 3, 4, torch.zeros(1, 2, 2), offsets, logits, 3, 1.0)
 
 
 def _attention_inputs(b: int, q: int, c: int, h: int, w: int, seed: int) -> tuple:
@@ -183,9 +229,36 @@ def test_gkt_kernels_with_no_cells_and_bad_index() -> None:
     assert out.shape == (2, 0, 8)
     out = EXT.gkt_reference(value, index, torch.zeros(2, 0, 60), torch.zeros(2, 0, 6))
     assert out.shape == (2, 0, 8)
+    none_valid = torch.zeros(index.shape, dtype=torch.bool)
+    out = EXT.gkt_masked(value, index, none_valid, torch.zeros(2, 0, 60))
+    assert out.shape == (2, 0, 8)
     bad = torch.full((1, 4, 1, 1, 1), 30, dtype=torch.long)
     with pytest.raises(RuntimeError, match="outside"):
         EXT.gkt_weighted(value[:1], bad, torch.ones(bad.shape))
+    with pytest.raises(RuntimeError, match="outside"):
+        EXT.gkt_masked(value[:1], bad, bad >= 0, torch.ones(1, 1, 4))
+
+
+@needs_kernels
+def test_gkt_masked_kernel_softmax_per_camera() -> None:
+    """The masked softmax: over each camera's valid taps, the mean over the cameras with any
+    valid tap; a camera without one adds nothing; a cell no camera sees is zero."""
+    gen = torch.Generator().manual_seed(0)
+    value = torch.randn(1, 20, 4, generator=gen)
+    index = torch.randint(0, 20, (1, 1, 3, 2, 3), generator=gen)
+    # cell 0: one camera sees it, cell 1: two, cell 2: none
+    valid = torch.tensor([[[1, 1, 0], [0, 0, 0]], [[1, 0, 1], [0, 1, 1]], [[0, 0, 0], [0, 0, 0]]])
+    valid = valid[None, None].bool()
+    logits = torch.randn(1, 3, 3, generator=gen)
+    out = EXT.gkt_masked(value, index, valid, logits)
+    for cell in range(3):
+        want = torch.zeros(4)
+        cams = [n for n in range(2) if valid[0, 0, cell, n].any()]
+        for n in cams:
+            keep = valid[0, 0, cell, n]
+            w = torch.where(keep, logits[0, cell], torch.tensor(-torch.inf)).softmax(-1)
+            want += (w[:, None] * value[0, index[0, 0, cell, n]]).sum(0) / len(cams)
+        torch.testing.assert_close(out[0, cell], want, atol=FP32_TOL, rtol=0)
 
 
 @needs_kernels
@@ -200,6 +273,98 @@ def test_whole_network_agrees_through_the_kernels() -> None:
     slow = _pytorch(model, images, lidar2img)
     for a, b in zip(fast, slow, strict=True):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
+
+
+def _sdpa_fp32(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int) -> torch.Tensor:
+    with pytorch_sampling():
+        return multi_head_attention(q.float(), k.float(), v.float(), heads)
+
+
+@needs_bf16_attention
+@pytest.mark.parametrize(
+    ("batch", "length", "keys", "channels", "heads", "spread"),
+    [
+        (1, 300, 300, 256, 4, 1.0),  # nano's head size, more rows than one task
+        (2, 37, 53, 64, 2, 1.0),  # batch 2, keys not a multiple of 16, cross-attention shapes
+        (1, 1, 1, 128, 1, 1.0),  # one query, one key: the value itself
+        (3, 20, 20, 256, 8, 1.0),  # tiny's head size (32)
+        (1, 50, 70, 64, 4, 12.0),  # peaked softmax: scores spread over hundreds
+        (1, 0, 5, 64, 4, 1.0),  # no queries
+    ],
+)
+def test_fused_attention_equals_scaled_dot_product(
+    batch: int, length: int, keys: int, channels: int, heads: int, spread: float
+) -> None:
+    gen = torch.Generator().manual_seed(length + keys)
+    q = (torch.randn(batch, length, channels, generator=gen) * spread).bfloat16()
+    k = (torch.randn(batch, keys, channels, generator=gen) * spread).bfloat16()
+    v = torch.randn(batch, keys, channels, generator=gen).bfloat16()
+    assert attention_kernel(q, k, v, heads) is not None
+    fast = _kernel(multi_head_attention, q, k, v, heads)
+    slow = _pytorch(multi_head_attention, q, k, v, heads)
+    assert fast.dtype == torch.bfloat16 and fast.shape == slow.shape == (batch, length, channels)
+    if length == 0:
+        return
+    exact = _sdpa_fp32(q, k, v, heads)
+    scale = float(v.float().abs().max())
+    torch.testing.assert_close(fast.float(), slow.float(), atol=1e-2 * scale, rtol=0)
+    assert (fast.float() - exact).abs().max() <= (slow.float() - exact).abs().max() * 1.1 + 1e-3
+    if keys == 1:  # softmax over one key is 1: the output is the value, exactly
+        assert torch.equal(fast, v.expand_as(fast))
+
+
+@needs_bf16_attention
+def test_fused_attention_extreme_scores() -> None:
+    """Scores of +-1e4 (one key takes all), equal scores (a plain mean), huge values."""
+    q = torch.zeros(1, 4, 32)
+    q[0, 0, 0] = 100.0
+    k = torch.zeros(1, 40, 32)
+    k[0, 7, 0] = 100.0
+    k[0, 8, 0] = -100.0
+    v = torch.randn(1, 40, 32) * 1e4
+    q, k, v = q.bfloat16(), k.bfloat16(), v.bfloat16()
+    fast = _kernel(multi_head_attention, q, k, v, 1)
+    assert torch.isfinite(fast).all()
+    assert torch.equal(fast[0, 0], v[0, 7])  # softmax is one-hot: e^-1e4 is 0
+    mean = v.float().mean(1)  # rows 1-3: all scores 0 -> the mean of the values
+    torch.testing.assert_close(fast[0, 1:].float(), mean.expand(3, -1), atol=1e-2 * 1e4, rtol=1e-2)
+
+
+@needs_bf16_attention
+def test_decoder_bf16_through_the_fused_attention() -> None:
+    torch.manual_seed(0)
+    model = build_model(MICRO).eval()
+    for module in model.modules():
+        if hasattr(module, "attention_weights"):
+            torch.nn.init.normal_(module.attention_weights.weight, std=0.05)
+    bev = torch.randn(2, MICRO.embed_dims, MICRO.bev_h, MICRO.bev_w)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        fast = _kernel(model.decoder, bev)
+        slow = _pytorch(model.decoder, bev)
+    exact = _pytorch(model.decoder, bev)
+    # Points within the bf16 paths' 2e-2; logits (about -4.6 from the prior) within 2 ulps of
+    # bf16 at that scale.
+    for a, b, ref, tol in zip(fast, slow, exact, (6.25e-2, 2e-2), strict=True):
+        torch.testing.assert_close(a.float(), b.float(), atol=tol, rtol=0)
+        torch.testing.assert_close(a.float(), ref.float(), atol=tol, rtol=0)
+
+
+def test_the_attention_cases_left_to_pytorch() -> None:
+    q = torch.zeros(1, 4, 64, dtype=torch.bfloat16)
+    assert attention_kernel(q.float(), q.float(), q.float(), 4) is None  # fp32
+    assert attention_kernel(q, q, q, 8) is None  # head size 8
+    assert attention_kernel(q, q[:, :0], q[:, :0], 4) is None  # no keys
+    with pytorch_sampling():
+        assert attention_kernel(q, q, q, 4) is None
+    # With a mask the module runs scaled_dot_product_attention: same result as without one
+    # that allows everything.
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 6, 64, generator=gen).bfloat16()
+    allow = torch.ones(6, 6, dtype=torch.bool)
+    with torch.no_grad():
+        masked = multi_head_attention(x, x, x, 4, allow)
+        unmasked = multi_head_attention(x, x, x, 4)
+    torch.testing.assert_close(masked.float(), unmasked.float(), atol=2e-2, rtol=0)
 
 
 def test_the_switch_and_the_cases_the_kernels_leave_to_pytorch(monkeypatch) -> None:

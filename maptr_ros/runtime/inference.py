@@ -15,7 +15,8 @@ check them):
   call; the arithmetic is the same). fp32: within 1e-4; bf16: within 2e-2.
 - ``int8``: the backbone and neck quantised to int8 (``maptr_ros.runtime.quantize``, oneDNN
   engine: AMX-INT8 or VNNI), calibrated on ``calibration`` frames; encoder and decoder as
-  ``eager`` in the chosen precision. CPU only. int8 + fp32: within 5e-3; int8 + bf16: 2e-2.
+  ``eager`` in the chosen precision (the features cast to it once). CPU only. int8 + fp32:
+  within 5e-3; int8 + bf16: 2e-2.
 - ``compile``: the optimised eager stages through ``torch.compile`` (Inductor), one compiled
   callable per stage with static shapes; the encoder's inputs are made alike for every call
   (``can_bus`` always given, as a dense tensor, outside the compiled graph), so that calling
@@ -23,9 +24,11 @@ check them):
   call compiles (tens of seconds on a small CPU).
 - ``onnxruntime``: each stage exported to ONNX and run by ONNX Runtime (CPU, fp32).
 
-The decoder's self-attention is ``scaled_dot_product_attention``: in bf16 on the CPU it runs
-the fused flash-attention kernel; the deformable attention samples every head in one
-``grid_sample`` call.
+The decoder's self-attention in bf16 on a CPU with AVX-512-BF16 runs the fused kernel of
+``maptr_ros.model.kernels`` (elsewhere ``scaled_dot_product_attention``, on the CPU its flash
+kernel); the deformable attention and GKT sample through the fused kernels where they are
+built (else ``grid_sample`` and a dense matmul). Under ``int8`` + bf16 the quantised features
+leave in bf16, so that the encoder and decoder stay in bf16 between their linears.
 """
 
 from __future__ import annotations
@@ -113,11 +116,19 @@ class _Features(nn.Module):
 
 
 class _Int8Features(nn.Module):
-    """Stage 1 of the ``int8`` path: the quantised backbone + neck (float32 in and out)."""
+    """Stage 1 of the ``int8`` path: the quantised backbone + neck, float32 in; out in
+    ``dtype``, the precision of the stages after it (None: float32).
 
-    def __init__(self, quantized: nn.Module) -> None:
+    Under bf16 the features leave in bf16: the encoder keeps its BEV queries in the
+    features' dtype, so float32 features would run the whole encoder and decoder residual
+    stream in float32, every bf16 linear casting its input and its output back (the
+    ``copy_`` at the top of the int8-bf16 profile).
+    """
+
+    def __init__(self, quantized: nn.Module, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.quantized = quantized
+        self.dtype = dtype
 
     def forward(self, images: torch.Tensor, camera_mask: torch.Tensor) -> torch.Tensor:
         b, n_cam = images.shape[:2]
@@ -126,6 +137,8 @@ class _Int8Features(nn.Module):
         x = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
         use_int8_engine()
         feats = self.quantized(x)  # (B * N_cam, C, Hf, Wf) float32
+        if self.dtype is not None:
+            feats = feats.to(self.dtype)
         return feats.reshape(b, n_cam, *feats.shape[1:])
 
 
@@ -212,7 +225,7 @@ class InferenceModel:
             quantized = quantize_backbone_neck(
                 model, calibration, features or detect_cpu_features()
             )
-            features_stage = _Int8Features(quantized)
+            features_stage = _Int8Features(quantized, precision_dtype(precision))
             del net.backbone, net.neck  # the float copies are not used
         modules = {
             "features": features_stage.eval(),
