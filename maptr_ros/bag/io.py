@@ -4,6 +4,12 @@ Messages are the generated ROS 2 Python classes (``sensor_msgs.msg.Image``, ...)
 serialised to CDR with ``rclpy.serialization`` and stored with ``rosbags``, whose typestore
 (the Jazzy types plus ``maptr_msgs``) supplies the message definitions the bag records.
 
+Reading decodes each topic with the definition the bag itself stores for it: where that
+differs from this environment's (a bag recorded before a message gained a field, such as
+``MapElement.id``), the bytes are decoded with the bag's definition (a ``rosbags``
+typestore of its own) and carried over into this environment's class field by field, a
+field the bag lacks keeping its default. Old bags stay readable, and replayable.
+
 Damaged bags: when ``rosbags`` cannot open or finish reading an mcap file (truncated,
 corrupt), reading falls back to the ``mcap`` stream reader, which yields every message up to
 the damage; the problem is reported through ``ReadReport`` instead of an exception.
@@ -13,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -135,18 +142,81 @@ class BagWriter:
 
 @dataclass(frozen=True)
 class BagMessage:
-    """One message of a bag: topic, type name, log time (ns) and CDR bytes."""
+    """One message of a bag: topic, type name, log time (ns), CDR bytes, and the definition
+    the bag stores for its type (``ros2msg`` text; empty: unknown, this environment's)."""
 
     topic: str
     msgtype: str
     log_time_ns: int
     data: bytes
+    msgdef: str = ""
 
     def decode(self) -> Any:
-        """The message as its generated Python class."""
+        """The message as this environment's generated Python class (decoded with the bag's
+        own definition where it differs; fields it lacks keep their defaults)."""
         from rclpy.serialization import deserialize_message
 
-        return deserialize_message(self.data, message_class(self.msgtype))
+        cls = message_class(self.msgtype)
+        store = bag_typestore(self.msgtype, self.msgdef)
+        if store is None:
+            return deserialize_message(self.data, cls)
+        return _to_ros(store.deserialize_cdr(self.data, self.msgtype), cls)
+
+    def current_cdr(self) -> bytes:
+        """The CDR bytes in this environment's layout of the type (for publishing)."""
+        if bag_typestore(self.msgtype, self.msgdef) is None:
+            return self.data
+        from rclpy.serialization import serialize_message
+
+        return serialize_message(self.decode())
+
+
+@cache
+def bag_typestore(msgtype: str, msgdef: str) -> Any:
+    """A typestore of the bag's definition ``msgdef`` of ``msgtype``, or None where that is
+    this environment's definition (by RIHS01 hash) or the bag gives none."""
+    if not msgdef:
+        return None
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    current = typestore()
+    if msgtype not in current.fielddefs:
+        return None  # a type only rclpy knows: nothing to compare with
+    store = get_typestore(Stores.EMPTY)
+    try:
+        store.register(get_types_from_msg(msgdef, msgtype))
+        if store.hash_rihs01(msgtype) == current.hash_rihs01(msgtype):
+            return None
+    except Exception as exc:  # rosbags raises several types for a definition it cannot parse
+        msg = f"cannot read the bag's definition of {msgtype}: {type(exc).__name__}: {exc}"
+        raise BagError(msg) from None
+    return store
+
+
+#: A message type inside a field type (``sequence<geometry_msgs/Point>``, ``std_msgs/Header``).
+_NESTED = re.compile(r"([A-Za-z0-9_]+)/([A-Za-z0-9_]+)")
+
+
+def _to_ros(value: Any, cls: type) -> Any:
+    """A ``rosbags`` message object as an instance of the rclpy class ``cls``: the fields the
+    two share, by name, recursively; the others keep ``cls``'s defaults."""
+    msg = cls()
+    for name, field_type in cls.get_fields_and_field_types().items():
+        if not hasattr(value, name):
+            continue
+        item = getattr(value, name)
+        nested = _NESTED.search(field_type)
+        if nested:
+            inner = message_class(f"{nested.group(1)}/msg/{nested.group(2)}")
+            item = (
+                [_to_ros(v, inner) for v in item]
+                if "<" in field_type or "[" in field_type
+                else _to_ros(item, inner)
+            )
+        elif hasattr(item, "dtype"):
+            item = item.tobytes() if item.dtype == "uint8" else item.tolist()
+        setattr(msg, name, item)
+    return msg
 
 
 @dataclass
@@ -227,8 +297,22 @@ def _read_with_rosbags(path: Path, wanted: set[str] | None) -> Iterator[BagMessa
         connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
         if not connections:
             return  # rosbags reads every connection when given none
+        msgdefs = {c.id: _definition(c.msgdef) for c in connections}
         for connection, timestamp, data in reader.messages(connections=connections):
-            yield BagMessage(connection.topic, connection.msgtype, int(timestamp), bytes(data))
+            yield BagMessage(
+                connection.topic,
+                connection.msgtype,
+                int(timestamp),
+                bytes(data),
+                msgdefs[connection.id],
+            )
+
+
+def _definition(msgdef: Any) -> str:
+    """The ``ros2msg`` text of a connection's stored definition ("" for none or IDL)."""
+    data = getattr(msgdef, "data", "") or ""
+    fmt = getattr(getattr(msgdef, "format", None), "name", "MSG")
+    return data if fmt == "MSG" else ""
 
 
 def _read_mcap_stream(
@@ -238,18 +322,21 @@ def _read_mcap_stream(
     from mcap.stream_reader import StreamReader
 
     for file in files:
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+        schemas: dict[int, tuple[str, str]] = {}
+        channels: dict[int, tuple[str, str, str]] = {}
         try:
             with file.open("rb") as stream:
                 for record in StreamReader(stream, skip_magic=False).records:
                     if isinstance(record, Schema):
-                        schemas[record.id] = record.name
+                        text = record.data.decode() if record.encoding == "ros2msg" else ""
+                        schemas[record.id] = (record.name, text)
                     elif isinstance(record, Channel):
-                        channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+                        name, text = schemas.get(record.schema_id, ("", ""))
+                        channels[record.id] = (record.topic, name, text)
                     elif isinstance(record, Message) and record.channel_id in channels:
-                        topic, msgtype = channels[record.channel_id]
+                        topic, msgtype, text = channels[record.channel_id]
                         if wanted is None or topic in wanted:
-                            yield BagMessage(topic, msgtype, record.log_time, bytes(record.data))
+                            data = bytes(record.data)
+                            yield BagMessage(topic, msgtype, record.log_time, data, text)
         except Exception as exc:  # the damage itself: report it and stop at it
             report.problems.append(f"{file}: stops early: {type(exc).__name__}: {exc}")

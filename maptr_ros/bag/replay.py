@@ -329,7 +329,7 @@ def _play(
         if pacer is not None:
             pacer.wait_before(message, timeline)
         timeline.sleep_until(message.log_time_ns)
-        publishers[message.topic].publish(message.data)
+        publishers[message.topic].publish(message.current_cdr())
         summary.published[message.topic] += 1
         if message.log_time_ns - last_clock >= 10_000_000:
             stamp = Clock()
