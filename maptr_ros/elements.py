@@ -23,12 +23,15 @@ class MapElement:
             a closed element repeats its first vertex as its last.
         score: confidence in [0, 1] (1 for ground truth).
         closed: True for polygons (pedestrian crossings, closed boundaries).
+        id: the element's track id across frames (``maptr_ros.tracking``; the message's
+            ``id``): one physical element keeps it while it is tracked; 0 for none.
     """
 
     class_id: int
     pts_bev: np.ndarray
     score: float = 1.0
     closed: bool = False
+    id: int = 0
 
     @property
     def label(self) -> str:

@@ -25,7 +25,8 @@ def _elements(count: int, seed: int) -> list[MapElement]:
         closed = i % 3 == 1
         if closed:
             pts = np.concatenate([pts, pts[:1]])
-        elements.append(MapElement(i % 3, pts, float(rng.uniform(0.0, 1.0)), closed))
+        track_id = 0 if i % 4 == 0 else 0xFFFFFFFF - i  # no id, and ids to uint32's top
+        elements.append(MapElement(i % 3, pts, float(rng.uniform(0.0, 1.0)), closed, track_id))
     return elements
 
 
@@ -53,6 +54,7 @@ def test_serialised_outputs_are_rclpy_bytes(count: int, frame_id: str, cameras: 
     assert len(back.elements) == count and back.header.frame_id == frame_id
     assert back.header.stamp.nanosec == 512_404_001
     assert [len(e.points) for e in back.elements] == np.diff(out.starts).tolist()
+    assert [e.id for e in back.elements] == out.element_ids().tolist()
     markers = deserialize_message(markers_cdr(out), MarkerArray)
     assert len(markers.markers) == count + 1
 

@@ -31,17 +31,19 @@ def test_elements_round_trip_through_the_message() -> None:
     T = nuscenes_rig().T_base_from_bev
     ring = np.array([[1.0, 2.0], [4.0, 2.0], [4.0, 6.0], [1.0, 2.0]])
     line = np.array([[-5.0, -20.0], [-5.0, 0.0], [-4.0, 25.0]])
-    elements = [MapElement(0, line, 0.4), MapElement(1, ring, 0.9, closed=True)]
+    elements = [MapElement(0, line, 0.4), MapElement(1, ring, 0.9, closed=True, id=42)]
     out = output_map(elements, T, 1_533_151_603_512_404_000, "base_link", "m", ["CAM_FRONT"])
     msg = output_map_to_msg(out)
     assert msg.header.stamp.sec == 1_533_151_603 and msg.header.stamp.nanosec == 512_404_000
     assert [e.label for e in msg.elements] == ["ped_crossing", "divider"]  # by score
+    assert [e.id for e in msg.elements] == [42, 0]
     assert len(msg.elements[0].points) == 3  # the ring's repeated vertex is dropped
     # BEV y (forward) is base_link x: a point 25 m ahead in BEV is ~25.9 m ahead of base_link
     assert msg.elements[1].points[2].x == pytest.approx(25.0 + 0.94, abs=0.15)
     back = msg_to_elements(msg, T)
     np.testing.assert_allclose(back[0].pts_bev, ring, atol=1e-9)
     np.testing.assert_allclose(back[1].pts_bev, line, atol=1e-9)
+    assert [e.id for e in back] == [42, 0]
     markers = elements_msg_to_markers(msg).markers
     assert markers[0].action == Marker.DELETEALL
     assert [m.type for m in markers[1:]] == [Marker.LINE_STRIP] * 2

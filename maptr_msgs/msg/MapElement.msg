@@ -5,6 +5,10 @@ uint8 DIVIDER=0
 uint8 PED_CROSSING=1
 uint8 BOUNDARY=2
 
+# Track id, stable across frames for the same physical element while the node's tracker
+# (parameter tracking) follows it: ids start at 1, are never reused within a run and never
+# pass from one class to another. 0: no id (tracking off, or a track not yet confirmed).
+uint32 id
 # One of the class ids above.
 uint8 class_id
 # Class name: "divider", "ped_crossing" or "boundary".

@@ -99,7 +99,9 @@ def map_elements_cdr(out: OutputMap) -> bytes:
         w.string(camera)
     w.pack(_FLOAT32, 4, out.inference_ms)
     w.uint32(len(out.class_ids))
+    ids = out.element_ids().tolist()
     for i, class_id in enumerate(out.class_ids.tolist()):
+        w.uint32(ids[i])
         w.uint8(class_id)
         w.string(CLASS_NAMES[class_id])
         w.pack(_FLOAT32, 4, float(out.scores[i]))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -43,7 +43,8 @@ class OutputMap:
     ``pts_out (P, 3)`` metres in ``frame_id`` holds every element's points in turn, element
     ``i`` at rows ``starts[i]:starts[i + 1]``; closed elements without their repeated last
     vertex (``closed`` says that the last point connects to the first). Elements in
-    descending score order; ``scores`` are float32, as in the message.
+    descending score order; ``scores`` are float32, as in the message; ``ids`` the elements'
+    track ids (``maptr_ros.tracking``; 0: none).
     """
 
     stamp_ns: int
@@ -56,10 +57,23 @@ class OutputMap:
     closed: np.ndarray  # (N,) bool
     pts_out: np.ndarray  # (P, 3) float64 metres in frame_id
     starts: np.ndarray  # (N + 1,) int64
+    ids: np.ndarray | None = None  # (N,) uint32; None: all 0
 
     def element_points(self, i: int) -> np.ndarray:
         """``(K, 3)`` points of element ``i``."""
         return self.pts_out[self.starts[i] : self.starts[i + 1]]
+
+    def element_ids(self) -> np.ndarray:
+        """``(N,)`` uint32 the elements' ids (0 where there is none)."""
+        if self.ids is None:
+            return np.zeros(len(self.class_ids), dtype=np.uint32)
+        return np.asarray(self.ids, dtype=np.uint32)
+
+    def with_tracks(self, ids: np.ndarray, pts_out: np.ndarray | None = None) -> OutputMap:
+        """This map with the elements' ``ids (N,)`` and, if given, new ``pts_out (P, 3)``
+        (the same rows per element)."""
+        pts = self.pts_out if pts_out is None else pts_out
+        return replace(self, ids=np.asarray(ids, dtype=np.uint32), pts_out=pts)
 
 
 def output_map(
@@ -88,6 +102,7 @@ def output_map(
         closed=np.array([bool(e.closed) for e in ordered], dtype=bool),
         pts_out=bev_points_to_base_link(pts_bev, T_out_from_bev).reshape(-1, 3),
         starts=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        ids=np.array([int(e.id) for e in ordered], dtype=np.uint32),
     )
 
 
@@ -102,8 +117,10 @@ def output_map_to_msg(out: OutputMap) -> MapElementArray:
     # One tolist() for all points: iterating numpy rows costs more than the Points.
     rows = out.pts_out.tolist()
     scores = out.scores.tolist()
+    ids = out.element_ids().tolist()
     for i, class_id in enumerate(out.class_ids.tolist()):
         element = MapElementMsg()
+        element.id = ids[i]
         element.class_id = class_id
         element.label = CLASS_NAMES[class_id]
         element.score = scores[i]
@@ -129,7 +146,9 @@ def msg_to_elements(msg: MapElementArray, T_base_from_bev: np.ndarray) -> list[M
         pts_bev = base_link_points_to_bev(pts_base, T_base_from_bev)
         if e.closed and len(pts_bev) > 0:
             pts_bev = np.concatenate([pts_bev, pts_bev[:1]])
-        elements.append(MapElement(int(e.class_id), pts_bev, float(e.score), bool(e.closed)))
+        elements.append(
+            MapElement(int(e.class_id), pts_bev, float(e.score), bool(e.closed), int(e.id))
+        )
     return elements
 
 
