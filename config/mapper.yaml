@@ -42,6 +42,18 @@ mapper:
     bev_frame: LIDAR_TOP
     # fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'
     odom_frame: ''
+    # give elements ids that persist across sets; false: every id is 0
+    tracking: true
+    # fixed frame the element tracks live in (ego motion from TF); absent: no compensation
+    tracking_frame: odom
+    # largest Chamfer distance at which an element continues a track, m [0.01, 100.0]
+    tracking_max_chamfer: 1.5
+    # sets in a row before a track gets its id [1, 1000]
+    tracking_birth_hits: 1
+    # sets in a row without a match that end a track [1, 1000]
+    tracking_death_misses: 3
+    # weight of a track's previous geometry in the published one; 0: none [0.0, 0.99]
+    tracking_smoothing: 0.0
     # rig calibration YAML instead of TF; empty: extrinsics from TF
     calibration_file: ''
     # seconds between /diagnostics messages [0.05, 60.0] (run time)

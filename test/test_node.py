@@ -263,6 +263,40 @@ def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sam
     assert log.count("using the nuScenes rig's CAM_FRONT mounting") == 1
 
 
+def test_elements_keep_their_ids_from_set_to_set(raw_node, cameras):
+    """The same images twice: every element keeps its id. This graph has no TF, so the
+    tracker runs without ego-motion compensation, which the node says once and counts."""
+    publisher = cameras
+    T = nuscenes_rig().T_base_from_bev
+    sets = []
+    for _ in range(2):
+        stamp_ns = publisher.next_stamp()
+        publisher.publish_set(stamp_ns)
+        sets.append(wait_for_stamp(raw_node, stamp_ns))
+    first, second = ({e.id: e for e in msg.elements} for msg in sets)
+    assert 0 not in first and len(first) == len(sets[0].elements) == 50  # unique, all given
+    assert set(second) == set(first)
+    for element_id, element in second.items():
+        # near-equal elements of an untrained model may trade ids; never for another place
+        before = first[element_id]
+        assert before.class_id == element.class_id
+        a, b = (msg_to_elements(_one(m), T)[0].pts_bev for m in (before, element))
+        assert np.abs(a - b).max() < NODE_VS_PREDICTOR_M
+    wait_until(lambda: counter(raw_node, "tracking_no_tf") >= 2, 60.0, "tracking diagnostics")
+    values = last_diagnostics(raw_node)
+    assert values["tracking"] == "no ego-motion compensation (no TF)"
+    assert int(values["tracking_ids_issued"]) >= 50
+    log = raw_node["log"].read_text()
+    assert log.count("element tracking without ego-motion compensation") == 1
+
+
+def _one(element) -> MapElementArray:
+    """A ``MapElementArray`` of one element (for ``msg_to_elements``)."""
+    msg = MapElementArray()
+    msg.elements = [element]
+    return msg
+
+
 def publish_stream(
     publisher: CameraPublisher, start_ns: int, seconds: float, rate_hz: float, skip=()
 ) -> int:

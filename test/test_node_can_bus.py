@@ -160,6 +160,7 @@ def test_the_node_feeds_a_converted_model_the_can_bus_of_the_ego_pose_in_tf(
     )
     values = last_diagnostics(nano_node)
     assert values["can_bus"] == "tf odom -> base_link"
+    assert values["tracking"] == "tf odom -> base_link"  # the element tracker's ego motion
     assert int(values["can_bus_fallback"]) == fallbacks_before  # neither tested set fell back
 
     T_base_from_bev = nuscenes_rig().T_base_from_bev

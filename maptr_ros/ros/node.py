@@ -6,7 +6,8 @@ drains, so the newest set always wins and latency stays bounded when the network
 than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
 ``frame_id``, at the set's stamp (or from a calibration file; ``maptr_ros.ros.extrinsics``,
 ``maptr_ros.ros.stamped_tf``) and, for models that take it, the ``can_bus`` from the ego
-pose in TF (``maptr_ros.ros.ego_pose``). Results go out
+pose in TF (``maptr_ros.ros.ego_pose``); the elements get their track ids and, with
+``local_map``, go into the local map (``maptr_ros.ros.element_tracking``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
 accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
@@ -39,6 +40,7 @@ from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
+from maptr_ros.ros.element_tracking import MapTracking
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
@@ -52,6 +54,7 @@ from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
 from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
 from maptr_ros.runtime.predictor import Predictor, default_checkpoint
+from maptr_ros.tracking import TrackerParams
 
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
@@ -106,6 +109,7 @@ class MapperNode(Node):
         self.cpu_per_set = SetCpuTime()
         self.health = CameraHealth(self.cameras)
         self._geometry_sources(calibration_file)
+        self.tracking = self._element_tracking()
         self.sync = CameraSynchronizer(
             self.cameras,
             slop_s=p("sync_slop"),
@@ -169,6 +173,19 @@ class MapperNode(Node):
             self.can_bus = CanBusInput(
                 self.tf, self.rig.frame_id, odom_frames, self._report, tf_timeout
             )
+
+    def _element_tracking(self) -> MapTracking | None:
+        """The element tracker (parameters ``tracking*``); None with ``tracking`` false."""
+        p = self._param
+        if not p("tracking"):
+            return None
+        params = TrackerParams(
+            max_chamfer_m=p("tracking_max_chamfer"),
+            birth_hits=p("tracking_birth_hits"),
+            death_misses=p("tracking_death_misses"),
+            smoothing=p("tracking_smoothing"),
+        )
+        return MapTracking(self.tf, p("tracking_frame"), params, self._report, p("tf_timeout"))
 
     def _subscribe_inputs(self) -> dict[str, MatchedSubscription]:
         """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
@@ -299,6 +316,8 @@ class MapperNode(Node):
         extrinsics = self.extrinsics.resolve(camera_set.frames, camera_set.stamp_ns)
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
+        if self.tracking is not None:
+            out = self.tracking.track(out)
         # Serialised here from arrays (maptr_ros.ros.cdr): rclpy messages would cost one
         # Python object per point, and converting them back to C as much again.
         self.elements_pub.publish(map_elements_cdr(out))
@@ -349,6 +368,10 @@ class MapperNode(Node):
         if self.can_bus is not None:
             values["can_bus"] = self.can_bus.status()
             values.update(self.can_bus.counters())
+        values["tracking"] = "off"
+        if self.tracking is not None:
+            values["tracking"] = self.tracking.status()
+            values.update(self.tracking.counters())
         missing = [c for c in self.cameras if c not in active]
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
@@ -363,6 +386,8 @@ class MapperNode(Node):
             problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
+        if "no TF" in str(values["tracking"]):
+            problems.append("element tracking without ego-motion compensation: no TF")
         return values, problems
 
     def _missing_text(self, missing: list[str]) -> str:

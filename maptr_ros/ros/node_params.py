@@ -104,6 +104,30 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "odom_frame", "", "fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'"
     ),
     ParameterSpec(
+        "tracking", True, "give elements ids that persist across sets; false: every id is 0"
+    ),
+    ParameterSpec(
+        "tracking_frame",
+        "odom",
+        "fixed frame the element tracks live in (ego motion from TF); absent: no compensation",
+    ),
+    ParameterSpec(
+        "tracking_max_chamfer",
+        1.5,
+        "largest Chamfer distance at which an element continues a track, m",
+        (0.01, 100.0),
+    ),
+    ParameterSpec("tracking_birth_hits", 1, "sets in a row before a track gets its id", (1, 1000)),
+    ParameterSpec(
+        "tracking_death_misses", 3, "sets in a row without a match that end a track", (1, 1000)
+    ),
+    ParameterSpec(
+        "tracking_smoothing",
+        0.0,
+        "weight of a track's previous geometry in the published one; 0: none",
+        (0.0, 0.99),
+    ),
+    ParameterSpec(
         "calibration_file", "", "rig calibration YAML instead of TF; empty: extrinsics from TF"
     ),
     ParameterSpec(
