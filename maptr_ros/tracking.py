@@ -151,10 +151,11 @@ class ElementTracker:
             candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
             if not candidates:
                 continue
-            cost = chamfer_matrix(
-                [self.tracks[i].pts_track for i in candidates], [pts_track[j] for j in elements]
+            cost = gated_chamfer_matrix(
+                [self.tracks[i].pts_track for i in candidates],
+                [pts_track[j] for j in elements],
+                self.params.max_chamfer_m,
             )
-            cost[cost > self.params.max_chamfer_m] = _GATED
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
                 if cost[r, c] < _GATED:
@@ -217,17 +218,45 @@ def chamfer_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarr
     distances, halved: the evaluation's) between point sets ``(K, D)``, on x and y."""
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
-    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2)
+    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2) float32
     na, ka, _ = A.shape
     nb, kb, _ = B.shape
-    flat_a, flat_b = A.reshape(-1, 2), B.reshape(-1, 2)
-    d2 = (
-        (flat_a**2).sum(1)[:, None] + (flat_b**2).sum(1)[None, :] - 2.0 * flat_a @ flat_b.T
-    ).reshape(na, ka, nb, kb)
-    d = np.sqrt(np.maximum(d2, 0.0))
-    a_to_b = d.min(axis=3).mean(axis=1)  # (Na, Nb)
-    b_to_a = d.min(axis=1).mean(axis=2)
+    # Differences per coordinate, in place, float32 (micrometres at 100 m): no BLAS call
+    # (whose threads wait for cores on a busy machine) and a third of float64's time.
+    dx = np.subtract.outer(A[:, :, 0].ravel(), B[:, :, 0].ravel())
+    dy = np.subtract.outer(A[:, :, 1].ravel(), B[:, :, 1].ravel())
+    np.multiply(dx, dx, out=dx)
+    np.multiply(dy, dy, out=dy)
+    dx += dy
+    d2 = dx.reshape(na, ka, nb, kb)
+    a_to_b = np.sqrt(d2.min(axis=3)).mean(axis=1, dtype=np.float64)  # (Na, Nb)
+    b_to_a = np.sqrt(d2.min(axis=1)).mean(axis=2, dtype=np.float64)
     return (a_to_b + b_to_a) / 2
+
+
+def gated_chamfer_matrix(
+    a: Sequence[np.ndarray], b: Sequence[np.ndarray], gate_m: float
+) -> np.ndarray:
+    """``chamfer_matrix(a, b)`` where it is at most ``gate_m``, a large cost elsewhere.
+
+    Only the pairs whose bounding boxes lie within ``gate_m`` are computed: the Chamfer
+    distance is at least the distance between the boxes (every point is at least that far
+    from every point of the other set).
+    """
+    cost = np.full((len(a), len(b)), _GATED)
+    if not len(a) or not len(b):
+        return cost
+    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2) float32
+    lo_a, hi_a, lo_b, hi_b = A.min(1), A.max(1), B.min(1), B.max(1)
+    gap = np.maximum(0.0, np.maximum(lo_a[:, None] - hi_b[None], lo_b[None] - hi_a[:, None]))
+    rows, cols = np.nonzero((gap * gap).sum(-1) <= gate_m * gate_m)
+    if len(rows):
+        d = A[rows][:, :, None, :] - B[cols][:, None, :, :]  # (P, Ka, Kb, 2)
+        d2 = np.einsum("pijk,pijk->pij", d, d)
+        pair = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64)
+                + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2  # fmt: skip
+        cost[rows, cols] = np.where(pair <= gate_m, pair, _GATED)
+    return cost
 
 
 def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
@@ -242,12 +271,14 @@ def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
 
 
 def _stack(pts: Sequence[np.ndarray]) -> np.ndarray:
-    """``(N, K, 2)`` x and y of point sets, resampled to a common count where they differ."""
+    """``(N, K, 2)`` float32 x and y of point sets, resampled to a common count where their
+    counts differ."""
     counts = {len(p) for p in pts}
     if len(counts) == 1:
-        return np.stack([p[:, :2] for p in pts])
+        return np.stack([p[:, :2] for p in pts]).astype(np.float32)
     k = max(counts)
-    return np.stack([p[:, :2] if len(p) == k else resample_polyline(p[:, :2], k) for p in pts])
+    stacked = [p[:, :2] if len(p) == k else resample_polyline(p[:, :2], k) for p in pts]
+    return np.stack(stacked).astype(np.float32)
 
 
 def _transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:

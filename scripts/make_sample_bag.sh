@@ -18,6 +18,7 @@ rm -rf "$root/test/data/sample_scene"
 if [[ -f "$root/models/maptr_default.pt" ]]; then
   rm -rf "$root/test/data/sample_scene_golden"
   "$bin/maptr-bag" offline "$root/test/data/sample_scene" \
-    --checkpoint "$root/models/maptr_default.pt" --out "$root/test/data/sample_scene_golden"
+    --checkpoint "$root/models/maptr_default.pt" --out "$root/test/data/sample_scene_golden" \
+    --tracking-frame map
 fi
 du -sh "$root"/test/data/sample_scene*

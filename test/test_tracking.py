@@ -12,6 +12,7 @@ from maptr_ros.tracking import (
     TrackerParams,
     align_order,
     chamfer_matrix,
+    gated_chamfer_matrix,
 )
 
 #: ``T_odom_from_base`` of a vehicle at (x, y) heading ``yaw``.
@@ -161,7 +162,18 @@ def test_chamfer_matrix_matches_the_pairwise_definition() -> None:
         for j, q in enumerate(b):
             d = np.linalg.norm(p[:, None, :2] - q[None, :, :], axis=-1)
             expected = (d.min(1).mean() + d.min(0).mean()) / 2
-            assert got[i, j] == pytest.approx(expected, abs=1e-9)
+            assert got[i, j] == pytest.approx(expected, abs=1e-5)  # float32
+
+
+def test_the_gated_matrix_is_the_matrix_within_the_gate() -> None:
+    rng = np.random.default_rng(1)
+    a = [rng.normal(size=(20, 2)) * 3 + rng.uniform(-20, 20, 2) for _ in range(12)]
+    b = [p + rng.normal(size=p.shape) * 0.5 for p in a[:8]] + [rng.normal(size=(19, 2))]
+    full, gated = chamfer_matrix(a, b), gated_chamfer_matrix(a, b, 1.5)
+    within = full <= 1.5
+    assert within.any() and (~within).any()
+    np.testing.assert_allclose(gated[within], full[within], atol=1e-9)
+    assert (gated[~within] >= 1e6).all()
 
 
 def test_align_order_finds_the_shift_and_direction_of_a_ring() -> None:

@@ -61,6 +61,9 @@ def _parser() -> argparse.ArgumentParser:
     offline.add_argument("--device", default="cpu")
     offline.add_argument("--precision", default="fp32")
     offline.add_argument("--debug-offset", type=float, default=0.0, help=argparse.SUPPRESS)
+    offline.add_argument(
+        "--tracking-frame", default="odom", help="fixed frame of the element tracks (odom)"
+    )
 
     regress = verbs.add_parser("regress", help="mAP against ground truth, diff against golden")
     regress.add_argument("outputs", help="bag of recorded node outputs (/hd_map/elements)")
@@ -123,9 +126,16 @@ def _run(args: argparse.Namespace) -> int:
 
         predictor = load_predictor(args.checkpoint, args.device, args.precision)
         result = run_offline(
-            args.bag, predictor, args.out, args.score_threshold, debug_offset_m=args.debug_offset
-        )
+            args.bag, predictor, args.out, args.score_threshold,
+            debug_offset_m=args.debug_offset, tracking_frame=args.tracking_frame,
+        )  # fmt: skip
         print(f"wrote {result['sets_processed']} results to {args.out}")
+        if result["tracking_no_tf"]:
+            print(
+                f"{result['tracking_no_tf']} sets tracked without ego-motion compensation "
+                f"(no {args.tracking_frame} in the bag's /tf: --tracking-frame)",
+                file=sys.stderr,
+            )
         if result["bad_messages"]:
             print(f"bad messages skipped: {result['bad_messages']}", file=sys.stderr)
         for problem in result["problems"]:

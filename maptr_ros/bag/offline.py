@@ -6,7 +6,9 @@ the output equals what the live node publishes when it keeps up with the bag. Fo
 that take the ``can_bus``, ``/tf`` feeds a ``TransformBuffer`` and the node's
 ``CanBusInput`` gives each set's vector, as in the node; a set runs once the bag has moved
 past its time, so a pose logged at the set's time is in even when written after the images
-(as older ``maptr-bag convert`` bags have it).
+(as older ``maptr-bag convert`` bags have it). The elements get their ids from the node's
+``MapTracking`` on the same ``/tf`` (``tracking_frame`` to the output frame), so they are the
+ids the node gives.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import CanBusInput
+from maptr_ros.ros.element_tracking import TRACKING_FRAME, MapTracking
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.tf_buffer import TransformBuffer
@@ -45,6 +48,7 @@ from maptr_ros.runtime.predictor import (
     PredictorError,
     default_checkpoint,
 )
+from maptr_ros.tracking import TrackerParams
 
 
 def load_predictor(checkpoint: str | Path | None, device: str, precision: str) -> Predictor:
@@ -70,10 +74,16 @@ def run_offline(
     storage: str = "mcap",
     progress: bool = True,
     debug_offset_m: float = 0.0,
+    tracking: TrackerParams | None = None,
+    tracking_frame: str = TRACKING_FRAME,
 ) -> dict[str, Any]:
     """Write ``/hd_map/elements`` and ``/hd_map/markers`` for every camera set in ``bag``.
 
-    Returns a summary: sets processed, bad messages by kind, and the read report's problems.
+    ``tracking``: the element tracker's rules (None: the node's defaults); ``tracking_frame``
+    its fixed frame (the node's parameters ``tracking_*``).
+
+    Returns a summary: sets processed, bad messages by kind, the read report's problems and
+    the tracker's counters.
     """
     rig = rig_from_bag(bag)
     inference = MapInference(predictor, rig, rig.frame_id, score_threshold, debug_offset_m)
@@ -87,12 +97,13 @@ def run_offline(
     camera_names = set(cameras)
     transforms = TransformBuffer()
     can_bus = CanBusInput(transforms, rig.frame_id, wait_s=0.0) if inference.uses_can_bus else None
+    tracker = MapTracking(transforms, tracking_frame, tracking or TrackerParams(), wait_s=0.0)
     with BagWriter(out, storage) as writer:
-        run = _SetRunner(inference, writer, can_bus)
+        run = _SetRunner(inference, writer, can_bus, tracker)
         messages = read_bag(bag, report=report)
         for message in tqdm(messages, desc="offline", unit="msg", disable=not progress):
             run.until(message.log_time_ns)
-            if message.topic in (TF_TOPIC, TF_STATIC_TOPIC) and can_bus is not None:
+            if message.topic in (TF_TOPIC, TF_STATIC_TOPIC):
                 transforms.add(message.decode(), static=message.topic == TF_STATIC_TOPIC)
                 continue
             found = parse_camera_topic(message.topic, camera_names)
@@ -118,6 +129,7 @@ def run_offline(
     }
     if can_bus is not None:
         summary.update(can_bus.counters())
+    summary.update(tracker.counters())
     return summary
 
 
@@ -126,9 +138,14 @@ class _SetRunner:
     the messages logged at that same time (a ``/tf`` written after the images) are in."""
 
     def __init__(
-        self, inference: MapInference, writer: BagWriter, can_bus: CanBusInput | None
+        self,
+        inference: MapInference,
+        writer: BagWriter,
+        can_bus: CanBusInput | None,
+        tracking: MapTracking | None = None,
     ) -> None:
         self.inference, self.writer, self.can_bus = inference, writer, can_bus
+        self.tracking = tracking
         self.pending: list[tuple[CameraSet, int]] = []
         self.processed = 0
 
@@ -142,6 +159,8 @@ class _SetRunner:
             camera_set, _ = self.pending.pop(0)
             vector = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
             out = self.inference.run(camera_set, can_bus=vector)
+            if self.tracking is not None:
+                out = self.tracking.track(out)
             stamp_ns = out.stamp_ns
             self.writer.write_cdr(ELEMENTS_TOPIC, ELEMENTS_TYPE, map_elements_cdr(out), stamp_ns)
             self.writer.write_cdr(MARKERS_TOPIC, MARKERS_TYPE, markers_cdr(out), stamp_ns)

@@ -5,4 +5,5 @@
   each stage's place under them.
 * ``evaluator``: the Chamfer-AP evaluator's speed.
 * ``flops``: the network's multiply-accumulates per stage.
+* ``tracking``: the element tracker's cost per set, and its ids on recorded outputs.
 """
