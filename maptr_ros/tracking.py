@@ -19,6 +19,10 @@ each track, gated by ``max_chamfer_m``. The rules (``TrackerParams``):
 * smoothing (optional): a matched track's geometry is ``smoothing * track + (1 - smoothing)
   * element`` (point to point, after aligning the order of the track's points to the
   element's); with ``smoothing = 0`` every set's own geometry is kept (and published).
+* what a set publishes (``TrackedSet.published``): its elements, less those of tentative
+  tracks unless ``publish_tentative``, plus the tracks with an id missed in this set for at
+  most ``hold_misses`` sets in a row, at their last geometry (seen from this set's ego pose):
+  a detection the network drops for a set or two does not blink out of the map.
 
 The node (``maptr_ros.ros.element_tracking``) and ``maptr-bag offline`` run this same class,
 so online and offline ids are the same.
@@ -48,12 +52,16 @@ class TrackerParams:
         birth_hits: successive matched sets before a track gets its id (1: the first).
         death_misses: successive sets without a match after which a track is dropped.
         smoothing: weight in [0, 1) of a track's previous geometry in its new one.
+        hold_misses: sets in a row a missed track with an id is still published (< death).
+        publish_tentative: whether elements of tentative tracks (id 0) are published.
     """
 
     max_chamfer_m: float = 1.5
     birth_hits: int = 1
     death_misses: int = 3
     smoothing: float = 0.0
+    hold_misses: int = 0
+    publish_tentative: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_chamfer_m > 0:
@@ -63,6 +71,9 @@ class TrackerParams:
             raise ValueError(msg + f"{self.death_misses}")
         if not 0.0 <= self.smoothing < 1.0:
             raise ValueError(f"smoothing must be in [0, 1), got {self.smoothing}")
+        if not 0 <= self.hold_misses < self.death_misses:
+            msg = f"hold_misses must be in [0, death_misses), got {self.hold_misses}"
+            raise ValueError(msg)
 
 
 @dataclass
@@ -76,6 +87,7 @@ class Track:
         id: its id, 0 while tentative.
         hits: successive sets it was matched in (counting the one that started it).
         misses: successive sets it went unmatched in.
+        score: its last element's score.
     """
 
     class_id: int
@@ -84,6 +96,7 @@ class Track:
     id: int = 0
     hits: int = 1
     misses: int = 0
+    score: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,10 @@ class TrackedSet:
         matched: elements that continued a track.
         born: ids given in this set.
         died: tracks with an id dropped in this set.
+        keep: ``(N,)`` bool, the elements to publish (all but tentative ones' without
+            ``publish_tentative``); None: all.
+        held: tracks with an id missed in this set and still published (``hold_misses``).
+        held_pts_ego: their geometry ``(K, D)``, metres in this set's ego frame.
     """
 
     ids: np.ndarray
@@ -104,6 +121,9 @@ class TrackedSet:
     matched: int = 0
     born: int = 0
     died: int = 0
+    keep: np.ndarray | None = None
+    held: list[Track] = field(default_factory=list)
+    held_pts_ego: list[np.ndarray] = field(default_factory=list)
 
 
 @dataclass
@@ -126,6 +146,7 @@ class ElementTracker:
         pts_ego: Sequence[np.ndarray],
         closed: Sequence[bool] | np.ndarray | None = None,
         T_track_from_ego: np.ndarray | None = None,
+        scores: Sequence[float] | np.ndarray | None = None,
     ) -> TrackedSet:
         """Match one set's elements to the tracks and advance them.
 
@@ -136,10 +157,12 @@ class ElementTracker:
             closed: ``(N,)`` which are rings (default: none).
             T_track_from_ego: ``(4, 4)`` the ego frame at the set's stamp in the tracking
                 frame; None: unknown, the last one is kept (no ego-motion compensation).
+            scores: ``(N,)`` their scores (default 1), kept with the tracks for held ones.
         """
         n = len(pts_ego)
         class_ids = np.asarray(class_ids, dtype=np.int64).reshape(n)
         closed = np.zeros(n, bool) if closed is None else np.asarray(closed, bool).reshape(n)
+        scores = np.ones(n) if scores is None else np.asarray(scores, np.float64).reshape(n)
         if T_track_from_ego is not None:
             self._T_track_from_ego = np.asarray(T_track_from_ego, dtype=np.float64)
         T = self._T_track_from_ego
@@ -165,7 +188,7 @@ class ElementTracker:
         out_pts = list(pts_ego)
         matched_tracks = set(track_of[track_of >= 0].tolist())
         born = 0
-        T_ego_from_track = np.linalg.inv(T) if self.params.smoothing > 0 else None
+        T_ego_from_track = np.linalg.inv(T)
         for j in range(n):
             if track_of[j] < 0:
                 continue
@@ -173,13 +196,15 @@ class ElementTracker:
             track.hits += 1
             track.misses = 0
             track.closed = bool(closed[j])
+            track.score = float(scores[j])
             track.pts_track = self._blend(track.pts_track, pts_track[j], track.closed)
-            if T_ego_from_track is not None:
+            if self.params.smoothing > 0:
                 out_pts[j] = _transform(T_ego_from_track, track.pts_track)
             born += self._confirm(track)
             ids[j] = track.id
 
         kept: list[Track] = []
+        held: list[Track] = []
         died = 0
         for i, track in enumerate(self.tracks):
             if i not in matched_tracks:
@@ -187,14 +212,19 @@ class ElementTracker:
                 if track.id == 0 or track.misses >= self.params.death_misses:
                     died += track.id != 0
                     continue
+                if track.misses <= self.params.hold_misses:
+                    held.append(track)
             kept.append(track)
         for j in np.flatnonzero(track_of < 0).tolist():
-            track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j])
+            track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j], score=float(scores[j]))
             born += self._confirm(track)
             ids[j] = track.id
             kept.append(track)
         self.tracks = kept
-        return TrackedSet(ids, out_pts, int((track_of >= 0).sum()), born, died)
+        keep = None if self.params.publish_tentative else ids != 0
+        held_pts = [_transform(T_ego_from_track, t.pts_track) for t in held]
+        matched = int((track_of >= 0).sum())
+        return TrackedSet(ids, out_pts, matched, born, died, keep, held, held_pts)
 
     def _confirm(self, track: Track) -> int:
         """Give ``track`` its id once it has its ``birth_hits``; 1 if it got one now."""

@@ -34,7 +34,8 @@ from scipy.optimize import linear_sum_assignment
 
 from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.classes import MapClass
-from maptr_ros.frames import make_transform
+from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
+from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.element_tracking import MapTracking
 from maptr_ros.ros.messages import OutputMap, stamp_to_ns
 from maptr_ros.ros.tf_buffer import TransformBuffer, TransformError
@@ -130,33 +131,41 @@ class Frame:
 
 @dataclass(frozen=True)
 class IdFigures:
-    """What the ids do over a bag's frame pairs (see the module docstring)."""
+    """What a run's elements and ids do over its frame pairs (see ``frame_figures``)."""
 
     frames: int
-    elements: int  # in every frame but the first
-    seen_again: int  # with a counterpart in the frame before
-    ids_kept: int
-    id_switches: int
+    in_overlap: int  # elements of a frame in the overlap with the next one
+    seen_again: int  # of those, seen again in the next frame within the gate
+    ids_kept: int  # of those, with the same id (not 0) in both
+    id_switches: int  # seen again with another id (or 0)
     distinct_ids: int
+
+    @property
+    def consistency_pct(self) -> float:
+        """Frame-to-frame consistency, per cent."""
+        return 100 * self.seen_again / max(self.in_overlap, 1)
+
+    @property
+    def ids_kept_pct(self) -> float:
+        """Ids kept for the elements seen again, per cent."""
+        return 100 * self.ids_kept / max(self.seen_again, 1)
 
     def format(self) -> str:
         """The figures as lines of text."""
         return "\n".join(
             [
-                f"frames {self.frames}, elements after the first frame {self.elements}",
-                f"frame-to-frame consistency {100 * self.seen_again / max(self.elements, 1):.1f} %"
-                f" ({self.seen_again} of {self.elements} seen in the frame before)",
-                f"ids kept {100 * self.ids_kept / max(self.seen_again, 1):.1f} % "
-                f"({self.ids_kept} of {self.seen_again}), id switches {self.id_switches}",
-                f"distinct ids {self.distinct_ids}",
+                f"frame-to-frame consistency {self.consistency_pct:.1f} % ({self.seen_again} "
+                f"of {self.in_overlap} elements in the overlap of {self.frames - 1} frame pairs)",
+                f"ids kept {self.ids_kept_pct:.1f} % ({self.ids_kept} of {self.seen_again}), "
+                f"id switches {self.id_switches}, distinct ids {self.distinct_ids}",
             ]
         )
 
 
-def read_frames(outputs: str | Path) -> list[Frame]:
-    """Every ``/hd_map/elements`` message of a bag, in stamp order."""
+def read_frames(outputs: str | Path, topic: str = ELEMENTS_TOPIC) -> list[Frame]:
+    """Every ``MapElementArray`` of a topic (``/hd_map/elements``) of a bag, by stamp."""
     frames = []
-    for message in read_bag(outputs, [ELEMENTS_TOPIC], report=ReadReport(Path(outputs))):
+    for message in read_bag(outputs, [topic], report=ReadReport(Path(outputs))):
         msg = message.decode()
         frames.append(
             Frame(
@@ -192,43 +201,102 @@ def read_poses(bag: str | Path, frames: list[Frame], fixed: str, base: str) -> l
 
 
 def retrack(frames: list[Frame], poses: list, params: TrackerParams) -> list[Frame]:
-    """The frames with the ids (and, with smoothing, the points) of a fresh tracker."""
+    """What a fresh tracker with ``params`` publishes for the frames: their elements (less
+    tentative ones without ``publish_tentative``, smoothed with ``smoothing``) with its ids,
+    and the held tracks."""
     tracker = ElementTracker(params)
     out = []
     for frame, T in zip(frames, poses, strict=True):
         result = tracker.update(frame.class_ids, frame.pts_base, frame.closed, T)
+        keep = np.ones(len(result.ids), bool) if result.keep is None else result.keep
+        held = result.held
         out.append(
-            Frame(frame.stamp_ns, frame.class_ids, result.ids, frame.closed, result.pts_ego)
+            Frame(
+                frame.stamp_ns,
+                np.concatenate([frame.class_ids[keep], [t.class_id for t in held]]).astype(int),
+                np.concatenate([result.ids[keep], [t.id for t in held]]).astype(np.uint32),
+                np.concatenate([frame.closed[keep], [t.closed for t in held]]).astype(bool),
+                [p for p, k in zip(result.pts_ego, keep, strict=True) if k]
+                + result.held_pts_ego,
+            )
         )
     return out
 
 
-def id_figures(frames: list[Frame], poses: list, match_m: float = 1.0) -> IdFigures:
-    """Consistency, ids kept and switches over successive frame pairs."""
-    elements = seen_again = kept = switches = 0
-    fixed = [
-        [p @ (np.eye(4) if T is None else T)[:3, :3].T + (np.eye(4) if T is None else T)[:3, 3]
-         for p in f.pts_base]
-        for f, T in zip(frames, poses, strict=True)
-    ]  # fmt: skip
+def frame_figures(
+    frames: list[Frame],
+    poses: list,
+    T_base_from_bev: np.ndarray,
+    match_m: float = 1.0,
+    pc_range: tuple[float, ...] = PC_RANGE,
+) -> IdFigures:
+    """Frame-to-frame consistency, ids kept and id switches over successive frame pairs.
+
+    For frames ``a`` and ``b`` (``poses``: ``T_fixed_from_base (4, 4)`` at each, None: not
+    moving), ``a``'s elements are moved into ``b``'s BEV frame by the ego motion; both
+    frames' elements, resampled to 100 points, are cut to the *overlap* of the two windows
+    (``pc_range`` in each frame). An element of ``a`` with at least 5 of its points in the
+    overlap counts; it is *seen again* when, in one assignment per class (Hungarian), it
+    pairs with an element of ``b`` whose cut points are within ``match_m`` (Chamfer, the
+    evaluation's) of its own; the pair keeps its id when both carry the same id (not 0).
+    """
+    in_overlap = seen_again = kept = switches = 0
+    T_bev_from_base = invert_transform(T_base_from_bev)
+    eye = np.eye(4)
     for t in range(1, len(frames)):
-        before, now = frames[t - 1], frames[t]
-        elements += len(now.class_ids)
-        for c in np.unique(now.class_ids).tolist():
-            a = np.flatnonzero(before.class_ids == c)
-            b = np.flatnonzero(now.class_ids == c)
-            if not len(a):
+        a, b = frames[t - 1], frames[t]
+        T_a = eye if poses[t - 1] is None else poses[t - 1]
+        T_b = eye if poses[t] is None else poses[t]
+        # b's BEV frame <- a's BEV frame
+        T_ba = T_bev_from_base @ invert_transform(T_b) @ T_a @ T_base_from_bev
+        T_ab = invert_transform(T_ba)
+        cut_a = [_cut(_dense(p, c, T_ba @ T_bev_from_base), T_ab, pc_range)
+                 for p, c in zip(a.pts_base, a.closed, strict=True)]  # fmt: skip
+        cut_b = [_cut(_dense(p, c, T_bev_from_base), T_ab, pc_range)
+                 for p, c in zip(b.pts_base, b.closed, strict=True)]  # fmt: skip
+        for c in np.unique(a.class_ids).tolist():
+            rows = [i for i in np.flatnonzero(a.class_ids == c) if len(cut_a[i]) >= 5]
+            cols = [j for j in np.flatnonzero(b.class_ids == c) if len(cut_b[j]) >= 1]
+            in_overlap += len(rows)
+            if not rows or not cols:
                 continue
-            cost = chamfer_matrix([fixed[t - 1][i] for i in a], [fixed[t][j] for j in b])
+            cost = np.array([[_chamfer(cut_a[i], cut_b[j]) for j in cols] for i in rows])
             for r, k in zip(*linear_sum_assignment(cost), strict=True):
                 if cost[r, k] > match_m:
                     continue
                 seen_again += 1
-                same = before.ids[a[r]] == now.ids[b[k]] and now.ids[b[k]] != 0
+                same = a.ids[rows[r]] == b.ids[cols[k]] and b.ids[cols[k]] != 0
                 kept += int(same)
                 switches += int(not same)
     distinct = len({int(i) for f in frames for i in f.ids.tolist() if i})
-    return IdFigures(len(frames), elements, seen_again, kept, switches, distinct)
+    return IdFigures(len(frames), in_overlap, seen_again, kept, switches, distinct)
+
+
+def _dense(pts_base: np.ndarray, closed: bool, T_bev_from_base: np.ndarray) -> np.ndarray:
+    """``(100, 2)`` an element's points resampled by arc length, metres in a BEV frame."""
+    pts = apply_transform(T_bev_from_base, pts_base)[:, :2]
+    if closed and len(pts):
+        pts = np.concatenate([pts, pts[:1]])
+    return resample_polyline(pts, 100)
+
+
+def _cut(pts_bev: np.ndarray, T_other_from_bev: np.ndarray, pc_range: tuple) -> np.ndarray:
+    """The points ``(K, 2)`` inside the window both in their own BEV frame and in the other
+    frame's (``T_other_from_bev``)."""
+    other = apply_transform(T_other_from_bev, pts_bev)[:, :2]
+    inside = _in_window(pts_bev, pc_range) & _in_window(other, pc_range)
+    return pts_bev[inside]
+
+
+def _in_window(pts: np.ndarray, pc_range: tuple) -> np.ndarray:
+    x0, y0, _, x1, y1, _ = pc_range
+    return (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+
+
+def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
+    """The evaluation's Chamfer distance between point sets ``(K, 2)`` and ``(L, 2)``."""
+    d = np.linalg.norm(p[:, None] - q[None], axis=-1)
+    return float((d.min(1).mean() + d.min(0).mean()) / 2)
 
 
 def main(argv: list[str] | None = None) -> None:
