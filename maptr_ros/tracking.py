@@ -57,11 +57,11 @@ class TrackerParams:
     """
 
     max_chamfer_m: float = 1.5
-    birth_hits: int = 1
-    death_misses: int = 3
-    smoothing: float = 0.0
-    hold_misses: int = 0
-    publish_tentative: bool = True
+    birth_hits: int = 2
+    death_misses: int = 8
+    smoothing: float = 0.3
+    hold_misses: int = 7
+    publish_tentative: bool = False
 
     def __post_init__(self) -> None:
         if not self.max_chamfer_m > 0:
@@ -168,22 +168,7 @@ class ElementTracker:
         T = self._T_track_from_ego
         pts_track = [_transform(T, np.asarray(p, dtype=np.float64)) for p in pts_ego]
 
-        track_of = np.full(n, -1, dtype=np.int64)  # element -> index into self.tracks
-        for class_id in np.unique(class_ids).tolist():
-            elements = np.flatnonzero(class_ids == class_id)
-            candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
-            if not candidates:
-                continue
-            cost = gated_chamfer_matrix(
-                [self.tracks[i].pts_track for i in candidates],
-                [pts_track[j] for j in elements],
-                self.params.max_chamfer_m,
-            )
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-                if cost[r, c] < _GATED:
-                    track_of[elements[c]] = candidates[r]
-
+        track_of = self._assign(class_ids, pts_track)
         ids = np.zeros(n, dtype=np.uint32)
         out_pts = list(pts_ego)
         matched_tracks = set(track_of[track_of >= 0].tolist())
@@ -216,7 +201,8 @@ class ElementTracker:
                     held.append(track)
             kept.append(track)
         for j in np.flatnonzero(track_of < 0).tolist():
-            track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j], score=float(scores[j]))
+            track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j])
+            track.score = float(scores[j])
             born += self._confirm(track)
             ids[j] = track.id
             kept.append(track)
@@ -225,6 +211,26 @@ class ElementTracker:
         held_pts = [_transform(T_ego_from_track, t.pts_track) for t in held]
         matched = int((track_of >= 0).sum())
         return TrackedSet(ids, out_pts, matched, born, died, keep, held, held_pts)
+
+    def _assign(self, class_ids: np.ndarray, pts_track: list[np.ndarray]) -> np.ndarray:
+        """``(N,)`` each element's track (index into ``self.tracks``; -1: none), one
+        assignment per class on the gated Chamfer distance."""
+        track_of = np.full(len(pts_track), -1, dtype=np.int64)
+        for class_id in np.unique(class_ids).tolist():
+            elements = np.flatnonzero(class_ids == class_id)
+            candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
+            if not candidates:
+                continue
+            cost = gated_chamfer_matrix(
+                [self.tracks[i].pts_track for i in candidates],
+                [pts_track[j] for j in elements],
+                self.params.max_chamfer_m,
+            )
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                if cost[r, c] < _GATED:
+                    track_of[elements[c]] = candidates[r]
+        return track_of
 
     def _confirm(self, track: Track) -> int:
         """Give ``track`` its id once it has its ``birth_hits``; 1 if it got one now."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,10 @@ from maptr_ros.tracking import (
 
 #: ``T_odom_from_base`` of a vehicle at (x, y) heading ``yaw``.
 yaw_pose = planar_transform
+#: Rules that publish each set's own elements, all with an id at once: the matching alone.
+PER_SET = TrackerParams(
+    birth_hits=1, death_misses=3, smoothing=0.0, hold_misses=0, publish_tentative=True
+)
 
 
 def line_odom(x0: float, y0: float, x1: float, y1: float, k: int = 20) -> np.ndarray:
@@ -54,7 +60,7 @@ def test_the_same_element_keeps_its_id_under_ego_motion() -> None:
     # 10 m/s with a slow turn, 10 sets: in the ego frame the lines move metres per set.
     poses = [yaw_pose(1.0 * i, 0.05 * i, 0.02 * i) for i in range(10)]
     names = [["left", "right", "kerb"]] * 10
-    seen = drive(ElementTracker(), poses, names)
+    seen = drive(ElementTracker(PER_SET), poses, names)
     assert all(s == seen[0] for s in seen)
     assert sorted(seen[0].values()) == [1, 2, 3]
 
@@ -63,7 +69,7 @@ def test_without_ego_motion_compensation_the_moving_elements_lose_their_ids() ->
     """The same drive with the ego pose withheld: each set's lines are metres off the last
     (the gate is 1.5 m), so ids change: the compensation is what keeps them."""
     poses = [yaw_pose(0.0, 2.0 * i, 0.0) for i in range(3)]  # sideways, 2 m per set
-    tracker = ElementTracker()
+    tracker = ElementTracker(PER_SET)
     ids = []
     for T in poses:
         pts = [to_ego(T, WORLD["left"][1])]
@@ -72,7 +78,7 @@ def test_without_ego_motion_compensation_the_moving_elements_lose_their_ids() ->
 
 
 def test_birth_after_n_hits_and_death_after_m_misses() -> None:
-    params = TrackerParams(birth_hits=3, death_misses=2)
+    params = replace(PER_SET, birth_hits=3, death_misses=2)
     tracker = ElementTracker(params)
     poses = [yaw_pose(0.5 * i, 0.0, 0.0) for i in range(9)]
     names = [["left"]] * 3 + [["left", "right"]] * 3 + [["right"]] * 3
@@ -85,7 +91,7 @@ def test_birth_after_n_hits_and_death_after_m_misses() -> None:
 
 
 def test_immediate_birth_and_a_dead_track_comes_back_with_a_new_id() -> None:
-    tracker = ElementTracker(TrackerParams(birth_hits=1, death_misses=2))
+    tracker = ElementTracker(replace(PER_SET, birth_hits=1, death_misses=2))
     T = yaw_pose(0.0, 0.0, 0.0)
     names = [["left"], ["left"], [], ["left"], [], [], ["left"]]
     seen = drive(tracker, [T] * len(names), names)
@@ -95,7 +101,7 @@ def test_immediate_birth_and_a_dead_track_comes_back_with_a_new_id() -> None:
 
 
 def test_a_tentative_track_missed_once_is_dropped() -> None:
-    tracker = ElementTracker(TrackerParams(birth_hits=2, death_misses=5))
+    tracker = ElementTracker(replace(PER_SET, birth_hits=2, death_misses=5))
     T = yaw_pose(0.0, 0.0, 0.0)
     seen = drive(tracker, [T] * 4, [["left"], [], ["left"], ["left"]])
     assert [s.get("left") for s in seen] == [0, None, 0, 1]
@@ -103,7 +109,7 @@ def test_a_tentative_track_missed_once_is_dropped() -> None:
 
 def test_classes_never_mix() -> None:
     """A boundary where a divider was, in the next set: a new track, not the divider's id."""
-    tracker = ElementTracker()
+    tracker = ElementTracker(PER_SET)
     pts = line_odom(-10, 1.75, 30, 1.75)
     first = tracker.update([MapClass.DIVIDER], [pts]).ids
     second = tracker.update([MapClass.BOUNDARY], [pts]).ids
@@ -113,7 +119,7 @@ def test_classes_never_mix() -> None:
 def test_one_assignment_per_class_takes_the_best_pairs() -> None:
     """Two dividers 1 m apart, both shifted 0.6 m towards each other's old place: greedy
     nearest-first would give the first the second's id; the assignment keeps both."""
-    tracker = ElementTracker()
+    tracker = ElementTracker(PER_SET)
     a, b = line_odom(0, 0.0, 20, 0.0), line_odom(0, 1.0, 20, 1.0)
     first = tracker.update([MapClass.DIVIDER] * 2, [a, b]).ids.tolist()
     moved_a, moved_b = a + np.array([0.0, 0.6]), b + np.array([0.0, 1.3])
@@ -122,7 +128,7 @@ def test_one_assignment_per_class_takes_the_best_pairs() -> None:
 
 
 def test_far_elements_are_gated_out() -> None:
-    tracker = ElementTracker(TrackerParams(max_chamfer_m=1.0))
+    tracker = ElementTracker(replace(PER_SET, max_chamfer_m=1.0))
     line = line_odom(0, 0, 20, 0)
     assert tracker.update([0], [line]).ids.tolist() == [1]
     result = tracker.update([0], [line + np.array([0.0, 1.2])])
@@ -130,7 +136,7 @@ def test_far_elements_are_gated_out() -> None:
 
 
 def test_point_order_and_point_count_do_not_matter_for_the_match() -> None:
-    tracker = ElementTracker()
+    tracker = ElementTracker(PER_SET)
     ring = np.array([[0, 0], [4, 0], [4, 3], [0, 3]], dtype=float)
     dense = np.concatenate([np.linspace(ring[i], ring[(i + 1) % 4], 5)[:-1] for i in range(4)])
     assert tracker.update([MapClass.PED_CROSSING], [dense], [True]).ids.tolist() == [1]
@@ -139,7 +145,7 @@ def test_point_order_and_point_count_do_not_matter_for_the_match() -> None:
 
 
 def test_smoothing_averages_the_geometry_in_the_element_s_point_order() -> None:
-    tracker = ElementTracker(TrackerParams(smoothing=0.5))
+    tracker = ElementTracker(replace(PER_SET, smoothing=0.5))
     line = line_odom(0, 0, 20, 0)
     tracker.update([0], [line])
     shifted = (line + np.array([0.0, 0.4]))[::-1]  # reported the other way round
@@ -148,7 +154,7 @@ def test_smoothing_averages_the_geometry_in_the_element_s_point_order() -> None:
 
 
 def test_smoothing_off_publishes_the_input_arrays() -> None:
-    tracker = ElementTracker()
+    tracker = ElementTracker(PER_SET)
     pts = [line_odom(0, 0, 20, 0)]
     assert tracker.update([0], pts, T_track_from_ego=yaw_pose(3, 1, 0.3)).pts_ego[0] is pts[0]
 
@@ -182,8 +188,48 @@ def test_align_order_finds_the_shift_and_direction_of_a_ring() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"max_chamfer_m": 0}, {"birth_hits": 0}, {"death_misses": 0}, {"smoothing": 1}]
+    "kwargs",
+    [
+        {"max_chamfer_m": 0},
+        {"birth_hits": 0},
+        {"death_misses": 0},
+        {"smoothing": 1},
+        {"hold_misses": 8, "death_misses": 8},
+    ],
 )
 def test_params_are_checked(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         TrackerParams(**kwargs)
+
+
+def test_held_tracks_stay_published_where_they_are_and_tentative_ones_wait() -> None:
+    """The node's rules: an element missed for a set stays in the published set, at its
+    place in odom seen from the new pose; a new element is published from its second set."""
+    tracker = ElementTracker(TrackerParams(birth_hits=2, death_misses=3, hold_misses=2))
+    poses = [yaw_pose(2.0 * i, 0.0, 0.0) for i in range(6)]
+    names = [["left", "right"], ["left", "right"], ["left"], ["left"], ["left"], ["left"]]
+    published = []
+    for T, seen in zip(poses, names, strict=True):
+        classes = [int(WORLD[n][0]) for n in seen]
+        result = tracker.update(classes, [to_ego(T, WORLD[n][1]) for n in seen], None, T)
+        keep = result.ids != 0 if result.keep is None else result.keep
+        assert keep.tolist() == (result.ids != 0).tolist()
+        published.append(sorted(result.ids[keep].tolist() + [t.id for t in result.held]))
+        for track, pts in zip(result.held, result.held_pts_ego, strict=True):
+            assert track.id == 2  # right, held where it is in odom
+            np.testing.assert_allclose(pts, to_ego(T, WORLD["right"][1]), atol=0.3)
+    # nothing before the second set; right held for two sets, then gone after its third miss
+    assert published == [[], [1, 2], [1, 2], [1, 2], [1], [1]]
+
+
+def test_tracks_stay_bounded_by_the_elements_per_set_and_death_misses() -> None:
+    """Noise: 50 new elements every set, none seen again: the tracker keeps at most
+    what one set brings times death_misses (tentative ones go at their first miss)."""
+    rng = np.random.default_rng(3)
+    for params in (PER_SET, TrackerParams()):
+        tracker = ElementTracker(params)
+        for i in range(40):
+            pts = [line_odom(*rng.uniform(-200, 200, 4), k=20) + 1000.0 * i for _ in range(50)]
+            tracker.update(rng.integers(0, 3, 50), pts)
+            assert len(tracker.tracks) <= 50 * params.death_misses
+        assert len(tracker.tracks) <= 50 * params.death_misses

@@ -1,24 +1,20 @@
-"""The element tracker's figures: its cost per set, and its ids on recorded outputs.
+"""The element tracker's figures: its cost per set, and what it publishes on a recorded drive.
 
 Run ``python -m maptr_ros.bench.tracking`` for the cost: milliseconds per set of
 ``ElementTracker.update`` (and of the node's whole ``MapTracking.track``, TF lookup and
-output map included) on a synthetic drive of 50 elements, p50 / p99 / max, wall clock and
+published map included) on a synthetic drive of 50 elements, p50 / p99 / max, wall clock and
 the thread's CPU time (the wall clock's tail is the machine's load, not the tracker).
 
-Run ``python -m maptr_ros.bench.tracking --outputs OUT --bag IN --frame map`` for what the
-ids do on a recorded output bag (``maptr-bag offline`` or a replay's recording; ``IN`` the bag
-with the ``/tf`` it was computed from), frame pair by frame pair. Each set's elements are
-matched to the previous set's (one assignment per class on the Chamfer distance in the fixed
-frame ``--frame``, pairs within ``--match`` metres), independently of the tracker:
+Run ``python -m maptr_ros.bench.tracking --outputs OUT --bag IN --frame map`` on a bag of the
+network's own outputs (``OUT``: e.g. ``test/data/sample_scene_golden``, written before the
+tracker; ``IN``: the bag they come from, with its ``/tf`` and ``/hd_map/gt``) for the
+figures of ``frame_figures`` on the ground truth, on the outputs as recorded, and on what
+the tracker (the node's rules, or those given) publishes for them:
 
-* consistency: the share of a set's elements that have such a counterpart in the set before;
-* ids kept: the share of those pairs whose two elements carry the same id (not 0);
-* id switches: the pairs whose ids differ (a new id, or 0, for an element seen again).
-
-With ``--smoothing`` (or other ``--birth-hits`` / ``--death-misses`` / ``--max-chamfer``) the
-outputs are tracked again with those rules before the figures (the recorded ids are then
-not the ones measured); without, the recorded ids are measured and re-tracking with the
-node's rules is checked to reproduce them.
+* frame-to-frame consistency: of the elements in the overlap of two consecutive frames'
+  windows (after the ego motion), the share seen again in the next frame within ``--match``;
+* ids kept: of those seen again, the share with the same id (not 0) in both frames;
+* id switches: those seen again with another id (or 0).
 """
 
 from __future__ import annotations
@@ -33,14 +29,15 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from maptr_ros.bag.io import ReadReport, read_bag
+from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.classes import MapClass
 from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.element_tracking import MapTracking
 from maptr_ros.ros.messages import OutputMap, stamp_to_ns
 from maptr_ros.ros.tf_buffer import TransformBuffer, TransformError
-from maptr_ros.ros.topics import ELEMENTS_TOPIC, TF_STATIC_TOPIC, TF_TOPIC
-from maptr_ros.tracking import ElementTracker, TrackerParams, chamfer_matrix
+from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, TF_STATIC_TOPIC, TF_TOPIC
+from maptr_ros.tracking import ElementTracker, TrackerParams
 
 
 def synthetic_drive(sets: int, elements: int = 50, seed: int = 0):
@@ -216,8 +213,7 @@ def retrack(frames: list[Frame], poses: list, params: TrackerParams) -> list[Fra
                 np.concatenate([frame.class_ids[keep], [t.class_id for t in held]]).astype(int),
                 np.concatenate([result.ids[keep], [t.id for t in held]]).astype(np.uint32),
                 np.concatenate([frame.closed[keep], [t.closed for t in held]]).astype(bool),
-                [p for p, k in zip(result.pts_ego, keep, strict=True) if k]
-                + result.held_pts_ego,
+                [p for p, k in zip(result.pts_ego, keep, strict=True) if k] + result.held_pts_ego,
             )
         )
     return out
@@ -299,43 +295,62 @@ def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
     return float((d.min(1).mean() + d.min(0).mean()) / 2)
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), for the figures."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
 def main(argv: list[str] | None = None) -> None:
     """Print the tracker's figures (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--outputs", help="bag of recorded outputs (/hd_map/elements)")
-    parser.add_argument("--bag", help="the bag with the /tf the outputs were computed from")
+    parser.add_argument("--outputs", help="bag of the network's outputs (/hd_map/elements)")
+    parser.add_argument("--bag", help="the bag they were computed from (/tf, /hd_map/gt)")
     parser.add_argument("--frame", default="odom", help="fixed frame (default odom)")
     parser.add_argument("--base", default="base_link", help="the outputs' frame")
-    parser.add_argument("--match", type=float, default=1.0, help="pair gate of the figures, m")
+    parser.add_argument("--match", type=float, default=1.0, help="seen-again gate, m")
     parser.add_argument("--sets", type=int, default=2000, help="sets of the cost benchmark")
     defaults = TrackerParams()
     parser.add_argument("--max-chamfer", type=float, default=defaults.max_chamfer_m)
     parser.add_argument("--birth-hits", type=int, default=defaults.birth_hits)
     parser.add_argument("--death-misses", type=int, default=defaults.death_misses)
+    parser.add_argument("--hold-misses", type=int, default=defaults.hold_misses)
     parser.add_argument("--smoothing", type=float, default=defaults.smoothing)
+    parser.add_argument("--publish-tentative", action="store_true")
     args = parser.parse_args(argv)
     if args.outputs is None:
-        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print(f"{cpu_name()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
         for name, ms in time_tracker(args.sets).items():
             p50, p99 = np.percentile(ms, [50, 99])
             print(f"{name}, 50 elements: {p50:.3f} ms p50, {p99:.3f} ms p99, {ms.max():.3f} max")
         return
+    bag = args.bag or args.outputs
+    T_base_from_bev = rig_from_bag(bag).T_base_from_bev
     frames = read_frames(args.outputs)
-    poses = read_poses(args.bag or args.outputs, frames, args.frame, args.base)
+    poses = read_poses(bag, frames, args.frame, args.base)
     print(f"poses in {args.frame}: {sum(p is not None for p in poses)} of {len(frames)} frames")
-    params = TrackerParams(args.max_chamfer, args.birth_hits, args.death_misses, args.smoothing)
-    again = retrack(frames, poses, params)
-    if params == defaults:
-        same = all(np.array_equal(a.ids, f.ids) for a, f in zip(again, frames, strict=True))
-        print(f"re-tracking with the node's rules gives the recorded ids: {same}")
-        print("recorded ids:\n" + id_figures(frames, poses, args.match).format())
-    else:
-        print(f"tracked again with {params}:\n" + id_figures(again, poses, args.match).format())
-    print("no tracking (every element a new id):")
-    fresh = [
-        Frame(f.stamp_ns, f.class_ids, np.zeros_like(f.ids), f.closed, f.pts_base) for f in frames
-    ]
-    print(id_figures(fresh, poses, args.match).format())
+    gt = read_frames(bag, GT_TOPIC)
+    if gt:
+        gt_poses = read_poses(bag, gt, args.frame, args.base)
+        print(
+            "ground truth:\n" + frame_figures(gt, gt_poses, T_base_from_bev, args.match).format()
+        )
+    print(
+        "outputs as recorded:\n"
+        + frame_figures(frames, poses, T_base_from_bev, args.match).format()
+    )
+    params = TrackerParams(
+        args.max_chamfer, args.birth_hits, args.death_misses, args.smoothing,
+        args.hold_misses, args.publish_tentative,
+    )  # fmt: skip
+    tracked = retrack(frames, poses, params)
+    print(f"published by the tracker ({params}):")
+    print(frame_figures(tracked, poses, T_base_from_bev, args.match).format())
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
-from maptr_ros.ros.element_tracking import MapTracking
+from maptr_ros.ros.element_tracking import tracking_from_params
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
@@ -52,9 +52,13 @@ from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stamped_tf import StampedTf
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import tf_listener
-from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
+from maptr_ros.ros.topics import (
+    DIAGNOSTICS_TOPIC,
+    ELEMENTS_TOPIC,
+    LOCAL_MAP_TOPIC,
+    MARKERS_TOPIC,
+)
 from maptr_ros.runtime.predictor import Predictor, default_checkpoint
-from maptr_ros.tracking import TrackerParams
 
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
@@ -109,7 +113,7 @@ class MapperNode(Node):
         self.cpu_per_set = SetCpuTime()
         self.health = CameraHealth(self.cameras)
         self._geometry_sources(calibration_file)
-        self.tracking = self._element_tracking()
+        self.tracking = tracking_from_params(p, self.tf, self._report, self.rig.T_base_from_bev)
         self.sync = CameraSynchronizer(
             self.cameras,
             slop_s=p("sync_slop"),
@@ -127,6 +131,9 @@ class MapperNode(Node):
         self.elements_pub = self.create_publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, reliable)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.local_map_pub = None
+        if self.tracking is not None and self.tracking.local_map is not None:
+            self.local_map_pub = self.create_publisher(MapElementArray, LOCAL_MAP_TOPIC, reliable)
         self.inputs = self._subscribe_inputs()
         self.create_timer(QOS_REFRESH_S, self._refresh_qos)
         self._diagnostics_timer = self.create_timer(
@@ -173,19 +180,6 @@ class MapperNode(Node):
             self.can_bus = CanBusInput(
                 self.tf, self.rig.frame_id, odom_frames, self._report, tf_timeout
             )
-
-    def _element_tracking(self) -> MapTracking | None:
-        """The element tracker (parameters ``tracking*``); None with ``tracking`` false."""
-        p = self._param
-        if not p("tracking"):
-            return None
-        params = TrackerParams(
-            max_chamfer_m=p("tracking_max_chamfer"),
-            birth_hits=p("tracking_birth_hits"),
-            death_misses=p("tracking_death_misses"),
-            smoothing=p("tracking_smoothing"),
-        )
-        return MapTracking(self.tf, p("tracking_frame"), params, self._report, p("tf_timeout"))
 
     def _subscribe_inputs(self) -> dict[str, MatchedSubscription]:
         """Image and CameraInfo subscriptions of every camera, keyed ``image_<camera>`` and
@@ -321,6 +315,8 @@ class MapperNode(Node):
         # Serialised here from arrays (maptr_ros.ros.cdr): rclpy messages would cost one
         # Python object per point, and converting them back to C as much again.
         self.elements_pub.publish(map_elements_cdr(out))
+        if self.local_map_pub is not None and (local := self.tracking.local_map_output(out)):
+            self.local_map_pub.publish(map_elements_cdr(local))
         if self.markers_pub.get_subscription_count() > 0:  # RViz markers only for listeners
             self.markers_pub.publish(markers_cdr(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)

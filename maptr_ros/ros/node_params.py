@@ -117,15 +117,36 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "largest Chamfer distance at which an element continues a track, m",
         (0.01, 100.0),
     ),
-    ParameterSpec("tracking_birth_hits", 1, "sets in a row before a track gets its id", (1, 1000)),
+    ParameterSpec("tracking_birth_hits", 2, "sets in a row before a track gets its id", (1, 1000)),
     ParameterSpec(
-        "tracking_death_misses", 3, "sets in a row without a match that end a track", (1, 1000)
+        "tracking_death_misses", 8, "sets in a row without a match that end a track", (1, 1000)
+    ),
+    ParameterSpec(
+        "tracking_hold_misses",
+        7,
+        "sets in a row a missed track is still published (below tracking_death_misses)",
+        (0, 999),
     ),
     ParameterSpec(
         "tracking_smoothing",
-        0.0,
+        0.3,
         "weight of a track's previous geometry in the published one; 0: none",
         (0.0, 0.99),
+    ),
+    ParameterSpec(
+        "tracking_publish_tentative",
+        False,
+        "publish the elements of tracks without an id yet (id 0)",
+    ),
+    ParameterSpec("local_map", False, "publish /hd_map/local_map (needs tracking)"),
+    ParameterSpec(
+        "local_map_radius",
+        100.0,
+        "local map: elements kept within this distance, m",
+        (1.0, 10000.0),
+    ),
+    ParameterSpec(
+        "local_map_max_elements", 500, "local map: most elements kept (farthest go)", (1, 100000)
     ),
     ParameterSpec(
         "calibration_file", "", "rig calibration YAML instead of TF; empty: extrinsics from TF"

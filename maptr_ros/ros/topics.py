@@ -12,6 +12,8 @@ CAMERA_INFO_TOPIC = "/{camera}/camera_info"
 #: The node's outputs.
 ELEMENTS_TOPIC = "/hd_map/elements"
 MARKERS_TOPIC = "/hd_map/markers"
+#: The tracked elements accumulated in the tracking frame (node parameter ``local_map``).
+LOCAL_MAP_TOPIC = "/hd_map/local_map"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 #: Their message types, as rosbag2 names them.
 ELEMENTS_TYPE = "maptr_msgs/msg/MapElementArray"
