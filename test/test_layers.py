@@ -67,6 +67,7 @@ LAYER_OF: dict[str, str] = {
     "formats": "core",
     "stamps": "core",
     "tracking": "core",
+    "local_map": "core",
     "visualization": "drawing",
     "model": "model",
     "runtime": "runtime",
