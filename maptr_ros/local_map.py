@@ -1,7 +1,8 @@
 """The local map: tracked elements accumulated in the tracking frame (numpy only, no ROS).
 
 The network sees a 60 x 30 m window; ``LocalMap`` keeps what the element tracker
-(``maptr_ros.tracking``) has confirmed, in its fixed tracking frame, after it has left the
+(``maptr_ros.tracking``) has confirmed and matched in ``min_hits`` sets, in its fixed
+tracking frame, after it has left the
 window: one entry per track id, with the track's geometry, updated while the track lives
 and kept after it ends. An open polyline that the window shows piece by piece grows: the
 points of its entry that are behind the window are kept at the end they join, the
@@ -32,15 +33,18 @@ class LocalMapParams:
     Attributes:
         radius_m: entries with no point within this distance of the vehicle are dropped.
         max_elements: the most entries kept (the farthest go first).
+        min_hits: sets a track must have been matched in before it enters (a detection
+            of one set is not mapped).
     """
 
     radius_m: float = 100.0
     max_elements: int = 500
+    min_hits: int = 2
 
     def __post_init__(self) -> None:
-        if not self.radius_m > 0 or self.max_elements < 1:
-            msg = f"radius_m must be > 0 and max_elements >= 1, got {self.radius_m}, "
-            raise ValueError(msg + f"{self.max_elements}")
+        if not self.radius_m > 0 or self.max_elements < 1 or self.min_hits < 1:
+            msg = f"radius_m must be > 0, max_elements and min_hits >= 1, got {self.radius_m}, "
+            raise ValueError(msg + f"{self.max_elements}, {self.min_hits}")
 
 
 @dataclass
@@ -74,7 +78,7 @@ class LocalMap:
         for entry in self.entries.values():
             entry.alive = False
         for track in tracker.tracks:
-            if track.id == 0:
+            if track.id == 0 or track.hits < self.params.min_hits:
                 continue
             entry = self.entries.get(track.id)
             pts = track.pts_track

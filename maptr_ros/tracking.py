@@ -57,11 +57,11 @@ class TrackerParams:
     """
 
     max_chamfer_m: float = 1.5
-    birth_hits: int = 2
+    birth_hits: int = 1
     death_misses: int = 8
-    smoothing: float = 0.3
-    hold_misses: int = 7
-    publish_tentative: bool = False
+    smoothing: float = 0.0
+    hold_misses: int = 0
+    publish_tentative: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_chamfer_m > 0:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from maptr_ros.classes import MapClass
 from maptr_ros.frames import planar_transform
@@ -38,14 +39,16 @@ def test_a_long_line_grows_beyond_the_window_and_crossings_stay_behind() -> None
         classes, pts, closed = [MapClass.DIVIDER], [line], [False]
         if i < 3:  # a crossing seen only in the first sets, 10 m ahead then
             ring = crossing(10.0, -3.0) - np.array([5.0 * i, 0.0])
-            classes, pts, closed = classes + [MapClass.PED_CROSSING], pts + [ring], [False, True]
+            classes, pts, closed = [*classes, MapClass.PED_CROSSING], [*pts, ring], [False, True]
         tracker.update(classes, pts, closed, T)
         local.update(tracker, T)
     entries = local.elements()
     assert [e.class_id for e in entries] == [MapClass.DIVIDER, MapClass.PED_CROSSING]
     line, ring = entries
-    # the divider runs from where the first window began to where the last one ends
-    assert line.pts_track[:, 0].min() < -25.0 and line.pts_track[:, 0].max() > 80.0
+    # the divider runs from where the window began when it entered (its second set) to where
+    # the last one ends
+    assert line.pts_track[:, 0].min() == pytest.approx(-25.0)
+    assert line.pts_track[:, 0].max() == pytest.approx(85.0)
     np.testing.assert_allclose(line.pts_track[:, 1], 1.75, atol=1e-9)
     assert np.all(np.diff(line.pts_track[:, 0]) > 0)  # one polyline, in order
     np.testing.assert_allclose(ring.pts_track, crossing(10.0, -3.0), atol=1e-9)
@@ -55,7 +58,7 @@ def test_the_local_map_is_bounded_by_radius_and_count() -> None:
     """A drive past a crossing every 10 m: behind the radius they go, and never more than
     max_elements at once (the farthest go first)."""
     tracker = ElementTracker(RULES)
-    local = LocalMap(LocalMapParams(radius_m=50.0, max_elements=4), T_EGO_FROM_BEV)
+    local = LocalMap(LocalMapParams(radius_m=50.0, max_elements=4, min_hits=1), T_EGO_FROM_BEV)
     for i in range(30):
         T = planar_transform(10.0 * i, 0.0, 0.0)
         ring = crossing(10.0 * i + 20.0, 5.0) - np.array([10.0 * i, 0.0])
@@ -74,7 +77,9 @@ def test_a_track_found_again_replaces_its_old_entry() -> None:
     local = LocalMap(LocalMapParams(), T_EGO_FROM_BEV)
     T = planar_transform(0.0, 0.0, 0.0)
     ring = crossing(5.0, 2.0)
-    for seen in (True, False, False, True):  # lost for two sets: a new id
+    for seen in (True, True, False, False, True, False, True):  # lost for two sets: a new id
         tracker.update([MapClass.PED_CROSSING] if seen else [], [ring] if seen else [], None, T)
         local.update(tracker, T)
+        if local.entries:
+            assert len(local.entries) == 1  # never the old and the new entry at once
     assert [e.id for e in local.elements()] == [2]

@@ -117,25 +117,25 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         "largest Chamfer distance at which an element continues a track, m",
         (0.01, 100.0),
     ),
-    ParameterSpec("tracking_birth_hits", 2, "sets in a row before a track gets its id", (1, 1000)),
+    ParameterSpec("tracking_birth_hits", 1, "sets in a row before a track gets its id", (1, 1000)),
     ParameterSpec(
         "tracking_death_misses", 8, "sets in a row without a match that end a track", (1, 1000)
     ),
     ParameterSpec(
         "tracking_hold_misses",
-        7,
+        0,
         "sets in a row a missed track is still published (below tracking_death_misses)",
         (0, 999),
     ),
     ParameterSpec(
         "tracking_smoothing",
-        0.3,
+        0.0,
         "weight of a track's previous geometry in the published one; 0: none",
         (0.0, 0.99),
     ),
     ParameterSpec(
         "tracking_publish_tentative",
-        False,
+        True,
         "publish the elements of tracks without an id yet (id 0)",
     ),
     ParameterSpec("local_map", False, "publish /hd_map/local_map (needs tracking)"),
