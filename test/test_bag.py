@@ -377,3 +377,39 @@ def test_camera_topics_parse_from_the_shared_patterns():
     assert parse_camera_topic("/CAM_FRONT_LEFT/image_raw", cams) is None
     assert parse_camera_topic("/CAM_FRONT/image_rect", cams) is None
     assert parse_camera_topic("/hd_map/elements", cams) is None
+
+
+def test_a_bag_recorded_before_a_field_was_added_still_reads(tmp_path: Path) -> None:
+    """``MapElement`` without its ``id`` (as the shipped sample bag recorded it): the bag's
+    own definition decodes it, the id is 0, and the bytes republished are today's layout."""
+    from maptr_msgs.msg import MapElementArray
+    from rclpy.serialization import deserialize_message
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from maptr_ros.bag.io import typestore
+
+    current, _ = typestore().generate_msgdef("maptr_msgs/msg/MapElementArray")
+    old = current.replace("uint32 id\n", "")
+    assert old != current
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(old, "maptr_msgs/msg/MapElementArray"))
+    types = store.types
+    Point, Element = types["geometry_msgs/msg/Point"], types["maptr_msgs/msg/MapElement"]
+    header = types["std_msgs/msg/Header"](types["builtin_interfaces/msg/Time"](7, 5), "base_link")
+    element = Element(2, "boundary", 0.75, False, [Point(1.0, 2.0, 0.0), Point(3.0, 4.0, 0.5)])
+    msg = types["maptr_msgs/msg/MapElementArray"](header, "m", ["CAM_FRONT"], 12.5, [element])
+    data = store.serialize_cdr(msg, "maptr_msgs/msg/MapElementArray")
+    bag = tmp_path / "old"
+    with BagWriter(bag) as writer:
+        rihs = store.hash_rihs01("maptr_msgs/msg/MapElementArray")
+        writer.write_cdr(
+            "/hd_map/gt", "maptr_msgs/msg/MapElementArray", data, 1, msgdef=(old, rihs)
+        )
+    (message,) = read_bag(bag)
+    for decoded in (message.decode(), deserialize_message(message.current_cdr(), MapElementArray)):
+        assert decoded.header.stamp.sec == 7 and decoded.header.frame_id == "base_link"
+        assert decoded.cameras == ["CAM_FRONT"] and decoded.inference_ms == 12.5
+        (e,) = decoded.elements
+        assert (e.id, e.class_id, e.label, e.score, e.closed) == (0, 2, "boundary", 0.75, False)
+        assert [(p.x, p.y, p.z) for p in e.points] == [(1.0, 2.0, 0.0), (3.0, 4.0, 0.5)]
+    assert message.current_cdr() != message.data  # today's layout has the id's 4 bytes
