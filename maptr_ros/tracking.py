@@ -36,8 +36,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from maptr_ros.geometry import resample_polyline
-
 #: Cost given to pairs beyond the gate: never chosen over a pair within it.
 _GATED = 1e6
 
@@ -214,21 +212,26 @@ class ElementTracker:
 
     def _assign(self, class_ids: np.ndarray, pts_track: list[np.ndarray]) -> np.ndarray:
         """``(N,)`` each element's track (index into ``self.tracks``; -1: none), one
-        assignment per class on the gated Chamfer distance."""
+        assignment per class on the gated Chamfer distance (one cost matrix for all)."""
         track_of = np.full(len(pts_track), -1, dtype=np.int64)
+        if not self.tracks or not pts_track:
+            return track_of
+        track_classes = np.array([t.class_id for t in self.tracks], dtype=np.int64)
+        cost = gated_chamfer_matrix(
+            [t.pts_track for t in self.tracks],
+            pts_track,
+            self.params.max_chamfer_m,
+            (track_classes, class_ids),
+        )
         for class_id in np.unique(class_ids).tolist():
             elements = np.flatnonzero(class_ids == class_id)
-            candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
-            if not candidates:
+            candidates = np.flatnonzero(track_classes == class_id)
+            if not len(candidates):
                 continue
-            cost = gated_chamfer_matrix(
-                [self.tracks[i].pts_track for i in candidates],
-                [pts_track[j] for j in elements],
-                self.params.max_chamfer_m,
-            )
-            rows, cols = linear_sum_assignment(cost)
+            sub = cost[np.ix_(candidates, elements)]
+            rows, cols = linear_sum_assignment(sub)
             for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-                if cost[r, c] < _GATED:
+                if sub[r, c] < _GATED:
                     track_of[elements[c]] = candidates[r]
         return track_of
 
@@ -271,9 +274,13 @@ def chamfer_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarr
 
 
 def gated_chamfer_matrix(
-    a: Sequence[np.ndarray], b: Sequence[np.ndarray], gate_m: float
+    a: Sequence[np.ndarray],
+    b: Sequence[np.ndarray],
+    gate_m: float,
+    classes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """``chamfer_matrix(a, b)`` where it is at most ``gate_m``, a large cost elsewhere.
+    """``chamfer_matrix(a, b)`` where it is at most ``gate_m``, a large cost elsewhere
+    (and, given ``classes`` ``((len(a),), (len(b),))``, between sets of another class).
 
     Only the pairs whose bounding boxes lie within ``gate_m`` are computed: the Chamfer
     distance is at least the distance between the boxes (every point is at least that far
@@ -285,7 +292,10 @@ def gated_chamfer_matrix(
     A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2) float32
     lo_a, hi_a, lo_b, hi_b = A.min(1), A.max(1), B.min(1), B.max(1)
     gap = np.maximum(0.0, np.maximum(lo_a[:, None] - hi_b[None], lo_b[None] - hi_a[:, None]))
-    rows, cols = np.nonzero((gap * gap).sum(-1) <= gate_m * gate_m)
+    near = (gap * gap).sum(-1) <= gate_m * gate_m
+    if classes is not None:
+        near &= classes[0][:, None] == classes[1][None, :]
+    rows, cols = np.nonzero(near)
     if len(rows):
         d = A[rows][:, :, None, :] - B[cols][:, None, :, :]  # (P, Ka, Kb, 2)
         d2 = np.einsum("pijk,pijk->pij", d, d)
@@ -307,14 +317,16 @@ def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
 
 
 def _stack(pts: Sequence[np.ndarray]) -> np.ndarray:
-    """``(N, K, 2)`` float32 x and y of point sets, resampled to a common count where their
-    counts differ."""
-    counts = {len(p) for p in pts}
-    if len(counts) == 1:
-        return np.stack([p[:, :2] for p in pts]).astype(np.float32)
-    k = max(counts)
-    stacked = [p[:, :2] if len(p) == k else resample_polyline(p[:, :2], k) for p in pts]
-    return np.stack(stacked).astype(np.float32)
+    """``(N, K, 2)`` float32 x and y of point sets, the shorter ones padded to the longest by
+    repeating their last point (which changes no distance to it, and weighs that point a
+    little more in the mean of its own set's distances)."""
+    k = max(len(p) for p in pts)
+    out = np.empty((len(pts), k, 2), dtype=np.float32)
+    for i, p in enumerate(pts):
+        n = len(p)
+        out[i, :n] = p[:, :2]
+        out[i, n:] = p[n - 1, :2]
+    return out
 
 
 def _transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -321,7 +321,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--death-misses", type=int, default=defaults.death_misses)
     parser.add_argument("--hold-misses", type=int, default=defaults.hold_misses)
     parser.add_argument("--smoothing", type=float, default=defaults.smoothing)
-    parser.add_argument("--publish-tentative", action="store_true")
+    parser.add_argument(
+        "--publish-tentative",
+        action=argparse.BooleanOptionalAction,
+        default=defaults.publish_tentative,
+    )
     args = parser.parse_args(argv)
     if args.outputs is None:
         print(f"{cpu_name()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
