@@ -233,3 +233,40 @@ def test_tracks_stay_bounded_by_the_elements_per_set_and_death_misses() -> None:
             tracker.update(rng.integers(0, 3, 50), pts)
             assert len(tracker.tracks) <= 50 * params.death_misses
         assert len(tracker.tracks) <= 50 * params.death_misses
+
+
+def test_node_tracking_from_parameters_publishes_the_tracks_and_refuses_contradictions():
+    """``MapTracking`` as the node builds it: with the published-tracks rules a missed
+    element stays in the published map (its id, score order kept); contradicting
+    parameters are one-line errors."""
+    from maptr_ros.ros.element_tracking import tracking_from_params
+    from maptr_ros.ros.messages import OutputMap
+    from maptr_ros.ros.node_params import PARAMETERS, NodeParameterError
+    from maptr_ros.ros.tf_buffer import TransformError
+
+    class NoTf:
+        def lookup(self, *args, **kwargs):
+            raise TransformError("unknown_frame", "no odom")
+
+    values = {spec.name: spec.default for spec in PARAMETERS}
+    values.update(tracking_birth_hits=1, tracking_hold_misses=2, local_map=True)
+    tracking = tracking_from_params(values.__getitem__, NoTf())
+    lines = [np.c_[line_odom(0, y, 20, y), np.zeros(20)] for y in (0.0, 5.0)]
+
+    def out_map(pts, scores):
+        return OutputMap(
+            1, "base_link", "m", (), 0.0, np.zeros(len(pts), np.int64),
+            np.array(scores, np.float32), np.zeros(len(pts), bool), np.concatenate(pts),
+            np.arange(len(pts) + 1) * 20,
+        )  # fmt: skip
+
+    first = tracking.track(out_map(lines, [0.9, 0.4]))
+    second = tracking.track(out_map(lines[1:], [0.3]))  # the 0.9 line missed: held
+    assert first.ids.tolist() == [1, 2]
+    assert second.ids.tolist() == [1, 2] and second.scores.tolist() == pytest.approx([0.9, 0.3])
+    np.testing.assert_allclose(second.element_points(0), lines[0])
+    assert tracking.local_map_output(second) is None  # no pose: no local map
+    assert tracking.counters()["tracking_no_tf"] == 2
+    for bad in ({"tracking_hold_misses": 8}, {"tracking": False}):
+        with pytest.raises(NodeParameterError):
+            tracking_from_params({**values, **bad}.__getitem__, NoTf())
