@@ -74,6 +74,38 @@ class TrackerParams:
             raise ValueError(msg)
 
 
+def rules_from_text(rules: Sequence[str], base: TrackerParams | None = None) -> TrackerParams:
+    """``base`` (default: the defaults) with rules given as ``NAME=VALUE`` texts, names as
+    the node's ``tracking_<NAME>`` parameters (``max_chamfer``, ``birth_hits``,
+    ``death_misses``, ``hold_misses``, ``smoothing``, ``publish_tentative``).
+
+    Raises:
+        ValueError: an unknown name, a value of the wrong type, or rules out of range.
+    """
+    fields = {"max_chamfer": "max_chamfer_m", "birth_hits": "birth_hits",
+              "death_misses": "death_misses", "hold_misses": "hold_misses",
+              "smoothing": "smoothing", "publish_tentative": "publish_tentative"}  # fmt: skip
+    values = dict(vars(base or TrackerParams()))
+    for rule in rules:
+        name, _, text = rule.partition("=")
+        if name.strip() not in fields or not text.strip():
+            msg = f"tracking rule {rule!r}: expected NAME=VALUE, NAME one of {', '.join(fields)}"
+            raise ValueError(msg)
+        key = fields[name.strip()]
+        kind = type(values[key])
+        text = text.strip().lower()
+        try:
+            if kind is bool:
+                if text not in ("true", "false"):
+                    raise ValueError(text)
+                values[key] = text == "true"
+            else:
+                values[key] = kind(text)
+        except ValueError:
+            raise ValueError(f"tracking rule {rule!r}: not a {kind.__name__}") from None
+    return TrackerParams(**values)
+
+
 @dataclass
 class Track:
     """One followed element.

@@ -413,3 +413,13 @@ def test_a_bag_recorded_before_a_field_was_added_still_reads(tmp_path: Path) -> 
         assert (e.id, e.class_id, e.label, e.score, e.closed) == (0, 2, "boundary", 0.75, False)
         assert [(p.x, p.y, p.z) for p in e.points] == [(1.0, 2.0, 0.0), (3.0, 4.0, 0.5)]
     assert message.current_cdr() != message.data  # today's layout has the id's 4 bytes
+
+
+def test_offline_refuses_a_bad_tracking_rule_in_one_line(tmp_path: Path) -> None:
+    script = str(Path(sys.prefix) / "bin" / "maptr-bag")
+    command = [script, "offline", str(SAMPLE_BAG), "--out", str(tmp_path / "out"),
+               "--tracking", "birth_hits=2", "--tracking", "hold=3"]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "tracking rule 'hold=3'" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "out").exists()

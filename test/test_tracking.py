@@ -270,3 +270,14 @@ def test_node_tracking_from_parameters_publishes_the_tracks_and_refuses_contradi
     for bad in ({"tracking_hold_misses": 8}, {"tracking": False}):
         with pytest.raises(NodeParameterError):
             tracking_from_params({**values, **bad}.__getitem__, NoTf())
+
+
+def test_rules_from_text_as_the_node_names_them() -> None:
+    from maptr_ros.tracking import rules_from_text
+
+    rules = rules_from_text(["birth_hits=2", "smoothing=0.3", "publish_tentative=false"])
+    assert (rules.birth_hits, rules.smoothing, rules.publish_tentative) == (2, 0.3, False)
+    assert rules.death_misses == TrackerParams().death_misses
+    for bad in (["birth=2"], ["birth_hits=two"], ["publish_tentative=yes"], ["hold_misses=99"]):
+        with pytest.raises(ValueError, match=r"tracking rule|hold_misses"):
+            rules_from_text(bad)

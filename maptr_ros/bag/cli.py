@@ -64,6 +64,11 @@ def _parser() -> argparse.ArgumentParser:
     offline.add_argument(
         "--tracking-frame", default="odom", help="fixed frame of the element tracks (odom)"
     )
+    offline.add_argument(
+        "--tracking", action="append", default=[], metavar="RULE=VALUE",
+        help="a tracker rule as the node's tracking_RULE parameter (repeatable), "
+        "e.g. birth_hits=2",
+    )  # fmt: skip
 
     regress = verbs.add_parser("regress", help="mAP against ground truth, diff against golden")
     regress.add_argument("outputs", help="bag of recorded node outputs (/hd_map/elements)")
@@ -121,26 +126,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"problem: {problem}", file=sys.stderr)
         return 1 if summary.problems else 0
     if args.verb == "offline":
-        # Imported here: only this verb runs the network (torch takes seconds to import).
-        from maptr_ros.bag.offline import load_predictor, run_offline
-
-        predictor = load_predictor(args.checkpoint, args.device, args.precision)
-        result = run_offline(
-            args.bag, predictor, args.out, args.score_threshold,
-            debug_offset_m=args.debug_offset, tracking_frame=args.tracking_frame,
-        )  # fmt: skip
-        print(f"wrote {result['sets_processed']} results to {args.out}")
-        if result["tracking_no_tf"]:
-            print(
-                f"{result['tracking_no_tf']} sets tracked without ego-motion compensation "
-                f"(no {args.tracking_frame} in the bag's /tf: --tracking-frame)",
-                file=sys.stderr,
-            )
-        if result["bad_messages"]:
-            print(f"bad messages skipped: {result['bad_messages']}", file=sys.stderr)
-        for problem in result["problems"]:
-            print(f"problem: {problem}", file=sys.stderr)
-        return 1 if result["problems"] else 0
+        return _offline(args)
     if args.verb == "regress":
         report = regress(args.outputs, args.gt, args.golden, args.min_map, args.tolerance)
         print(report.format())
@@ -174,3 +160,33 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def _offline(args: argparse.Namespace) -> int:
+    """``maptr-bag offline``: the node's outputs for a bag, without DDS."""
+    # Imported here: only this verb runs the network (torch takes seconds to import).
+    from maptr_ros.bag.offline import load_predictor, run_offline
+    from maptr_ros.tracking import rules_from_text
+
+    try:
+        tracking = rules_from_text(args.tracking)
+    except ValueError as exc:
+        raise BagError(str(exc)) from None
+    predictor = load_predictor(args.checkpoint, args.device, args.precision)
+    result = run_offline(
+        args.bag, predictor, args.out, args.score_threshold,
+        debug_offset_m=args.debug_offset, tracking=tracking,
+        tracking_frame=args.tracking_frame,
+    )  # fmt: skip
+    print(f"wrote {result['sets_processed']} results to {args.out}")
+    if result["tracking_no_tf"]:
+        print(
+            f"{result['tracking_no_tf']} sets tracked without ego-motion compensation "
+            f"(no {args.tracking_frame} in the bag's /tf: --tracking-frame)",
+            file=sys.stderr,
+        )
+    if result["bad_messages"]:
+        print(f"bad messages skipped: {result['bad_messages']}", file=sys.stderr)
+    for problem in result["problems"]:
+        print(f"problem: {problem}", file=sys.stderr)
+    return 1 if result["problems"] else 0
