@@ -298,6 +298,49 @@ def test_bad_bags_give_clear_errors(tmp_path: Path) -> None:
         next(m for m in messages if m.topic == "/custom").decode()
 
 
+#: The tracker's published-tracks rules (docs/node.md#element-ids), as node parameters.
+TRACKS = {"tracking_birth_hits": 2, "tracking_hold_misses": 7, "tracking_smoothing": 0.3,
+          "tracking_publish_tentative": False}  # fmt: skip
+
+
+def test_the_live_node_s_tracks_are_the_offline_tracks(
+    bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    """Online equals offline for the tracker too: held, smoothed and delayed elements and
+    their ids, in ``map`` (the converted bag's fixed frame)."""
+    from maptr_ros.tracking import rules_from_text
+
+    rules = rules_from_text([f"{k.removeprefix('tracking_')}={v}" for k, v in TRACKS.items()])
+    offline = tmp_path / "offline"
+    predictor = Predictor(checkpoint, device="cpu", precision="fp32")
+    summary = run_offline(
+        bag, predictor, offline, score_threshold=0.0, progress=False, tracking=rules,
+        tracking_frame="map",
+    )  # fmt: skip
+    assert summary["tracking_no_tf"] == 0 and summary["tracking_ids_issued"] > 0
+    recorded = tmp_path / "live"
+    replayed = replay(
+        bag, rate=5.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
+        node_params={"score_threshold": 0.0, "input_qos": "reliable", "device": "cpu",
+                     "precision": "fp32", "tracking_frame": "map", **TRACKS, **EVERY_CAMERA},
+        linger_s=1.0, progress=False, node_log=tmp_path / "mapper.log", lockstep=True,
+    )  # fmt: skip
+    assert not replayed.problems, replayed.problems
+    assert replayed.recorded["/hd_map/elements"] == NUM_SAMPLES
+    report = regress(recorded, bag, offline, tolerance_m=1e-3)
+    assert report.passed, report.format()
+
+    def ids(path: Path) -> list[list[tuple[int, int]]]:
+        msgs = [m.decode() for m in read_bag(path, ["/hd_map/elements"])]
+        msgs.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
+        return [sorted((e.id, e.class_id) for e in m.elements) for m in msgs]
+
+    offline_ids = ids(offline)
+    assert ids(recorded) == offline_ids
+    assert offline_ids[0] == [] and all(offline_ids[1:])  # elements from their second set
+    assert all(i for frame in offline_ids for i, _ in frame)  # every published id given
+
+
 SAMPLE_BAG = Path(__file__).parent / "data" / "sample_scene"
 
 
