@@ -147,21 +147,6 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console script ``maptr-bag``."""
-    args = _parser().parse_args(argv)
-    try:
-        return _run(args)
-    except MaptrError as exc:
-        return report_error(f"maptr-bag {args.verb}", exc)
-    except KeyboardInterrupt:
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 def _offline(args: argparse.Namespace) -> int:
     """``maptr-bag offline``: the node's outputs for a bag, without DDS."""
     # Imported here: only this verb runs the network (torch takes seconds to import).
@@ -190,3 +175,18 @@ def _offline(args: argparse.Namespace) -> int:
     for problem in result["problems"]:
         print(f"problem: {problem}", file=sys.stderr)
     return 1 if result["problems"] else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``maptr-bag``."""
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except MaptrError as exc:
+        return report_error(f"maptr-bag {args.verb}", exc)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
