@@ -127,6 +127,14 @@ class MapTracking:
                 self._local_stamp_ns = out.stamp_ns
         return published_map(out, result)
 
+    def reset(self) -> None:
+        """Forget the tracks and the local map (ids still count on: none is given twice)."""
+        with self._lock:
+            self.tracker.reset()
+            if self.local_map is not None:
+                self.local_map.reset()
+            self._local_stamp_ns = None
+
     def local_map_output(self, like: OutputMap) -> OutputMap | None:
         """The local map as an ``OutputMap`` in the tracking frame at the stamp of the last
         set that advanced it (``like``'s model and cameras); None without a local map or
