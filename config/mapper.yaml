@@ -51,15 +51,15 @@ mapper:
     # sets in a row before a track gets its id [1, 1000]
     tracking_birth_hits: 1
     # sets in a row without a match that end a track [1, 1000]
-    tracking_death_misses: 8
+    tracking_death_misses: 3
     # sets in a row a missed track is still published (below tracking_death_misses) [0, 999]
     tracking_hold_misses: 0
     # weight of a track's previous geometry in the published one; 0: none [0.0, 0.99]
     tracking_smoothing: 0.0
     # publish the elements of tracks without an id yet (id 0)
     tracking_publish_tentative: true
-    # (docs/node.md#element-ids: birth_hits 2, hold_misses 7, smoothing 0.3 and
-    # publish_tentative false publish the tracks instead: steadier, a little less mAP)
+    # (docs/node.md#element-ids: birth_hits 2, death_misses 8, hold_misses 7, smoothing
+    # 0.3 and publish_tentative false publish the tracks instead: steadier)
     # publish /hd_map/local_map (needs tracking)
     local_map: false
     # local map: elements kept within this distance, m [1.0, 10000.0]

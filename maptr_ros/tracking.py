@@ -56,7 +56,7 @@ class TrackerParams:
 
     max_chamfer_m: float = 1.5
     birth_hits: int = 1
-    death_misses: int = 8
+    death_misses: int = 3
     smoothing: float = 0.0
     hold_misses: int = 0
     publish_tentative: bool = True

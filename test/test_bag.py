@@ -299,8 +299,8 @@ def test_bad_bags_give_clear_errors(tmp_path: Path) -> None:
 
 
 #: The tracker's published-tracks rules (docs/node.md#element-ids), as node parameters.
-TRACKS = {"tracking_birth_hits": 2, "tracking_hold_misses": 7, "tracking_smoothing": 0.3,
-          "tracking_publish_tentative": False}  # fmt: skip
+TRACKS = {"tracking_birth_hits": 2, "tracking_death_misses": 8, "tracking_hold_misses": 7,
+          "tracking_smoothing": 0.3, "tracking_publish_tentative": False}  # fmt: skip
 
 
 def test_the_live_node_s_tracks_are_the_offline_tracks(

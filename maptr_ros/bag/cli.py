@@ -20,6 +20,7 @@ from maptr_ros.camera.rig_calibration import save_calibration
 from maptr_ros.data.lanelet2_map import parse_origin
 from maptr_ros.elements import SCORE_THRESHOLD
 from maptr_ros.errors import MaptrError, report_error
+from maptr_ros.tracking import rules_from_text
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -206,7 +207,6 @@ def _offline(args: argparse.Namespace) -> int:
     """``maptr-bag offline``: the node's outputs for a bag, without DDS."""
     # Imported here: only this verb runs the network (torch takes seconds to import).
     from maptr_ros.bag.offline import load_predictor, run_offline
-    from maptr_ros.tracking import rules_from_text
 
     try:
         tracking = rules_from_text(args.tracking)

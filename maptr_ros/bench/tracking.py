@@ -31,6 +31,8 @@ from scipy.optimize import linear_sum_assignment
 from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.classes import MapClass
+from maptr_ros.elements import MapElement
+from maptr_ros.evaluation.temporal import TemporalParams, pair_consistency
 from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.element_tracking import MapTracking
@@ -132,9 +134,10 @@ class IdFigures:
 
     frames: int
     in_overlap: int  # elements of a frame in the overlap with the next one
-    seen_again: int  # of those, seen again in the next frame within the gate
-    ids_kept: int  # of those, with the same id (not 0) in both
-    id_switches: int  # seen again with another id (or 0)
+    seen_again: int  # of those, seen again in the next frame (maptr_ros.evaluation.temporal)
+    pairs: int  # of those, paired one to one with an element of the next frame
+    ids_kept: int  # of the pairs, those with the same id (not 0) in both
+    id_switches: int  # pairs with another id (or 0)
     distinct_ids: int
 
     @property
@@ -144,8 +147,8 @@ class IdFigures:
 
     @property
     def ids_kept_pct(self) -> float:
-        """Ids kept for the elements seen again, per cent."""
-        return 100 * self.ids_kept / max(self.seen_again, 1)
+        """Ids kept for the elements seen again (paired one to one), per cent."""
+        return 100 * self.ids_kept / max(self.pairs, 1)
 
     def format(self) -> str:
         """The figures as lines of text."""
@@ -153,8 +156,9 @@ class IdFigures:
             [
                 f"frame-to-frame consistency {self.consistency_pct:.1f} % ({self.seen_again} "
                 f"of {self.in_overlap} elements in the overlap of {self.frames - 1} frame pairs)",
-                f"ids kept {self.ids_kept_pct:.1f} % ({self.ids_kept} of {self.seen_again}), "
-                f"id switches {self.id_switches}, distinct ids {self.distinct_ids}",
+                f"ids kept {self.ids_kept_pct:.1f} % ({self.ids_kept} of the {self.pairs} seen "
+                f"again one to one), id switches {self.id_switches}, distinct ids "
+                f"{self.distinct_ids}",
             ]
         )
 
@@ -232,11 +236,13 @@ def frame_figures(
     moving), ``a``'s elements are moved into ``b``'s BEV frame by the ego motion; both
     frames' elements, resampled to 100 points, are cut to the *overlap* of the two windows
     (``pc_range`` in each frame). An element of ``a`` with at least 5 of its points in the
-    overlap counts; it is *seen again* when, in one assignment per class (Hungarian), it
-    pairs with an element of ``b`` whose cut points are within ``match_m`` (Chamfer, the
-    evaluation's) of its own; the pair keeps its id when both carry the same id (not 0).
+    overlap counts; the consistency is ``maptr_ros.evaluation.temporal``'s (seen again:
+    an element of ``b`` of its class within ``match_m``, Chamfer of the cut points). For
+    the ids, ``a``'s elements are paired one to one with ``b``'s (Hungarian per class,
+    pairs within ``match_m``); a pair keeps its id when both carry the same id (not 0).
     """
-    in_overlap = seen_again = kept = switches = 0
+    in_overlap = seen_again = pairs = kept = switches = 0
+    temporal = TemporalParams(consistency_m=match_m, pc_range=pc_range)
     T_bev_from_base = invert_transform(T_base_from_bev)
     eye = np.eye(4)
     for t in range(1, len(frames)):
@@ -250,22 +256,37 @@ def frame_figures(
                  for p, c in zip(a.pts_base, a.closed, strict=True)]  # fmt: skip
         cut_b = [_cut(_dense(p, c, T_bev_from_base), T_ab, pc_range)
                  for p, c in zip(b.pts_base, b.closed, strict=True)]  # fmt: skip
+        seen, counted = pair_consistency(
+            _bev_elements(a, T_bev_from_base), _bev_elements(b, T_bev_from_base), T_ba, temporal
+        )
+        seen_again += int(seen.sum())
+        in_overlap += int(counted.sum())
         for c in np.unique(a.class_ids).tolist():
             rows = [i for i in np.flatnonzero(a.class_ids == c) if len(cut_a[i]) >= 5]
             cols = [j for j in np.flatnonzero(b.class_ids == c) if len(cut_b[j]) >= 1]
-            in_overlap += len(rows)
             if not rows or not cols:
                 continue
             cost = np.array([[_chamfer(cut_a[i], cut_b[j]) for j in cols] for i in rows])
             for r, k in zip(*linear_sum_assignment(cost), strict=True):
                 if cost[r, k] > match_m:
                     continue
-                seen_again += 1
+                pairs += 1
                 same = a.ids[rows[r]] == b.ids[cols[k]] and b.ids[cols[k]] != 0
                 kept += int(same)
                 switches += int(not same)
     distinct = len({int(i) for f in frames for i in f.ids.tolist() if i})
-    return IdFigures(len(frames), in_overlap, seen_again, kept, switches, distinct)
+    return IdFigures(len(frames), in_overlap, seen_again, pairs, kept, switches, distinct)
+
+
+def _bev_elements(frame: Frame, T_bev_from_base: np.ndarray) -> list[MapElement]:
+    """A frame's elements as ``MapElement``s in its BEV frame (rings closed again)."""
+    out = []
+    for c, closed, p in zip(frame.class_ids, frame.closed, frame.pts_base, strict=True):
+        pts = apply_transform(T_bev_from_base, p)[:, :2]
+        if closed and len(pts):
+            pts = np.concatenate([pts, pts[:1]])
+        out.append(MapElement(int(c), pts, 1.0, bool(closed)))
+    return out
 
 
 def _dense(pts_base: np.ndarray, closed: bool, T_bev_from_base: np.ndarray) -> np.ndarray:

@@ -119,7 +119,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     ),
     ParameterSpec("tracking_birth_hits", 1, "sets in a row before a track gets its id", (1, 1000)),
     ParameterSpec(
-        "tracking_death_misses", 8, "sets in a row without a match that end a track", (1, 1000)
+        "tracking_death_misses", 3, "sets in a row without a match that end a track", (1, 1000)
     ),
     ParameterSpec(
         "tracking_hold_misses",
