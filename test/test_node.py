@@ -285,11 +285,18 @@ def test_elements_keep_their_ids_from_set_to_set(raw_node, cameras):
     tracker runs without ego-motion compensation, which the node says once and counts."""
     publisher = cameras
     T = nuscenes_rig().T_base_from_bev
-    sets = []
-    for _ in range(2):
+    answers: list[MapElementArray] = []
+    full = len(publisher.cameras)
+    # two answers in a row with every camera (on a loaded machine DDS can hold a camera back
+    # past the timeout: a set without it is another map, and the tracker follows it)
+    for _ in range(6):
         stamp_ns = publisher.next_stamp()
         publisher.publish_set(stamp_ns)
-        sets.append(wait_for_stamp(raw_node, stamp_ns))
+        answers.append(wait_for_stamp(raw_node, stamp_ns))
+        if len(answers) >= 2 and all(len(m.cameras) == full for m in answers[-2:]):
+            break
+    sets = answers[-2:]
+    assert all(len(m.cameras) == full for m in sets), "no two full answers in a row"
     first, second = ({e.id: e for e in msg.elements} for msg in sets)
     assert 0 not in first and len(first) == len(sets[0].elements) == 50  # unique, all given
     assert set(second) == set(first)
