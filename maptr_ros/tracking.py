@@ -19,6 +19,10 @@ each track, gated by ``max_chamfer_m``. The rules (``TrackerParams``):
 * smoothing (optional): a matched track's geometry is ``smoothing * track + (1 - smoothing)
   * element`` (point to point, after aligning the order of the track's points to the
   element's); with ``smoothing = 0`` every set's own geometry is kept (and published).
+* what a set publishes (``TrackedSet.published``): its elements, less those of tentative
+  tracks unless ``publish_tentative``, plus the tracks with an id missed in this set for at
+  most ``hold_misses`` sets in a row, at their last geometry (seen from this set's ego pose):
+  a detection the network drops for a set or two does not blink out of the map.
 
 The node (``maptr_ros.ros.element_tracking``) and ``maptr-bag offline`` run this same class,
 so online and offline ids are the same.
@@ -31,8 +35,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-
-from maptr_ros.geometry import resample_polyline
 
 #: Cost given to pairs beyond the gate: never chosen over a pair within it.
 _GATED = 1e6
@@ -48,12 +50,16 @@ class TrackerParams:
         birth_hits: successive matched sets before a track gets its id (1: the first).
         death_misses: successive sets without a match after which a track is dropped.
         smoothing: weight in [0, 1) of a track's previous geometry in its new one.
+        hold_misses: sets in a row a missed track with an id is still published (< death).
+        publish_tentative: whether elements of tentative tracks (id 0) are published.
     """
 
     max_chamfer_m: float = 1.5
     birth_hits: int = 1
     death_misses: int = 3
     smoothing: float = 0.0
+    hold_misses: int = 0
+    publish_tentative: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_chamfer_m > 0:
@@ -63,6 +69,41 @@ class TrackerParams:
             raise ValueError(msg + f"{self.death_misses}")
         if not 0.0 <= self.smoothing < 1.0:
             raise ValueError(f"smoothing must be in [0, 1), got {self.smoothing}")
+        if not 0 <= self.hold_misses < self.death_misses:
+            msg = f"hold_misses must be in [0, death_misses), got {self.hold_misses}"
+            raise ValueError(msg)
+
+
+def rules_from_text(rules: Sequence[str], base: TrackerParams | None = None) -> TrackerParams:
+    """``base`` (default: the defaults) with rules given as ``NAME=VALUE`` texts, names as
+    the node's ``tracking_<NAME>`` parameters (``max_chamfer``, ``birth_hits``,
+    ``death_misses``, ``hold_misses``, ``smoothing``, ``publish_tentative``).
+
+    Raises:
+        ValueError: an unknown name, a value of the wrong type, or rules out of range.
+    """
+    fields = {"max_chamfer": "max_chamfer_m", "birth_hits": "birth_hits",
+              "death_misses": "death_misses", "hold_misses": "hold_misses",
+              "smoothing": "smoothing", "publish_tentative": "publish_tentative"}  # fmt: skip
+    values = dict(vars(base or TrackerParams()))
+    for rule in rules:
+        name, _, text = rule.partition("=")
+        if name.strip() not in fields or not text.strip():
+            msg = f"tracking rule {rule!r}: expected NAME=VALUE, NAME one of {', '.join(fields)}"
+            raise ValueError(msg)
+        key = fields[name.strip()]
+        kind = type(values[key])
+        text = text.strip().lower()
+        try:
+            if kind is bool:
+                if text not in ("true", "false"):
+                    raise ValueError(text)
+                values[key] = text == "true"
+            else:
+                values[key] = kind(text)
+        except ValueError:
+            raise ValueError(f"tracking rule {rule!r}: not a {kind.__name__}") from None
+    return TrackerParams(**values)
 
 
 @dataclass
@@ -76,6 +117,7 @@ class Track:
         id: its id, 0 while tentative.
         hits: successive sets it was matched in (counting the one that started it).
         misses: successive sets it went unmatched in.
+        score: its last element's score.
     """
 
     class_id: int
@@ -84,6 +126,7 @@ class Track:
     id: int = 0
     hits: int = 1
     misses: int = 0
+    score: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +140,10 @@ class TrackedSet:
         matched: elements that continued a track.
         born: ids given in this set.
         died: tracks with an id dropped in this set.
+        keep: ``(N,)`` bool, the elements to publish (all but tentative ones' without
+            ``publish_tentative``); None: all.
+        held: tracks with an id missed in this set and still published (``hold_misses``).
+        held_pts_ego: their geometry ``(K, D)``, metres in this set's ego frame.
     """
 
     ids: np.ndarray
@@ -104,6 +151,9 @@ class TrackedSet:
     matched: int = 0
     born: int = 0
     died: int = 0
+    keep: np.ndarray | None = None
+    held: list[Track] = field(default_factory=list)
+    held_pts_ego: list[np.ndarray] = field(default_factory=list)
 
 
 @dataclass
@@ -126,6 +176,7 @@ class ElementTracker:
         pts_ego: Sequence[np.ndarray],
         closed: Sequence[bool] | np.ndarray | None = None,
         T_track_from_ego: np.ndarray | None = None,
+        scores: Sequence[float] | np.ndarray | None = None,
     ) -> TrackedSet:
         """Match one set's elements to the tracks and advance them.
 
@@ -136,35 +187,23 @@ class ElementTracker:
             closed: ``(N,)`` which are rings (default: none).
             T_track_from_ego: ``(4, 4)`` the ego frame at the set's stamp in the tracking
                 frame; None: unknown, the last one is kept (no ego-motion compensation).
+            scores: ``(N,)`` their scores (default 1), kept with the tracks for held ones.
         """
         n = len(pts_ego)
         class_ids = np.asarray(class_ids, dtype=np.int64).reshape(n)
         closed = np.zeros(n, bool) if closed is None else np.asarray(closed, bool).reshape(n)
+        scores = np.ones(n) if scores is None else np.asarray(scores, np.float64).reshape(n)
         if T_track_from_ego is not None:
             self._T_track_from_ego = np.asarray(T_track_from_ego, dtype=np.float64)
         T = self._T_track_from_ego
         pts_track = [_transform(T, np.asarray(p, dtype=np.float64)) for p in pts_ego]
 
-        track_of = np.full(n, -1, dtype=np.int64)  # element -> index into self.tracks
-        for class_id in np.unique(class_ids).tolist():
-            elements = np.flatnonzero(class_ids == class_id)
-            candidates = [i for i, t in enumerate(self.tracks) if t.class_id == class_id]
-            if not candidates:
-                continue
-            cost = chamfer_matrix(
-                [self.tracks[i].pts_track for i in candidates], [pts_track[j] for j in elements]
-            )
-            cost[cost > self.params.max_chamfer_m] = _GATED
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-                if cost[r, c] < _GATED:
-                    track_of[elements[c]] = candidates[r]
-
+        track_of = self._assign(class_ids, pts_track)
         ids = np.zeros(n, dtype=np.uint32)
         out_pts = list(pts_ego)
         matched_tracks = set(track_of[track_of >= 0].tolist())
         born = 0
-        T_ego_from_track = np.linalg.inv(T) if self.params.smoothing > 0 else None
+        T_ego_from_track = np.linalg.inv(T)
         for j in range(n):
             if track_of[j] < 0:
                 continue
@@ -172,13 +211,15 @@ class ElementTracker:
             track.hits += 1
             track.misses = 0
             track.closed = bool(closed[j])
+            track.score = float(scores[j])
             track.pts_track = self._blend(track.pts_track, pts_track[j], track.closed)
-            if T_ego_from_track is not None:
+            if self.params.smoothing > 0:
                 out_pts[j] = _transform(T_ego_from_track, track.pts_track)
             born += self._confirm(track)
             ids[j] = track.id
 
         kept: list[Track] = []
+        held: list[Track] = []
         died = 0
         for i, track in enumerate(self.tracks):
             if i not in matched_tracks:
@@ -186,14 +227,45 @@ class ElementTracker:
                 if track.id == 0 or track.misses >= self.params.death_misses:
                     died += track.id != 0
                     continue
+                if track.misses <= self.params.hold_misses:
+                    held.append(track)
             kept.append(track)
         for j in np.flatnonzero(track_of < 0).tolist():
             track = Track(int(class_ids[j]), bool(closed[j]), pts_track[j])
+            track.score = float(scores[j])
             born += self._confirm(track)
             ids[j] = track.id
             kept.append(track)
         self.tracks = kept
-        return TrackedSet(ids, out_pts, int((track_of >= 0).sum()), born, died)
+        keep = None if self.params.publish_tentative else ids != 0
+        held_pts = [_transform(T_ego_from_track, t.pts_track) for t in held]
+        matched = int((track_of >= 0).sum())
+        return TrackedSet(ids, out_pts, matched, born, died, keep, held, held_pts)
+
+    def _assign(self, class_ids: np.ndarray, pts_track: list[np.ndarray]) -> np.ndarray:
+        """``(N,)`` each element's track (index into ``self.tracks``; -1: none), one
+        assignment per class on the gated Chamfer distance (one cost matrix for all)."""
+        track_of = np.full(len(pts_track), -1, dtype=np.int64)
+        if not self.tracks or not pts_track:
+            return track_of
+        track_classes = np.array([t.class_id for t in self.tracks], dtype=np.int64)
+        cost = gated_chamfer_matrix(
+            [t.pts_track for t in self.tracks],
+            pts_track,
+            self.params.max_chamfer_m,
+            (track_classes, class_ids),
+        )
+        for class_id in np.unique(class_ids).tolist():
+            elements = np.flatnonzero(class_ids == class_id)
+            candidates = np.flatnonzero(track_classes == class_id)
+            if not len(candidates):
+                continue
+            sub = cost[np.ix_(candidates, elements)]
+            rows, cols = linear_sum_assignment(sub)
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                if sub[r, c] < _GATED:
+                    track_of[elements[c]] = candidates[r]
+        return track_of
 
     def _confirm(self, track: Track) -> int:
         """Give ``track`` its id once it has its ``birth_hits``; 1 if it got one now."""
@@ -217,17 +289,52 @@ def chamfer_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarr
     distances, halved: the evaluation's) between point sets ``(K, D)``, on x and y."""
     if not len(a) or not len(b):
         return np.zeros((len(a), len(b)))
-    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2)
+    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2) float32
     na, ka, _ = A.shape
     nb, kb, _ = B.shape
-    flat_a, flat_b = A.reshape(-1, 2), B.reshape(-1, 2)
-    d2 = (
-        (flat_a**2).sum(1)[:, None] + (flat_b**2).sum(1)[None, :] - 2.0 * flat_a @ flat_b.T
-    ).reshape(na, ka, nb, kb)
-    d = np.sqrt(np.maximum(d2, 0.0))
-    a_to_b = d.min(axis=3).mean(axis=1)  # (Na, Nb)
-    b_to_a = d.min(axis=1).mean(axis=2)
+    # Differences per coordinate, in place, float32 (micrometres at 100 m): no BLAS call
+    # (whose threads wait for cores on a busy machine) and a third of float64's time.
+    dx = np.subtract.outer(A[:, :, 0].ravel(), B[:, :, 0].ravel())
+    dy = np.subtract.outer(A[:, :, 1].ravel(), B[:, :, 1].ravel())
+    np.multiply(dx, dx, out=dx)
+    np.multiply(dy, dy, out=dy)
+    dx += dy
+    d2 = dx.reshape(na, ka, nb, kb)
+    a_to_b = np.sqrt(d2.min(axis=3)).mean(axis=1, dtype=np.float64)  # (Na, Nb)
+    b_to_a = np.sqrt(d2.min(axis=1)).mean(axis=2, dtype=np.float64)
     return (a_to_b + b_to_a) / 2
+
+
+def gated_chamfer_matrix(
+    a: Sequence[np.ndarray],
+    b: Sequence[np.ndarray],
+    gate_m: float,
+    classes: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """``chamfer_matrix(a, b)`` where it is at most ``gate_m``, a large cost elsewhere
+    (and, given ``classes`` ``((len(a),), (len(b),))``, between sets of another class).
+
+    Only the pairs whose bounding boxes lie within ``gate_m`` are computed: the Chamfer
+    distance is at least the distance between the boxes (every point is at least that far
+    from every point of the other set).
+    """
+    cost = np.full((len(a), len(b)), _GATED)
+    if not len(a) or not len(b):
+        return cost
+    A, B = _stack(a), _stack(b)  # (Na, Ka, 2), (Nb, Kb, 2) float32
+    lo_a, hi_a, lo_b, hi_b = A.min(1), A.max(1), B.min(1), B.max(1)
+    gap = np.maximum(0.0, np.maximum(lo_a[:, None] - hi_b[None], lo_b[None] - hi_a[:, None]))
+    near = (gap * gap).sum(-1) <= gate_m * gate_m
+    if classes is not None:
+        near &= classes[0][:, None] == classes[1][None, :]
+    rows, cols = np.nonzero(near)
+    if len(rows):
+        d = A[rows][:, :, None, :] - B[cols][:, None, :, :]  # (P, Ka, Kb, 2)
+        d2 = np.einsum("pijk,pijk->pij", d, d)
+        pair = (np.sqrt(d2.min(2)).mean(1, dtype=np.float64)
+                + np.sqrt(d2.min(1)).mean(1, dtype=np.float64)) / 2  # fmt: skip
+        cost[rows, cols] = np.where(pair <= gate_m, pair, _GATED)
+    return cost
 
 
 def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
@@ -242,12 +349,16 @@ def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
 
 
 def _stack(pts: Sequence[np.ndarray]) -> np.ndarray:
-    """``(N, K, 2)`` x and y of point sets, resampled to a common count where they differ."""
-    counts = {len(p) for p in pts}
-    if len(counts) == 1:
-        return np.stack([p[:, :2] for p in pts])
-    k = max(counts)
-    return np.stack([p[:, :2] if len(p) == k else resample_polyline(p[:, :2], k) for p in pts])
+    """``(N, K, 2)`` float32 x and y of point sets, the shorter ones padded to the longest by
+    repeating their last point (which changes no distance to it, and weighs that point a
+    little more in the mean of its own set's distances)."""
+    k = max(len(p) for p in pts)
+    out = np.empty((len(pts), k, 2), dtype=np.float32)
+    for i, p in enumerate(pts):
+        n = len(p)
+        out[i, :n] = p[:, :2]
+        out[i, n:] = p[n - 1, :2]
+    return out
 
 
 def _transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -298,6 +298,49 @@ def test_bad_bags_give_clear_errors(tmp_path: Path) -> None:
         next(m for m in messages if m.topic == "/custom").decode()
 
 
+#: The tracker's published-tracks rules (docs/node.md#element-ids), as node parameters.
+TRACKS = {"tracking_birth_hits": 2, "tracking_death_misses": 8, "tracking_hold_misses": 7,
+          "tracking_smoothing": 0.3, "tracking_publish_tentative": False}  # fmt: skip
+
+
+def test_the_live_node_s_tracks_are_the_offline_tracks(
+    bag: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    """Online equals offline for the tracker too: held, smoothed and delayed elements and
+    their ids, in ``map`` (the converted bag's fixed frame)."""
+    from maptr_ros.tracking import rules_from_text
+
+    rules = rules_from_text([f"{k.removeprefix('tracking_')}={v}" for k, v in TRACKS.items()])
+    offline = tmp_path / "offline"
+    predictor = Predictor(checkpoint, device="cpu", precision="fp32")
+    summary = run_offline(
+        bag, predictor, offline, score_threshold=0.0, progress=False, tracking=rules,
+        tracking_frame="map",
+    )  # fmt: skip
+    assert summary["tracking_no_tf"] == 0 and summary["tracking_ids_issued"] > 0
+    recorded = tmp_path / "live"
+    replayed = replay(
+        bag, rate=5.0, record=recorded, start_node=True, checkpoint=str(checkpoint),
+        node_params={"score_threshold": 0.0, "input_qos": "reliable", "device": "cpu",
+                     "precision": "fp32", "tracking_frame": "map", **TRACKS, **EVERY_CAMERA},
+        linger_s=1.0, progress=False, node_log=tmp_path / "mapper.log", lockstep=True,
+    )  # fmt: skip
+    assert not replayed.problems, replayed.problems
+    assert replayed.recorded["/hd_map/elements"] == NUM_SAMPLES
+    report = regress(recorded, bag, offline, tolerance_m=1e-3)
+    assert report.passed, report.format()
+
+    def ids(path: Path) -> list[list[tuple[int, int]]]:
+        msgs = [m.decode() for m in read_bag(path, ["/hd_map/elements"])]
+        msgs.sort(key=lambda m: (m.header.stamp.sec, m.header.stamp.nanosec))
+        return [sorted((e.id, e.class_id) for e in m.elements) for m in msgs]
+
+    offline_ids = ids(offline)
+    assert ids(recorded) == offline_ids
+    assert offline_ids[0] == [] and all(offline_ids[1:])  # elements from their second set
+    assert all(i for frame in offline_ids for i, _ in frame)  # every published id given
+
+
 SAMPLE_BAG = Path(__file__).parent / "data" / "sample_scene"
 
 
@@ -377,3 +420,49 @@ def test_camera_topics_parse_from_the_shared_patterns():
     assert parse_camera_topic("/CAM_FRONT_LEFT/image_raw", cams) is None
     assert parse_camera_topic("/CAM_FRONT/image_rect", cams) is None
     assert parse_camera_topic("/hd_map/elements", cams) is None
+
+
+def test_a_bag_recorded_before_a_field_was_added_still_reads(tmp_path: Path) -> None:
+    """``MapElement`` without its ``id`` (as the shipped sample bag recorded it): the bag's
+    own definition decodes it, the id is 0, and the bytes republished are today's layout."""
+    from maptr_msgs.msg import MapElementArray
+    from rclpy.serialization import deserialize_message
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from maptr_ros.bag.io import typestore
+
+    current, _ = typestore().generate_msgdef("maptr_msgs/msg/MapElementArray")
+    old = current.replace("uint32 id\n", "")
+    assert old != current
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(old, "maptr_msgs/msg/MapElementArray"))
+    types = store.types
+    Point, Element = types["geometry_msgs/msg/Point"], types["maptr_msgs/msg/MapElement"]
+    header = types["std_msgs/msg/Header"](types["builtin_interfaces/msg/Time"](7, 5), "base_link")
+    element = Element(2, "boundary", 0.75, False, [Point(1.0, 2.0, 0.0), Point(3.0, 4.0, 0.5)])
+    msg = types["maptr_msgs/msg/MapElementArray"](header, "m", ["CAM_FRONT"], 12.5, [element])
+    data = store.serialize_cdr(msg, "maptr_msgs/msg/MapElementArray")
+    bag = tmp_path / "old"
+    with BagWriter(bag) as writer:
+        rihs = store.hash_rihs01("maptr_msgs/msg/MapElementArray")
+        writer.write_cdr(
+            "/hd_map/gt", "maptr_msgs/msg/MapElementArray", data, 1, msgdef=(old, rihs)
+        )
+    (message,) = read_bag(bag)
+    for decoded in (message.decode(), deserialize_message(message.current_cdr(), MapElementArray)):
+        assert decoded.header.stamp.sec == 7 and decoded.header.frame_id == "base_link"
+        assert decoded.cameras == ["CAM_FRONT"] and decoded.inference_ms == 12.5
+        (e,) = decoded.elements
+        assert (e.id, e.class_id, e.label, e.score, e.closed) == (0, 2, "boundary", 0.75, False)
+        assert [(p.x, p.y, p.z) for p in e.points] == [(1.0, 2.0, 0.0), (3.0, 4.0, 0.5)]
+    assert message.current_cdr() != message.data  # today's layout has the id's 4 bytes
+
+
+def test_offline_refuses_a_bad_tracking_rule_in_one_line(tmp_path: Path) -> None:
+    script = str(Path(sys.prefix) / "bin" / "maptr-bag")
+    command = [script, "offline", str(SAMPLE_BAG), "--out", str(tmp_path / "out"),
+               "--tracking", "birth_hits=2", "--tracking", "hold=3"]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "tracking rule 'hold=3'" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "out").exists()

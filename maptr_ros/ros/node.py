@@ -6,7 +6,8 @@ drains, so the newest set always wins and latency stays bounded when the network
 than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
 ``frame_id``, at the set's stamp (or from a calibration file; ``maptr_ros.ros.extrinsics``,
 ``maptr_ros.ros.stamped_tf``) and, for models that take it, the ``can_bus`` from the ego
-pose in TF (``maptr_ros.ros.ego_pose``). Results go out
+pose in TF (``maptr_ros.ros.ego_pose``); the elements get their track ids and, with
+``local_map``, go into the local map (``maptr_ros.ros.element_tracking``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
 accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
@@ -47,6 +48,7 @@ from maptr_ros.ros.camera_input import CameraInput, CameraMessages
 from maptr_ros.ros.camera_sync import CameraSet, CameraSynchronizer, FrameRejected
 from maptr_ros.ros.cdr import map_elements_cdr, markers_cdr
 from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
+from maptr_ros.ros.element_tracking import MapTracking, tracking_from_params
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
@@ -63,7 +65,12 @@ from maptr_ros.ros.shutdown import shutdown_rclpy
 from maptr_ros.ros.stamped_tf import StampedTf
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import TransformLookup, tf_listener
-from maptr_ros.ros.topics import DIAGNOSTICS_TOPIC, ELEMENTS_TOPIC, MARKERS_TOPIC
+from maptr_ros.ros.topics import (
+    DIAGNOSTICS_TOPIC,
+    ELEMENTS_TOPIC,
+    LOCAL_MAP_TOPIC,
+    MARKERS_TOPIC,
+)
 from maptr_ros.runtime.predictor import Predictor, default_checkpoint
 
 NODE_NAME = "mapper"
@@ -210,6 +217,8 @@ class MapperNode(LifecycleNode):
         self._worker: threading.Thread | None = None
         self._publishers: list = []  # made by configure, destroyed by cleanup
         self.elements_pub = self.markers_pub = self.diagnostics_pub = None
+        self.tracking: MapTracking | None = None
+        self.local_map_pub = None
 
     def _clear_active(self) -> None:
         """What activate builds, absent (inactive)."""
@@ -252,12 +261,15 @@ class MapperNode(LifecycleNode):
         self.stats = NodeStats(self.cameras)
         self.cpu_per_set = SetCpuTime()
         self._geometry_sources(calibration_file)
+        self.tracking = tracking_from_params(p, self.tf, self._report, self.rig.T_base_from_bev)
         self._mailbox = LatestSetMailbox()
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.elements_pub = self._publisher(MapElementArray, ELEMENTS_TOPIC, reliable)
         self.markers_pub = self._publisher(MarkerArray, MARKERS_TOPIC, reliable)
         self.diagnostics_pub = self._publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        if self.tracking is not None and self.tracking.local_map is not None:
+            self.local_map_pub = self._publisher(MapElementArray, LOCAL_MAP_TOPIC, reliable)
         self._worker = threading.Thread(
             target=self._run_worker, args=(self._mailbox,), name="maptr-worker", daemon=True
         )
@@ -295,6 +307,8 @@ class MapperNode(LifecycleNode):
             self._sync_lock,
         )
         self.health = CameraHealth(self.cameras)
+        if self.tracking is not None:
+            self.tracking.reset()  # tracks from before a deactivation are stale
         self.inputs = self._subscribe_inputs()
         self._qos_timer = self.create_timer(QOS_REFRESH_S, self._refresh_qos)
         self._diagnostics_timer = self.create_timer(
@@ -494,9 +508,13 @@ class MapperNode(LifecycleNode):
         extrinsics = self.extrinsics.resolve(camera_set.frames, camera_set.stamp_ns)
         can_bus = None if self.can_bus is None else self.can_bus.vector(camera_set.stamp_ns)
         out = self.inference.run(camera_set, extrinsics, can_bus)
+        if self.tracking is not None:
+            out = self.tracking.track(out)
         # Serialised here from arrays (maptr_ros.ros.cdr): rclpy messages would cost one
         # Python object per point, and converting them back to C as much again.
         self.elements_pub.publish(map_elements_cdr(out))
+        if self.local_map_pub is not None and (local := self.tracking.local_map_output(out)):
+            self.local_map_pub.publish(map_elements_cdr(local))
         if self.markers_pub.get_subscription_count() > 0:  # RViz markers only for listeners
             self.markers_pub.publish(markers_cdr(out))
         newest_arrival = max(f.received_ns for f in camera_set.frames)
@@ -545,6 +563,10 @@ class MapperNode(LifecycleNode):
         if self.can_bus is not None:
             values["can_bus"] = self.can_bus.status()
             values.update(self.can_bus.counters())
+        values["tracking"] = "off"
+        if self.tracking is not None:
+            values["tracking"] = self.tracking.status()
+            values.update(self.tracking.counters())
         missing = [c for c in self.cameras if c not in active]
         values["cameras_active"] = ",".join(active)
         values["cameras_missing"] = ",".join(missing)
@@ -559,6 +581,8 @@ class MapperNode(LifecycleNode):
             problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
+        if "no TF" in str(values["tracking"]):
+            problems.append("element tracking without ego-motion compensation: no TF")
         return values, problems
 
     def _missing_text(self, missing: list[str]) -> str:
