@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from maptr_ros.frames import invert_transform
+
 #: Cost given to pairs beyond the gate: never chosen over a pair within it.
 _GATED = 1e6
 
@@ -203,7 +205,7 @@ class ElementTracker:
         out_pts = list(pts_ego)
         matched_tracks = set(track_of[track_of >= 0].tolist())
         born = 0
-        T_ego_from_track = np.linalg.inv(T)
+        T_ego_from_track = invert_transform(T)  # rigid: no LAPACK call
         for j in range(n):
             if track_of[j] < 0:
                 continue
@@ -340,11 +342,14 @@ def gated_chamfer_matrix(
 def align_order(pts: np.ndarray, ref: np.ndarray, closed: bool) -> np.ndarray:
     """``pts (K, D)`` reordered to lie point by point nearest ``ref (K, D)``: reversed or
     not for a polyline, also every start point for a ring."""
-    if closed:
-        candidates = [np.roll(p, s, axis=0) for p in (pts, pts[::-1]) for s in range(len(pts))]
+    k = len(pts)
+    both = np.stack([pts, pts[::-1]])  # (2, K, D)
+    if closed:  # candidate s of each direction is np.roll(p, s): point i is p[(i - s) % K]
+        shift = (np.arange(k)[None, :] - np.arange(k)[:, None]) % k  # (K shifts, K)
+        candidates = both[:, shift].reshape(2 * k, k, -1)
     else:
-        candidates = [pts, pts[::-1]]
-    errors = [float(((c[:, :2] - ref[:, :2]) ** 2).sum()) for c in candidates]
+        candidates = both
+    errors = ((candidates[:, :, :2] - ref[None, :, :2]) ** 2).sum(axis=(1, 2))
     return candidates[int(np.argmin(errors))]
 
 
