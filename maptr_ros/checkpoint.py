@@ -4,7 +4,10 @@ A checkpoint is a plain dict saved with ``torch.save`` and loadable with
 ``torch.load(weights_only=True)``:
 
 * ``model``: the state dict; ``config``: ``dataclasses.asdict`` of the ``MapTRConfig``;
-  ``class_names``; ``normalization`` (pixel mean and std, image scale, input size, repeated
+  ``class_names``; ``bev_frame``: the pose of the BEV grid in ``base_link``
+  (``maptr_ros.camera.bev_frame``; absent in older files: nuScenes' ``LIDAR_TOP``); ``rig``:
+  the rig a model was trained for (``maptr_ros.camera.rig_calibration.rig_record``; absent:
+  the nuScenes rig); ``normalization`` (pixel mean and std, image scale, input size, repeated
   from the config for readers that want them without the config class);
 * training state: ``train_config``, ``optimizer``, ``scaler``, ``step`` (optimiser steps
   done), ``epoch`` and ``batch_in_epoch`` (where the data order continues), ``rng`` (one
@@ -27,6 +30,9 @@ from typing import Any
 
 import torch
 
+from maptr_ros.camera.bev_frame import LIDAR_TOP_BEV, bev_frame_record
+from maptr_ros.camera.nuscenes_rig import SensorCalibration
+from maptr_ros.camera.rig_calibration import RigCalibration, rig_record
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.errors import MaptrError
 
@@ -71,10 +77,16 @@ def load_weights_only(path: Path, map_location: str | torch.device = "cpu") -> A
         return torch.load(path, map_location=map_location, weights_only=True)
 
 
-def model_payload(model: torch.nn.Module, config: Any) -> dict[str, Any]:
-    """The inference part of a checkpoint: weights, config, class names, normalisation."""
+def model_payload(
+    model: torch.nn.Module,
+    config: Any,
+    bev_frame: SensorCalibration = LIDAR_TOP_BEV,
+    rig: RigCalibration | None = None,
+) -> dict[str, Any]:
+    """The inference part of a checkpoint: weights, config, class names, normalisation, the
+    BEV frame and (for a model of an own rig) the rig."""
     cfg = dataclasses.asdict(config)
-    return {
+    payload = {
         "format_version": FORMAT_VERSION,
         "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "config": cfg,
@@ -85,7 +97,11 @@ def model_payload(model: torch.nn.Module, config: Any) -> dict[str, Any]:
             "image_scale": float(cfg["image_scale"]),
             "input_size": list(cfg["input_size"]),
         },
+        "bev_frame": bev_frame_record(bev_frame),
     }
+    if rig is not None:
+        payload["rig"] = rig_record(rig)
+    return payload
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:

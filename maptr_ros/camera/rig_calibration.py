@@ -1,12 +1,14 @@
-"""Camera rig calibration files: camera extrinsics and the BEV frame, relative to base_link.
+"""Rig files: a camera rig's cameras (names, image size, intrinsics, mountings) and the BEV
+frame, relative to base_link.
 
-A calibration file is YAML (read with ``yaml.safe_load``)::
+A rig (or calibration) file is YAML (read with ``yaml.safe_load``)::
 
     frame_id: base_link            # the frame every pose below is expressed in
-    bev_frame:                     # where the network's BEV frame sits (nuScenes LIDAR_TOP)
+    bev_frame:                     # optional: where the network's BEV grid sits
+      name: LIDAR_TOP              # optional, how checkpoints and logs call it
       translation: [0.94, 0.0, 1.84]
       rotation: [w, x, y, z]
-    cameras:
+    cameras:                       # 1 to N pinhole cameras, in the network's camera order
       CAM_FRONT:
         translation: [1.70, 0.016, 1.51]   # camera optical frame to frame_id, metres
         rotation: [w, x, y, z]             # quaternion, camera optical frame to frame_id
@@ -14,6 +16,10 @@ A calibration file is YAML (read with ``yaml.safe_load``)::
         intrinsics: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]   # optional, pixels
         width: 1600                        # optional, with intrinsics
         height: 900
+
+Without ``bev_frame`` the BEV grid is ``maptr_ros.camera.bev_frame.BASE_LINK_BEV`` (on
+``frame_id``'s origin, x right, y forward). ``load_rig`` reads a file as the rig of a model or
+a synthetic dataset: every camera then needs its intrinsics and image size.
 
 The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
 not sent one. With a file, the node takes the extrinsics from it, not from TF; an image
@@ -31,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from maptr_ros.camera.bev_frame import BASE_LINK_BEV
 from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, SensorCalibration
 from maptr_ros.errors import MaptrError
 from maptr_ros.frames import invert_transform
@@ -67,6 +74,15 @@ class RigCalibration:
             raise CalibrationError(msg) from None
         return invert_transform(cam.T_base_from_sensor) @ self.T_base_from_bev
 
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras in file order (the network's camera order for a model's rig)."""
+        return tuple(self.cameras)
+
+    def with_bev(self, bev: SensorCalibration) -> RigCalibration:
+        """The rig with another BEV frame (a model's, ``maptr_ros.camera.bev_frame``)."""
+        return replace(self, bev=bev)
+
 
 def nuscenes_rig() -> RigCalibration:
     """The nuScenes rig of ``maptr_ros.camera.nuscenes_rig`` (the node's default calibration)."""
@@ -79,6 +95,13 @@ def _vector(value: object, size: int, where: str) -> tuple[float, ...]:
         msg = f"{where}: expected a list of {size} finite numbers, got {value!r}"
         raise CalibrationError(msg)
     return tuple(float(v) for v in arr)
+
+
+def _size(value: object, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        msg = f"{where}: expected a positive whole number of pixels, got {value!r}"
+        raise CalibrationError(msg)
+    return value
 
 
 def _pose(name: str, entry: object, where: str) -> SensorCalibration:
@@ -97,8 +120,8 @@ def _pose(name: str, entry: object, where: str) -> SensorCalibration:
             msg = f"{where}.intrinsics: expected a 3x3 camera matrix with positive focal lengths"
             raise CalibrationError(msg)
         intrinsics = tuple(tuple(float(v) for v in row) for row in k)
-    width = int(entry.get("width", 1600))
-    height = int(entry.get("height", 900))
+    width = _size(entry.get("width", 1600), f"{where}.width")
+    height = _size(entry.get("height", 900), f"{where}.height")
     return SensorCalibration(name, translation, rotation, intrinsics, width, height)  # type: ignore[arg-type]
 
 
@@ -113,24 +136,33 @@ def load_calibration(path: str | Path) -> RigCalibration:
     except (OSError, yaml.YAMLError) as exc:
         msg = f"calibration file {path} cannot be read: {exc}"
         raise CalibrationError(msg) from None
+    return _parse(data, f"calibration file {path}")
+
+
+def _parse(data: object, where: str) -> RigCalibration:
+    """A rig from a file's data; CalibrationError naming ``where`` and the problem."""
     if not isinstance(data, dict) or not isinstance(data.get("cameras"), dict):
-        msg = f"calibration file {path}: expected a mapping with a 'cameras' section"
+        msg = f"{where}: expected a mapping with a 'cameras' section"
         raise CalibrationError(msg)
     try:
         bev_entry = data.get("bev_frame")
         if bev_entry is None:
-            bev = replace(NUSCENES_LIDAR, name="bev")
+            bev = BASE_LINK_BEV
         else:
-            bev = _pose("bev", bev_entry, "bev_frame")
+            name = bev_entry.get("name", "bev") if isinstance(bev_entry, dict) else "bev"
+            bev = _pose(str(name), bev_entry, "bev_frame")
         cameras = {
             str(name): _pose(str(name), entry, f"cameras.{name}")
             for name, entry in data["cameras"].items()
         }
     except CalibrationError as exc:
-        msg = f"calibration file {path}: {exc}"
+        msg = f"{where}: {exc}"
         raise CalibrationError(msg) from None
     if not cameras:
-        msg = f"calibration file {path}: no cameras"
+        msg = f"{where}: no cameras"
+        raise CalibrationError(msg)
+    if any(not name.strip() or "/" in name for name in cameras):
+        msg = f"{where}: camera names must be non-empty and free of '/'"
         raise CalibrationError(msg)
     frame_ids = {
         str(name): str(entry["frame_id"])
@@ -140,8 +172,29 @@ def load_calibration(path: str | Path) -> RigCalibration:
     return RigCalibration(str(data.get("frame_id", "base_link")), bev, cameras, frame_ids)
 
 
+def load_rig(path: str | Path) -> RigCalibration:
+    """Read a rig file (``load_calibration``) as the rig of a model or a synthetic dataset:
+    CalibrationError unless every camera has its intrinsics and image size."""
+    rig = load_calibration(path)
+    lacking = [name for name, cam in rig.cameras.items() if cam.intrinsics is None]
+    if lacking:
+        msg = f"rig file {path}: cameras {', '.join(lacking)} have no intrinsics (3x3, pixels)"
+        raise CalibrationError(msg)
+    return rig
+
+
 def save_calibration(path: str | Path, rig: RigCalibration) -> None:
     """Write a calibration YAML file that ``load_calibration`` reads back unchanged."""
+    Path(path).write_text(calibration_yaml(rig))
+
+
+def calibration_yaml(rig: RigCalibration) -> str:
+    """The text of a calibration file of ``rig`` (``save_calibration``)."""
+    return _HEADER + yaml.safe_dump(rig_record(rig), sort_keys=False, default_flow_style=None)
+
+
+def rig_record(rig: RigCalibration) -> dict:
+    """The rig as plain data (what a file holds; checkpoints store it under ``rig``)."""
 
     def entry(sensor: SensorCalibration) -> dict:
         out: dict = {
@@ -154,9 +207,12 @@ def save_calibration(path: str | Path, rig: RigCalibration) -> None:
             out["height"] = sensor.height
         return out
 
+    bev = entry(rig.bev)
+    if rig.bev.name != "bev":
+        bev = {"name": rig.bev.name, **bev}
     data = {
         "frame_id": rig.frame_id,
-        "bev_frame": entry(rig.bev),
+        "bev_frame": bev,
         "cameras": {
             name: {
                 **entry(cam),
@@ -169,8 +225,17 @@ def save_calibration(path: str | Path, rig: RigCalibration) -> None:
             for name, cam in rig.cameras.items()
         },
     }
-    header = "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/camera/rig_calibration.py)\n"  # noqa: E501
-    Path(path).write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+    return data
+
+
+def rig_from_record(data: object, where: str = "checkpoint") -> RigCalibration:
+    """A rig from ``rig_record``'s data (``where`` names it in errors)."""
+    return _parse(data, where)
+
+
+_HEADER = (
+    "# maptr_ros rig calibration: sensor to frame_id poses (maptr_ros/camera/rig_calibration.py)\n"
+)
 
 
 def default_calibration_path() -> Path:

@@ -38,7 +38,9 @@ def render_calibration_images(
     """``count`` key frames spread over one synthetic drive.
 
     Args:
-        camera_names: cameras in network order (nuScenes names).
+        camera_names: cameras in network order. A camera the synthetic nuScenes rig lacks
+            (a model of another rig) gets the images of its cameras in turn: activation
+            ranges are statistics of camera images, not of one mounting.
         width: rendered image width in pixels (height follows the 16:9 rig).
         count: frames.
         seed: scene seed.
@@ -47,17 +49,18 @@ def render_calibration_images(
         Per frame, per camera an RGB ``(H, W, 3)`` uint8 image.
 
     Raises:
-        CalibrationFramesError: a camera the synthetic rig does not have, or ``count < 1``.
+        CalibrationFramesError: ``count < 1``.
     """
     if count < 1:
         msg = f"count must be at least 1, got {count}"
         raise CalibrationFramesError(msg)
     scale = width / FULL_WIDTH
     plan = plan_scene(SynthConfig(seed=seed, image_scale=scale), 0)
-    missing = [name for name in camera_names if name not in plan.cameras]
-    if missing:
-        msg = f"the synthetic rig has no camera {', '.join(missing)}"
-        raise CalibrationFramesError(msg)
+    rendered = list(plan.cameras)
+    sources = [
+        name if name in plan.cameras else rendered[i % len(rendered)]
+        for i, name in enumerate(camera_names)
+    ]
     renderer = SceneRenderer(
         plan.world, plan.cameras, scene_lighting(plan.rng, plan.night), plan.rng, scale
     )
@@ -65,7 +68,7 @@ def render_calibration_images(
     frames = []
     for k in picks:
         images = renderer.render(plan.poses[int(k)])
-        frames.append([images[name] for name in camera_names])
+        frames.append([images[name] for name in sources])
     return frames
 
 

@@ -44,6 +44,7 @@ from maptr_ros.camera.preprocess import (
     PIXEL_MEAN,
     PIXEL_STD,
     lidar2img_matrix,
+    network_image_size,
     normalized_batch,
     scaled_size,
 )
@@ -106,12 +107,17 @@ class MapDataset(Dataset):
             images (a synthetic dataset written at scale 0.2 needs 1.0, or ``image_size``).
         image_size: ``(width, height)`` every image is resized to, whatever its stored size
             (overrides ``image_scale``; the projections follow per axis).
+        fit_size: a network input ``(H, W)`` each camera's images are fitted into, aspect
+            kept, as the ``Predictor`` fits them (``network_image_size``: cameras of any
+            resolution; overrides ``image_scale`` and ``image_size``). Training and
+            evaluation pass the network config's ``input_size``.
         resize_filter: how images are scaled (``maptr_ros.camera.preprocess.resize_image``;
             pass the network config's).
         pad_divisor: images are padded to multiples of this.
         pixel_mean: normalisation mean, RGB, 0-255.
         pixel_std: normalisation std, RGB, 0-255.
-        camera_names: which cameras, in which order (a subset of ``CAMERA_NAMES``).
+        camera_names: which cameras, in which order (channels of the dataset: the nuScenes
+            six, or a rig's for a dataset of ``maptr-synth --rig``).
         permutation_group: ``full`` (paper), ``v2`` (reference) or ``fixed``.
         train: training sample: random augmentations (``AugmentConfig()``) unless
             ``augment`` says otherwise.
@@ -139,6 +145,7 @@ class MapDataset(Dataset):
         split: str = ALL_SPLIT,
         image_scale: float = 0.2,
         image_size: tuple[int, int] | None = None,
+        fit_size: tuple[int, int] | None = None,
         resize_filter: str = "area",
         pad_divisor: int = 32,
         pixel_mean: Sequence[float] = PIXEL_MEAN,
@@ -166,6 +173,7 @@ class MapDataset(Dataset):
         )
         self.image_scale = float(image_scale)
         self.image_size = tuple(int(v) for v in image_size) if image_size is not None else None
+        self.fit_size = tuple(int(v) for v in fit_size) if fit_size is not None else None
         self.resize_filter = resize_filter
         self.pad_divisor = int(pad_divisor)
         self.pixel_mean = tuple(float(v) for v in pixel_mean)
@@ -201,6 +209,12 @@ class MapDataset(Dataset):
         if index not in self._gt:
             self._gt[index] = self.reader.map_elements(self.reader[index], self.pc_range)
         return self._gt[index]
+
+    def network_size(self, stored_size: tuple[int, int]) -> tuple[int, int]:
+        """``(width, height)`` a camera's images of ``stored_size`` have in a sample."""
+        if self.fit_size is not None:
+            return network_image_size(stored_size, self.fit_size)
+        return self.image_size or scaled_size(*stored_size, self.image_scale)
 
     def reseed(self, seed: int) -> None:
         """Seed the augmentation generator of this process (the trainer does it per sample,
@@ -243,7 +257,7 @@ class MapDataset(Dataset):
         images, lidar2img, sizes = [], [], []
         for i, path in enumerate(rec.image_paths):
             full = rec.image_sizes[i]
-            size = self.image_size or scaled_size(*full, self.image_scale)
+            size = self.network_size(full)
             img = self.cache.load(path, size, full, self.resize_filter)
             h, w = img.shape[:2]
             sizes.append((h, w))

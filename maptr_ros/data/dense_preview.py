@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from maptr_ros.camera.preprocess import resize_image, scaled_size
+from maptr_ros.camera.preprocess import resize_image
 from maptr_ros.data.augment import AugmentConfig
 from maptr_ros.data.dataset import MapDataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
@@ -149,7 +149,7 @@ def render_dense_targets(dataset: MapDataset, index: int) -> np.ndarray:
     pv_tiles, depth_tiles = [], []
     for cam, path in enumerate(rec.image_paths):
         full = rec.image_sizes[cam]
-        size = dataset.image_size or scaled_size(*full, dataset.image_scale)
+        size = dataset.network_size(full)
         image = dataset.cache.load(path, size, source_size=full)  # as the dataset reads it
         scale = _TILE_WIDTH / image.shape[1]
         if "gt_pv_seg" in sample:

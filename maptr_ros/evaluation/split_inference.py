@@ -85,7 +85,7 @@ def _predict_split(
         dataroot,
         version,
         split,
-        image_size=cfg.image_size,  # as in training, whatever size the dataset stores
+        fit_size=cfg.input_size,  # as in training, whatever size the dataset stores
         resize_filter=cfg.resize_filter,
         pixel_mean=cfg.pixel_mean,
         pixel_std=cfg.pixel_std,

@@ -8,6 +8,7 @@ A config holds only what builds the network and prepares its input; it round-tri
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +39,9 @@ class MapTRConfig:
         resize_filter: how camera images are scaled to the network's size
             (``maptr_ros.camera.preprocess.resize_image``): ``bilinear``, the reference's,
             or ``area``, what ``small`` and the older maptr_ros models were trained on.
-        camera_names: the trained cameras; the network's camera dimension follows this order.
+        camera_names: the trained cameras (1 to N); the network's camera dimension follows
+            this order. The nuScenes six by default; a rig's cameras for a model of an own
+            rig (``maptr-train --rig``, ``MapTRConfig.for_rig``).
         pc_range: BEV range ``(x_min, y_min, z_min, x_max, y_max, z_max)`` in metres.
         bev_h, bev_w: BEV grid cells along y (rows) and x (columns).
         embed_dims: channels of image features, BEV map and queries.
@@ -118,6 +121,7 @@ class MapTRConfig:
             value = getattr(self, f.name)
             if isinstance(value, list):
                 object.__setattr__(self, f.name, tuple(value))
+        _check_camera_names(self.camera_names)
         h, w = self.input_size
         if h % 32 or w % 32:
             msg = f"input_size {self.input_size} must be multiples of 32 (the backbone stride)"
@@ -197,6 +201,18 @@ class MapTRConfig:
     def replace(self, **changes: Any) -> MapTRConfig:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
+
+    def for_rig(self, camera_names: Sequence[str]) -> MapTRConfig:
+        """The config for a rig of these cameras (``RigCalibration.camera_names``): only the
+        camera count and order change (the per-camera embedding has one row per camera)."""
+        return self.replace(camera_names=tuple(camera_names))
+
+
+def _check_camera_names(names: tuple[str, ...]) -> None:
+    """ModelConfigError unless ``names`` are one or more distinct strings."""
+    if not names or len(set(names)) != len(names) or not all(isinstance(n, str) for n in names):
+        msg = f"camera_names must be one or more distinct names, got {list(names)}"
+        raise ModelConfigError(msg)
 
 
 BEV_SELF_ATTN: tuple[str, ...] = ("temporal", "deformable")

@@ -5,6 +5,11 @@ training's resume and ``--init-weights``, ``maptr-convert --check`` and the rele
 package: a valid ``MapTRConfig`` (of the expected name, if one is asked for), the package's
 class list, and weights that fit the config exactly. Every failure is a ``CheckpointError``
 whose message names the file.
+
+It also reads what a checkpoint says about the vehicle: the frame its BEV grid lives in
+(``model_bev_frame``) and the rig it was trained for (``model_rig``), and adapts weights of
+one rig to a network of another (``camera_weights``: the per-camera embeddings are the
+only weights whose shape follows the camera count).
 """
 
 from __future__ import annotations
@@ -13,6 +18,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from maptr_ros.camera.bev_frame import BevFrameError, checkpoint_bev_frame
+from maptr_ros.camera.nuscenes_rig import SensorCalibration
+from maptr_ros.camera.rig_calibration import (
+    CalibrationError,
+    RigCalibration,
+    nuscenes_rig,
+    rig_from_record,
+)
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint
 from maptr_ros.classes import CLASS_NAMES
 from maptr_ros.model.config import MapTRConfig
@@ -92,3 +107,79 @@ def load_network(
     model = build_model(config)
     load_weights(model, ckpt, path)
     return model, ckpt
+
+
+#: Suffix of the weights with one row per camera of the network (``MapTRConfig.camera_names``).
+CAMERA_WEIGHT_SUFFIX = "cams_embeds"
+
+
+def model_bev_frame(ckpt: Mapping[str, Any], path: str | Path) -> SensorCalibration:
+    """The pose of a checkpoint's BEV grid in ``base_link`` (``checkpoint_bev_frame``:
+    nuScenes' ``LIDAR_TOP`` where the file records none); CheckpointError for a bad record."""
+    try:
+        return checkpoint_bev_frame(ckpt)
+    except BevFrameError as exc:
+        msg = f"checkpoint {path}: {exc}"
+        raise CheckpointError(msg) from None
+
+
+def model_rig(ckpt: Mapping[str, Any], config: MapTRConfig, path: str | Path) -> RigCalibration:
+    """The rig a checkpoint's model was trained for, with the checkpoint's BEV frame: the
+    recorded one (``maptr-train --rig``), else the nuScenes rig's cameras of the config.
+
+    Raises:
+        CheckpointError: the recorded rig is not a rig, or its cameras are not the config's.
+    """
+    bev = model_bev_frame(ckpt, path)
+    record = ckpt.get("rig")
+    if record is None:
+        rig = nuscenes_rig()
+        cameras = {c: rig.cameras[c] for c in config.camera_names if c in rig.cameras}
+        return RigCalibration(rig.frame_id, bev, cameras)
+    try:
+        rig = rig_from_record(record, f"checkpoint {path} rig")
+    except CalibrationError as exc:
+        raise CheckpointError(str(exc)) from None
+    if rig.camera_names != tuple(config.camera_names):
+        msg = (
+            f"checkpoint {path}: its rig's cameras {list(rig.camera_names)} are not its "
+            f"network's {list(config.camera_names)}"
+        )
+        raise CheckpointError(msg)
+    return rig.with_bev(bev)
+
+
+def camera_weights(
+    stored: Mapping[str, torch.Tensor],
+    own: Mapping[str, torch.Tensor],
+    stored_cameras: tuple[str, ...],
+    own_cameras: tuple[str, ...],
+) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """Per-camera weights of a checkpoint for a network of other cameras.
+
+    A camera of ``own_cameras`` that ``stored_cameras`` has (by name) keeps its stored row;
+    the others keep ``own``'s (fresh) rows.
+
+    Returns:
+        The adapted tensors (only the per-camera keys), and one line per key saying which
+        cameras were re-initialised (empty where every camera was found).
+    """
+    weights, report = {}, []
+    for key, value in stored.items():
+        if not key.endswith(CAMERA_WEIGHT_SUFFIX) or key not in own:
+            continue
+        fresh = own[key].detach().clone()
+        kept = []
+        for i, name in enumerate(own_cameras):
+            if name in stored_cameras:
+                fresh[i] = value[stored_cameras.index(name)].to(fresh)
+                kept.append(name)
+        weights[key] = fresh
+        new = [name for name in own_cameras if name not in kept]
+        if new:
+            report.append(
+                f"{key} {tuple(value.shape)} -> {tuple(fresh.shape)}: re-initialised for "
+                f"cameras {', '.join(new)} (not cameras of the checkpoint)"
+                + (f"; kept {', '.join(kept)}" if kept else "")
+            )
+    return weights, report

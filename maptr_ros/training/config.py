@@ -62,6 +62,12 @@ class TrainConfig:
         val_every: epochs between validations.
         init_weights: start from this checkpoint's (or released model's) weights, with a new
             optimiser and schedule: to train a model further, or fine-tune it on other data.
+        rig: a rig file (``maptr_ros.camera.rig_calibration.load_rig``): the network takes
+            its cameras, in its order, and the checkpoints record it and its BEV frame
+            (``base_link``'s grid unless the file says ``bev_frame``). None: the nuScenes rig
+            (the config's cameras, BEV frame nuScenes' ``LIDAR_TOP``). With ``init_weights``
+            of another rig, the per-camera weights of cameras the checkpoint lacks start
+            fresh (said on stderr).
         stop_after: stop (and save) after this many optimiser steps in total, for
             time-boxed runs; the schedule still follows ``epochs``.
         max_steps: the schedule's length in optimiser steps, instead of ``epochs`` whole
@@ -112,6 +118,7 @@ class TrainConfig:
     stop_after: int | None = None
     max_steps: int | None = None
     init_weights: str | None = None
+    rig: str | None = None
     one2many: int = 0
     one2many_k: int = 6
     one2many_weight: float = 1.0

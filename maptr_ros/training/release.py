@@ -24,7 +24,14 @@ from maptr_ros.model.from_checkpoint import checkpoint_config
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 
 #: Keys of a training checkpoint that a released model keeps.
-KEPT_KEYS: tuple[str, ...] = ("format_version", "config", "class_names", "normalization")
+KEPT_KEYS: tuple[str, ...] = (
+    "format_version",
+    "config",
+    "class_names",
+    "normalization",
+    "bev_frame",
+    "rig",
+)
 
 
 def release_payload(

@@ -27,11 +27,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from maptr_ros.camera.bev_frame import LIDAR_TOP_BEV
+from maptr_ros.camera.nuscenes_rig import SensorCalibration
+from maptr_ros.camera.rig_calibration import RigCalibration, load_rig
 from maptr_ros.checkpoint import CheckpointError, load_checkpoint, model_payload, save_checkpoint
 from maptr_ros.data import dataset as map_dataset
 from maptr_ros.data.dense_targets import DenseTargetConfig
 from maptr_ros.model import MapTRConfig, build_model, get_config
-from maptr_ros.model.from_checkpoint import checkpoint_config, load_weights
+from maptr_ros.model.from_checkpoint import camera_weights, checkpoint_config, load_weights
 from maptr_ros.model.losses import SetCriterion, build_criterion
 from maptr_ros.model.maptr import DENSE_HEADS_PREFIX
 from maptr_ros.runtime.device_policy import resolve_device
@@ -164,8 +167,8 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
     The training set joins ``cfg.dataroot``'s training split with those of
     ``cfg.extra_train_dataroots``, in that order; validation is ``cfg.dataroot``'s alone.
     """
-    # The Predictor fits any camera image to the same size.
-    image_size = model_config.image_size
+    # Each camera's images are fitted into the network input, as the Predictor fits them.
+    fit_size = model_config.input_size
     dense = None
     if model_config.has_dense_heads:
         dense = DenseTargetConfig.for_network(
@@ -180,7 +183,7 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
             root,
             cfg.version,
             split,
-            image_size=image_size,
+            fit_size=fit_size,
             resize_filter=model_config.resize_filter,
             pixel_mean=model_config.pixel_mean,
             pixel_std=model_config.pixel_std,
@@ -205,6 +208,9 @@ def resolve_model_config(
     if ckpt is not None:
         return checkpoint_config(ckpt, Path(cfg.out) / LAST, cfg.model)
     mcfg = model_config if model_config is not None else get_config(cfg.model)
+    rig = run_rig(cfg)
+    if rig is not None:
+        mcfg = mcfg.for_rig(rig.camera_names)
     if cfg.dropout is not None:
         mcfg = mcfg.replace(dropout=cfg.dropout)
     if cfg.freeze_backbone_bn is not None:
@@ -217,6 +223,17 @@ def resolve_model_config(
         aux_pv_seg="loss_pv_seg" in dense,
         aux_depth="loss_depth" in dense,
     )
+
+
+def run_rig(cfg: TrainConfig) -> RigCalibration | None:
+    """The run's rig (``--rig``), None for the nuScenes rig; CalibrationError if bad."""
+    return load_rig(cfg.rig) if cfg.rig else None
+
+
+def run_bev_frame(cfg: TrainConfig) -> SensorCalibration:
+    """The BEV frame the run's checkpoints record: the rig's, else nuScenes' LIDAR_TOP."""
+    rig = run_rig(cfg)
+    return LIDAR_TOP_BEV if rig is None else rig.bev
 
 
 def _loader(
@@ -286,7 +303,8 @@ class _Run:
         """Write a checkpoint ``<run_dir>/<path_name>`` (main process only)."""
         if not self.info.is_main:
             return
-        payload = model_payload(self.model, self.mcfg)
+        rig = run_rig(self.cfg)
+        payload = model_payload(self.model, self.mcfg, run_bev_frame(self.cfg), rig)
         payload.update(
             train_config=self.cfg.to_dict(),
             optimizer=self.optimizer.state_dict(),
@@ -605,11 +623,17 @@ def _validate(run: _Run, val_set: Dataset) -> None:
 
 
 def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) -> None:
-    """Copy the weights of a checkpoint whose network config equals ``mcfg`` (except its name
-    and dropout) into ``model``; CheckpointError otherwise."""
+    """Copy the weights of a checkpoint whose network config equals ``mcfg`` (except its name,
+    dropout and cameras) into ``model``; CheckpointError otherwise. The per-camera weights
+    of cameras the checkpoint lacks keep their fresh initialisation, said on stderr."""
     init = load_checkpoint(path)
     theirs = checkpoint_config(init, path)
-    ignored = {"name": mcfg.name, "dropout": mcfg.dropout, "attn_dropout": mcfg.attn_dropout}
+    ignored = {
+        "name": mcfg.name,
+        "dropout": mcfg.dropout,
+        "attn_dropout": mcfg.attn_dropout,
+        "camera_names": mcfg.camera_names,
+    }
     if theirs.replace(**ignored).for_inference() != mcfg.for_inference():
         msg = f"--init-weights {path}: its network config differs from {mcfg.name!r}"
         raise CheckpointError(msg)
@@ -626,6 +650,12 @@ def _load_initial_weights(model: torch.nn.Module, mcfg: MapTRConfig, path: str) 
             weights[key] = torch.cat([stored[:rows].to(own[key]), own[key][rows:]])
         else:
             weights[key] = stored
+    per_camera, report = camera_weights(
+        init["model"], own, tuple(theirs.camera_names), tuple(mcfg.camera_names)
+    )
+    weights.update(per_camera)
+    for line in report:
+        print(f"maptr-train: --init-weights {path}: {line}", file=sys.stderr)
     missing = [k for k in own if k not in weights and not k.startswith(DENSE_HEADS_PREFIX)]
     if missing:
         msg = f"--init-weights {path}: lacks {', '.join(missing[:5])}"
