@@ -206,7 +206,8 @@ def camera_mosaic(
     """Six camera images in a 2 x 3 grid (front row, back row), each resized to ``tile_width``.
 
     ``images`` is a mapping from camera name, or a sequence in ``camera_names`` order; missing
-    cameras (None or absent) are left black.
+    cameras (None or absent) are left black. Cameras of another rig than nuScenes' go in
+    ``camera_names`` order, three to a row.
     """
     by_name = (
         dict(images)
@@ -217,14 +218,20 @@ def camera_mosaic(
     aspect = first.shape[0] / first.shape[1] if first is not None else 9 / 16
     tile_h = round(tile_width * aspect)
     rows = []
-    for row in MOSAIC_LAYOUT:
+    names = [*camera_names, *(n for n in by_name if n not in camera_names)]
+    layout = MOSAIC_LAYOUT
+    if not set(names) <= set(CAMERA_NAMES):
+        width = min(3, len(names))
+        padded = [*names, *[""] * (-len(names) % width)]  # "": a black tile, no label
+        layout = tuple(tuple(padded[i : i + width]) for i in range(0, len(padded), width))
+    for row in layout:
         tiles = []
         for name in row:
             im = by_name.get(name)
             tile = np.zeros((tile_h, tile_width, 3), np.uint8)
             if im is not None:
                 tile = cv2.resize(im, (tile_width, tile_h), interpolation=cv2.INTER_AREA)
-            if labels:
+            if labels and name:
                 cv2.putText(
                     tile, name, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA
                 )

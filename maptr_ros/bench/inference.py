@@ -1,6 +1,6 @@
-"""``maptr-bench``: MapTR inference time per six-camera frame, end to end and per stage
-(preprocessing, backbone + neck, 2D-to-BEV encoder, decoder, post-processing), for the eager
-fp32 reference and every optimised path in the same run, against the machine's own peaks,
+"""``maptr-bench``: MapTR inference time per camera set (nuScenes' six cameras, or a rig's:
+``--rig``), end to end and per stage (preprocessing, backbone + neck, 2D-to-BEV encoder,
+decoder, post-processing), for the eager fp32 reference and every optimised path in the same run, against the machine's own peaks,
 plus the mapper node's own overhead.
 
     maptr-bench                           # nano, random weights, every path this machine has
@@ -56,7 +56,7 @@ from maptr_ros.bench.roofline import (
     stage_precisions,
     stage_rates,
 )
-from maptr_ros.camera.nuscenes_rig import NUSCENES_CAMERAS, NUSCENES_LIDAR, T_camera_from_bev
+from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.errors import MaptrError, report_error
@@ -145,16 +145,17 @@ def available_paths(
 
 
 def benchmark_inputs(predictor: Predictor, seed: int = 0) -> dict[str, CameraView]:
-    """Six 1600x900 camera images (smooth random texture) with the nuScenes rig's matrices,
-    by camera name."""
+    """One camera image per camera of the model's rig (nuScenes': six of 1600x900), smooth
+    random texture at the rig's resolution, with the rig's matrices, by camera name."""
     rng = np.random.default_rng(seed)
+    rig = predictor.rig
     views = {}
     for name in predictor.camera_names:
-        coarse = rng.integers(0, 256, (9, 16, 3), dtype=np.uint8)
-        image = np.repeat(np.repeat(coarse, 100, 0), 100, 1)
-        camera = NUSCENES_CAMERAS[name]
-        T = T_camera_from_bev(camera, NUSCENES_LIDAR)
-        views[name] = CameraView(image, camera.camera_matrix, T)
+        camera = rig.cameras[name]
+        w, h = camera.width, camera.height
+        coarse = rng.integers(0, 256, (-(-h // 100), -(-w // 100), 3), dtype=np.uint8)
+        image = np.repeat(np.repeat(coarse, 100, 0), 100, 1)[:h, :w]
+        views[name] = CameraView(image, camera.camera_matrix, rig.T_camera_from_bev(name))
     return views
 
 
@@ -354,6 +355,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--config", default="nano", choices=list(CONFIGS))
     parser.add_argument("--checkpoint", type=Path, help="trained weights (default: random)")
+    parser.add_argument(
+        "--rig",
+        type=Path,
+        help="random weights for this rig file's cameras (default: nuScenes' six); a "
+        "checkpoint brings its own rig",
+    )
     parser.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda")
     parser.add_argument("--paths", nargs="+", help="path names to run (default: all)")
     parser.add_argument("--repeats", type=int, default=20, help="timed runs per figure (20)")
@@ -381,10 +388,16 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _random_checkpoint(config: str, folder: Path) -> Path:
+def _random_checkpoint(config: str, folder: Path, rig_file: Path | None = None) -> Path:
     torch.manual_seed(0)
     checkpoint = folder / f"{config}-random.pt"
-    save_checkpoint(checkpoint, model_payload(build_model(config), get_config(config)))
+    net = get_config(config)
+    if rig_file is None:
+        save_checkpoint(checkpoint, model_payload(build_model(net), net))
+        return checkpoint
+    rig = load_rig(rig_file)
+    net = net.for_rig(rig.camera_names)
+    save_checkpoint(checkpoint, model_payload(build_model(net), net, rig.bev, rig))
     return checkpoint
 
 
@@ -450,8 +463,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     device = str(resolve_device(args.device))
     features = detect_cpu_features()
     with tempfile.TemporaryDirectory(prefix="maptr-bench-") as tmp:
-        checkpoint = args.checkpoint or _random_checkpoint(args.config, Path(tmp))
         try:
+            checkpoint = args.checkpoint or _random_checkpoint(args.config, Path(tmp), args.rig)
             config = Predictor(checkpoint, device="cpu", backend="reference").config
             specs = _select(available_paths(device, features), args.paths)
         except MaptrError as exc:

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.synth.config import SynthConfig
 from maptr_ros.data.synth.preview import write_previews
@@ -80,10 +81,18 @@ def _synth_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=d.seed, help="master seed (same seed, same data)")
     gen.add_argument("--val-scenes", type=int, default=d.val_scenes, help="scenes put in 'val'")
     gen.add_argument(
+        "--rig",
+        metavar="RIG.yaml",
+        help="render this rig's cameras (names, mountings, intrinsics, resolution; "
+        "config/rigs/four_cam_robot.yaml, or maptr-bag calibration's file) instead of "
+        "nuScenes' six",
+    )
+    gen.add_argument(
         "--image-scale",
         type=float,
         default=d.image_scale,
-        help="written image size relative to 1600x900 (intrinsics follow)",
+        help="written image size relative to 1600x900, or to the rig's resolution "
+        "(intrinsics follow)",
     )
     gen.add_argument("--scene-seconds", type=float, default=d.scene_seconds, help="scene length")
     gen.add_argument(
@@ -135,6 +144,7 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
         return 2
     root = Path(args.out)
     try:
+        rig = load_rig(args.rig) if args.rig else None
         if not args.preview_only:
             if (root / args.version / "scene.json").exists() and not args.overwrite:
                 print(f"{prog} {root / args.version} exists (use --overwrite)", file=sys.stderr)
@@ -149,13 +159,18 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
                 jpeg_quality=args.jpeg_quality,
                 night_fraction=args.night_fraction,
                 lidar_azimuths=args.lidar_azimuths,
+                rig=rig,
             )
             generate_dataset(root, config, workers=args.workers, progress=not args.quiet)
             if not args.quiet:
                 n = config.scenes * config.samples_per_scene
-                print(f"wrote {config.scenes} scenes, {n} samples to {root}")
+                cams = f"{len(config.camera_names)} cameras" + (f" of {args.rig}" if rig else "")
+                print(f"wrote {config.scenes} scenes, {n} samples ({cams}) to {root}")
         if args.preview:
-            paths = write_previews(root, args.version, args.preview, args.preview_samples)
+            cameras = SynthConfig(rig=rig).camera_names
+            paths = write_previews(
+                root, args.version, args.preview, args.preview_samples, camera_names=cameras
+            )
             if not args.quiet:
                 print(f"wrote {len(paths)} previews to {args.preview}")
     except MaptrError as err:

@@ -126,8 +126,9 @@ class NuScenesReader:
         dataroot: folder holding ``<version>/`` (the tables), ``samples/`` and ``maps/``.
         version: the table folder's name, e.g. ``v1.0-mini``.
         split: a split name (see module docstring) or ``all``.
-        camera_names: which cameras to read, a subset of ``CAMERA_NAMES`` in any order
-            (empty for ground truth only).
+        camera_names: which cameras to read, channels of the dataset in any order (the
+            nuScenes ``CAMERA_NAMES``, or a rig's for ``maptr-synth --rig``; empty for ground
+            truth only).
         verbose: print the devkit's loading messages and a progress bar.
         cache_dir: where to keep the records and the ground truth between runs
             (``maptr_ros.data.records_cache``); None reads the tables every time.
@@ -146,10 +147,6 @@ class NuScenesReader:
         self.version = version
         self.split = split
         self.camera_names = tuple(camera_names)
-        unknown = set(self.camera_names) - set(CAMERA_NAMES)
-        if unknown:
-            msg = f"unknown cameras {sorted(unknown)}; expected names from {CAMERA_NAMES}"
-            raise DatasetError(msg)
         if not (self.dataroot / version).is_dir():
             msg = f"no table folder {self.dataroot / version}"
             raise DatasetError(msg)
@@ -205,7 +202,11 @@ class NuScenesReader:
         paths, sizes, ks, ts = [], [], [], []
         for cam in self.camera_names:
             if cam not in sample["data"]:
-                msg = f"sample {sample['token']} has no key frame of {cam}"
+                channels = sorted(c for c in sample["data"] if c != LIDAR_NAME)
+                msg = (
+                    f"sample {sample['token']} has no key frame of camera {cam} (the "
+                    f"dataset's cameras: {', '.join(channels)}); give the model's rig"
+                )
                 raise DatasetError(msg)
             sd = nusc.get("sample_data", sample["data"][cam])
             calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])

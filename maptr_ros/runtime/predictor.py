@@ -23,7 +23,7 @@ from maptr_ros.can_bus import CAN_BUS_SIZE
 from maptr_ros.checkpoint import CheckpointError, checkpoint_sha256
 from maptr_ros.elements import MapElement
 from maptr_ros.errors import MaptrError
-from maptr_ros.model.from_checkpoint import load_network
+from maptr_ros.model.from_checkpoint import load_network, model_bev_frame, model_rig
 from maptr_ros.model.postprocess import DEFAULT_TOP_K, postprocess
 from maptr_ros.runtime.cpu_features import CpuFeatures, detect_cpu_features
 from maptr_ros.runtime.device_policy import (
@@ -167,6 +167,11 @@ class Predictor:
         self.checkpoint_path = Path(checkpoint)
         self.model, ckpt = load_network(self.checkpoint_path, config)
         self.config = self.model.config
+        #: The pose of the network's BEV grid in ``base_link``, as the checkpoint records it
+        #: (``maptr_ros.camera.bev_frame``; nuScenes' LIDAR_TOP for nuScenes models).
+        self.bev_frame = model_bev_frame(ckpt, self.checkpoint_path)
+        #: The rig the model was trained for (the nuScenes rig unless it records its own).
+        self.rig = model_rig(ckpt, self.config, self.checkpoint_path)
         self.model.to(self.device).eval()
         self.backend = backend
         self._calibration_frames = calibration_frames

@@ -27,7 +27,7 @@ _SHADOW_RANGE = 70.0
 
 
 class SceneRenderer:
-    """Renders the six camera images of a scene's key frames."""
+    """Renders the camera images of a scene's key frames (the nuScenes six, or a rig's)."""
 
     def __init__(
         self,
@@ -42,8 +42,10 @@ class SceneRenderer:
         self.painter = GroundPainter(world, rng, image_scale, light.shadow, light.ambient)
         clouds = (smooth_tile(rng, 256, (3, 6, 12, 24)) + 1) / 2
         self.cameras = {n: CameraSky(c, light, clouds, rng) for n, c in cameras.items()}
-        any_cam = next(iter(cameras.values()))
-        noise = rng.standard_normal((any_cam.height + 32, any_cam.width + 32, 3), dtype=np.float32)
+        # one noise field for every camera: as large as the largest image
+        height = max(c.height for c in cameras.values())
+        width = max(c.width for c in cameras.values())
+        noise = rng.standard_normal((height + 32, width + 32, 3), dtype=np.float32)
         self.noise_pos = np.clip(noise * light.noise, 0, 255).astype(np.uint8)
         self.noise_neg = np.clip(-noise * light.noise, 0, 255).astype(np.uint8)
         self.scale = image_scale

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, IMAGE_WIDTH
+from maptr_ros.camera.rig_calibration import RigCalibration
+
 #: The four nuScenes map locations; every one gets a map expansion file.
 LOCATIONS: tuple[str, ...] = (
     "boston-seaport",
@@ -26,7 +29,8 @@ class SynthConfig:
         scenes: number of scenes (one log and one scene each).
         seed: master seed; scene ``i`` draws from ``numpy.random.default_rng([seed, i])``.
         val_scenes: how many of the scenes go to the ``val`` split (the last ones).
-        image_scale: written images are ``1600 * scale`` x ``900 * scale``; intrinsics follow.
+        image_scale: written images are ``1600 * scale`` x ``900 * scale`` (with a rig: its
+            cameras' resolution times ``scale``); intrinsics follow.
         version: the table folder name (``<out>/<version>/*.json``).
         scene_seconds: duration of each scene.
         keyframe_hz: sample rate (nuScenes key frames: 2 Hz).
@@ -34,6 +38,9 @@ class SynthConfig:
         night_fraction: share of scenes rendered in low light.
         lidar_azimuths: ``LIDAR_TOP`` firings per turn of each of its 32 beams
             (``maptr_ros.data.synth.lidar``); about 28k points, 0.55 MB per key frame at 1024.
+        rig: the cameras to render (``maptr-synth --rig``, ``load_rig``): their names are the
+            dataset's camera channels, their mountings, intrinsics and resolution those of
+            the images; the rig's BEV frame is the dataset's ``LIDAR_TOP``. None: nuScenes'.
     """
 
     scenes: int = 1
@@ -46,6 +53,21 @@ class SynthConfig:
     jpeg_quality: int = 88
     night_fraction: float = 0.15
     lidar_azimuths: int = 1024
+    rig: RigCalibration | None = None
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """The dataset's camera channels, in order."""
+        return CAMERA_NAMES if self.rig is None else self.rig.camera_names
+
+    @property
+    def render_scale(self) -> float:
+        """The widest written image's width over nuScenes' 1600 pixels: how fine the renderer
+        paints textures and whether it blurs (``image_scale`` for the nuScenes rig)."""
+        if self.rig is None:
+            return self.image_scale
+        widest = max(cam.width for cam in self.rig.cameras.values())
+        return self.image_scale * widest / IMAGE_WIDTH
 
     @property
     def samples_per_scene(self) -> int:

@@ -8,11 +8,13 @@ painted line and kerb in the pictures carries its coloured vector.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.camera.preprocess import lidar2img_matrix
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.visualization import (
@@ -75,9 +77,11 @@ def write_previews(
     count: int = 3,
     tile_width: int = 320,
     colors: int | None = 160,
+    camera_names: Sequence[str] = CAMERA_NAMES,
 ) -> list[Path]:
-    """Write ``count`` preview PNGs to ``out_dir``; returns their paths."""
-    reader = NuScenesReader(dataroot, version, ALL_SPLIT)
+    """Write ``count`` preview PNGs of the cameras ``camera_names`` (a rig's, for a dataset of
+    ``maptr-synth --rig``) to ``out_dir``; returns their paths."""
+    reader = NuScenesReader(dataroot, version, ALL_SPLIT, camera_names)
     out_dir = Path(out_dir)
     paths = []
     for k, i in enumerate(preview_indices(reader, count)):

@@ -1,4 +1,5 @@
-"""The synthetic rig: the nuScenes cameras and LiDAR with a small per-scene calibration jitter."""
+"""The synthetic rig: the nuScenes cameras and LiDAR (or a rig file's cameras and BEV frame)
+with a small per-scene calibration jitter."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import numpy as np
 
 from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
+    SensorCalibration,
 )
+from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.frames import matrix_to_quaternion, quaternion_to_matrix, transform_from_pose
 
 
@@ -21,7 +22,7 @@ class CameraModel:
     """A camera of one scene, for the images as written.
 
     Attributes:
-        name: nuScenes channel name.
+        name: channel name (nuScenes', or the rig file's camera name).
         translation: ``(3,)`` sensor to ego, metres.
         rotation_wxyz: ``(4,)`` sensor to ego quaternion.
         K: ``(3, 3)`` intrinsics of the written image (full-resolution intrinsics times scale).
@@ -51,12 +52,21 @@ def _small_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
     return quaternion_to_matrix(q)
 
 
-def scene_cameras(rng: np.random.Generator, image_scale: float) -> dict[str, CameraModel]:
-    """The six cameras of a scene: the nuScenes mounting with jitter (1.5 cm, 0.3 deg, 0.5 %)."""
-    width, height = round(IMAGE_WIDTH * image_scale), round(IMAGE_HEIGHT * image_scale)
+def rig_cameras(rig: RigCalibration | None) -> dict[str, SensorCalibration]:
+    """The cameras a synthetic dataset renders, in channel order: the rig's, else nuScenes'."""
+    if rig is None:
+        return {name: NUSCENES_CAMERAS[name] for name in CAMERA_NAMES}
+    return dict(rig.cameras)
+
+
+def scene_cameras(
+    rng: np.random.Generator, image_scale: float, rig: RigCalibration | None = None
+) -> dict[str, CameraModel]:
+    """The cameras of a scene: the rig's (None: nuScenes') mountings and intrinsics with a
+    jitter (1.5 cm, 0.3 deg, 0.5 %), images ``image_scale`` times the rig's resolution."""
     out = {}
-    for name in CAMERA_NAMES:
-        cal = NUSCENES_CAMERAS[name]
+    for name, cal in rig_cameras(rig).items():
+        width, height = round(cal.width * image_scale), round(cal.height * image_scale)
         t = np.asarray(cal.translation) + rng.normal(0.0, 0.015, 3)
         rot = _small_rotation(rng, np.deg2rad(0.3)) @ quaternion_to_matrix(cal.rotation_wxyz)
         k = cal.camera_matrix.copy()
@@ -69,6 +79,12 @@ def scene_cameras(rng: np.random.Generator, image_scale: float) -> dict[str, Cam
     return out
 
 
-def lidar_calibration() -> tuple[np.ndarray, np.ndarray]:
-    """``LIDAR_TOP`` translation ``(3,)`` and rotation ``(4,)`` (w, x, y, z), sensor to ego."""
-    return np.asarray(NUSCENES_LIDAR.translation), np.asarray(NUSCENES_LIDAR.rotation_wxyz)
+def lidar_calibration(rig: RigCalibration | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``LIDAR_TOP`` translation ``(3,)`` and rotation ``(4,)`` (w, x, y, z), sensor to ego.
+
+    The dataset's ``LIDAR_TOP`` is its BEV frame (``maptr_ros.data.nuscenes``): nuScenes'
+    mounting, or with a rig the rig's BEV frame (``base_link``'s grid unless its file says
+    otherwise), so that a model trained on the data predicts in the rig's frame.
+    """
+    bev = NUSCENES_LIDAR if rig is None else rig.bev
+    return np.asarray(bev.translation), np.asarray(bev.rotation_wxyz)

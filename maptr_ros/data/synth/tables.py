@@ -52,8 +52,9 @@ def yaw_quaternion(yaw: float) -> list[float]:
     return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
 
 
-def static_tables(key: str) -> dict[str, list[dict]]:
-    """``category``, ``attribute``, ``visibility`` and ``sensor`` records."""
+def static_tables(key: str, camera_names: tuple[str, ...] = CAMERA_NAMES) -> dict[str, list[dict]]:
+    """``category``, ``attribute``, ``visibility`` and ``sensor`` records (one sensor per
+    camera channel and the ``LIDAR_TOP``)."""
     return {
         "category": [
             {"token": make_token(key, "category", n), "name": n, "description": d}
@@ -73,7 +74,7 @@ def static_tables(key: str) -> dict[str, list[dict]]:
                 "channel": ch,
                 "modality": "camera" if ch != LIDAR_NAME else "lidar",
             }
-            for ch in (*CAMERA_NAMES, LIDAR_NAME)
+            for ch in (*camera_names, LIDAR_NAME)
         ],
     }
 
@@ -110,7 +111,7 @@ class SceneTables:
         self, cameras: dict[str, CameraModel], lidar_t: np.ndarray, lidar_q: np.ndarray
     ) -> None:
         """One ``calibrated_sensor`` record per sensor (cameras with written-image intrinsics)."""
-        for ch in (*CAMERA_NAMES, LIDAR_NAME):
+        for ch in (*cameras, LIDAR_NAME):
             tok = self.tok("calibrated_sensor", ch)
             self.calib[ch] = tok
             if ch == LIDAR_NAME:

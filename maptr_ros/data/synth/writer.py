@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES, LIDAR_NAME
+from maptr_ros.camera.nuscenes_rig import LIDAR_NAME
 from maptr_ros.data.synth.camera_renderer import SceneRenderer
 from maptr_ros.data.synth.config import LOCATIONS, SynthConfig, drives_on_left
 from maptr_ros.data.synth.lidar import LidarPattern, LidarScanner
@@ -106,7 +106,7 @@ def plan_scene(config: SynthConfig, index: int) -> ScenePlan:
     route_length = MARGIN_BEHIND + 15.0 + 12.0 * config.scene_seconds + MARGIN_AHEAD
     world = build_world(rng, route_length, drives_on_left(location))
     _, poses = drive(world.network, rng, config.scene_seconds, config.keyframe_hz)
-    cameras = scene_cameras(rng, config.image_scale)
+    cameras = scene_cameras(rng, config.image_scale, config.rig)
     night = bool(rng.random() < config.night_fraction)
     return ScenePlan(index, location, offset, world, poses, cameras, night, rng)
 
@@ -115,7 +115,7 @@ def _write_images(
     out: Path, st: SceneTables, images: dict, cameras: dict, ts: int, quality: int
 ) -> dict:
     files = {}
-    for ch in CAMERA_NAMES:
+    for ch, camera in cameras.items():
         rel = f"samples/{ch}/{st.logfile}__{ch}__{ts}.jpg"
         ok, buf = cv2.imencode(".jpg", images[ch][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
@@ -123,7 +123,7 @@ def _write_images(
             raise RuntimeError(msg)
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_bytes(buf.tobytes())
-        files[ch] = (rel, cameras[ch].width, cameras[ch].height)
+        files[ch] = (rel, camera.width, camera.height)
     return files
 
 
@@ -147,11 +147,11 @@ def make_scene(
     plan = plan_scene(config, index)
     world = plan.world
     light = scene_lighting(plan.rng, plan.night)
-    renderer = SceneRenderer(world, plan.cameras, light, plan.rng, config.image_scale)
+    renderer = SceneRenderer(world, plan.cameras, light, plan.rng, config.render_scale)
     key = f"synth/{config.seed}"
     name = scene_name(index)
     st = SceneTables(key, index, name, plan.location, plan.offset)
-    lidar_mount = lidar_calibration()
+    lidar_mount = lidar_calibration(config.rig)
     st.add_calibration(plan.cameras, *lidar_mount)
     T_ego_from_lidar = transform_from_pose(*lidar_mount)
     scanner = LidarScanner(world.props.statics, LidarPattern(azimuths=config.lidar_azimuths))
@@ -212,7 +212,7 @@ def generate_dataset(
 def _write_dataset_files(out: Path, config: SynthConfig, results: list[SceneResult]) -> None:
     key = f"synth/{config.seed}"
     tables: dict[str, list[dict]] = {t: [] for t in TABLES}
-    tables.update(static_tables(key))
+    tables.update(static_tables(key, config.camera_names))
     for res in results:
         for name, recs in res.tables.items():
             tables[name].extend(recs)
