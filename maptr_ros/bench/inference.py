@@ -1,7 +1,7 @@
 """``maptr-bench``: MapTR inference time per camera set (nuScenes' six cameras, or a rig's:
 ``--rig``), end to end and per stage (preprocessing, backbone + neck, 2D-to-BEV encoder,
-decoder, post-processing), for the eager fp32 reference and every optimised path in the same run, against the machine's own peaks,
-plus the mapper node's own overhead.
+decoder, post-processing), for the eager fp32 reference and every optimised path in the
+same run, against the machine's own peaks, plus the mapper node's own overhead.
 
     maptr-bench                           # nano, random weights, every path this machine has
     maptr-bench --checkpoint models/maptr_default.pt --paths eager-fp32 int8-bf16
