@@ -4,7 +4,8 @@
 # read-only once the node runs.
 mapper:
   ros__parameters:
-    # camera names, a subset of the model's cameras
+    # camera names, a subset of the model's cameras; not given: all of the model's
+    # (a model of another rig, maptr-train --rig: list its cameras here, or delete the line)
     cameras: [CAM_FRONT, CAM_FRONT_RIGHT, CAM_FRONT_LEFT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]
     # sensor_msgs/Image topic pattern
     image_topic: '/{camera}/image_raw'
@@ -32,16 +33,16 @@ mapper:
     camera_timeout: 0.5
     # frames this far from the other cameras are rejected, s [0.01, 3600.0] (run time)
     max_stamp_skew: 2.0
-    # the fewest cameras a set may have [1, 6] (run time)
+    # the fewest cameras a set may have [1, 32] (run time)
     min_cameras: 1
     # frame of the output; extrinsics are looked up relative to it at the images' stamp
     output_frame: base_link
     # how long a camera set waits for TF that covers its stamp, s; then the newest [0.0, 10.0]
     tf_timeout: 0.1
-    # TF frame of the network's BEV frame (nuScenes LIDAR_TOP); absent: the nuScenes mounting
-    bev_frame: LIDAR_TOP
     # fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'
     odom_frame: ''
+    # rig file: camera names, intrinsics until CameraInfo, mountings TF lacks; empty: the checkpoint's rig
+    rig: ''
     # rig calibration YAML instead of TF; empty: extrinsics from TF
     calibration_file: ''
     # seconds between /diagnostics messages [0.05, 60.0] (run time)

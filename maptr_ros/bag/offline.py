@@ -75,7 +75,7 @@ def run_offline(
 
     Returns a summary: sets processed, bad messages by kind, and the read report's problems.
     """
-    rig = rig_from_bag(bag)
+    rig = rig_from_bag(bag).with_bev(predictor.bev_frame)  # the model's BEV frame
     inference = MapInference(predictor, rig, rig.frame_id, score_threshold, debug_offset_m)
     cameras = [c for c in inference.model_cameras if c in rig.cameras]
     inference.check_cameras(cameras)

@@ -112,7 +112,7 @@ class _NearestInputs:
         self.rig = rig
         self.out_stamps = out_stamps
         self.window_ns = window_ns
-        self.camera_names = [c for c in CAMERA_NAMES if c in rig.cameras]
+        self.camera_names = [c for c in CAMERA_NAMES if c in rig.cameras] or list(rig.cameras)
         # full resolution: pictures, not the network
         self.camera_input = CameraInput(rig, (900, 1600))
         self.frames: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]] = {
@@ -222,5 +222,5 @@ def _frame_picture(
         )
         for camera, (image, lidar2img) in cameras.items()
     }
-    mosaic = vis.camera_mosaic(drawn, CAMERA_NAMES, tile_width=TILE_WIDTH)
+    mosaic = vis.camera_mosaic(drawn, rig.camera_names, tile_width=TILE_WIDTH)
     return vis.side_by_side(mosaic, bev_picture(preds, gts, score_threshold))

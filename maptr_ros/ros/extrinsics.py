@@ -1,18 +1,19 @@
 """Where the cameras and the BEV frame are, for each camera set: from TF or from a calibration.
 
-``TfExtrinsics`` (the node's default) looks up every image's ``header.frame_id`` and the
-BEV frame relative to the output frame in TF at the camera set's stamp
-(``maptr_ros.ros.stamped_tf``: a bounded wait for TF that covers the stamp, interpolation,
-the newest transform as a counted fallback), so that with a fixed output frame (``odom``,
-``map``) on a moving vehicle the map is placed where the vehicle was when the images were
-taken; a shifted ``/tf_static`` takes effect with the next set. A camera or BEV frame that
-TF does not have falls back to the nuScenes rig
-(``maptr_ros.camera.rig_calibration.nuscenes_rig``, relative to its ``frame_id``,
-``base_link``), said once through ``report`` and kept in ``status`` for ``/diagnostics``;
-it switches to TF as soon as TF has it. ``RigExtrinsics`` uses a calibration file (or the
-rig) for the cameras and the BEV frame; an image whose ``frame_id`` is not the file's is a
-warning (once per camera and frame id), not a reason to drop it: which camera a topic
-carries is set by the topic.
+The BEV frame is the model's (``maptr_ros.camera.bev_frame``, recorded in its checkpoint):
+fixed to the rig's ``frame_id`` (``base_link``) by the rig's ``bev`` pose, never looked up
+in TF, so the map does not depend on what a driver calls its LiDAR. ``TfExtrinsics`` (the
+node's default) looks up every image's ``header.frame_id`` relative to the output frame in
+TF at the camera set's stamp (``maptr_ros.ros.stamped_tf``: a bounded wait for TF that
+covers the stamp, interpolation, the newest transform as a counted fallback), so that with a
+fixed output frame (``odom``, ``map``) on a moving vehicle the map is placed where the
+vehicle was when the images were taken; a shifted ``/tf_static`` takes effect with the next
+set. A camera that TF does not have falls back to the rig's mounting (the rig file's, the
+checkpoint's rig, or the nuScenes rig; relative to its ``frame_id``, ``base_link``), said
+once through ``report`` and kept in ``status`` for ``/diagnostics``; it switches to TF as
+soon as TF has it. ``RigExtrinsics`` uses a calibration file (or the rig) for the cameras;
+an image whose ``frame_id`` is not the file's is a warning (once per camera and frame id),
+not a reason to drop it: which camera a topic carries is set by the topic.
 
 Rig poses are relative to the rig's ``frame_id``; with another output frame both classes
 reach it through TF from that frame at the set's stamp. Where TF cannot (no transform
@@ -31,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from maptr_ros.camera.bev_frame import describe_bev_frame
 from maptr_ros.camera.rig_calibration import RigCalibration
 from maptr_ros.errors import MaptrError
 from maptr_ros.frames import invert_transform
@@ -160,11 +162,12 @@ class TfExtrinsics:
 
     Args:
         tf: TF at a stamp (over a ``TransformBuffer`` or the node's listener).
-        fallback: used for any frame TF does not have; relative to its ``frame_id``.
+        fallback: the rig: its ``bev`` places the BEV frame on its ``frame_id`` (the model's
+            frame), its cameras are used for any frame TF does not have.
         output_frame: the frame the map is published in.
-        bev_frame: the TF frame of the network's BEV frame (the nuScenes ``LIDAR_TOP``).
-        report: told when a camera (or the BEV frame) falls back or returns to TF (kinds
+        report: told when a camera falls back or returns to TF (kinds
             ``extrinsics_fallback`` and ``extrinsics_from_tf``).
+        rig_name: how the status and the messages name the fallback rig.
     """
 
     def __init__(
@@ -172,22 +175,23 @@ class TfExtrinsics:
         tf: StampedTf,
         fallback: RigCalibration,
         output_frame: str,
-        bev_frame: str,
         report: Reporter = no_report,
+        rig_name: str = "nuScenes rig",
     ) -> None:
         self.tf = tf
         self.fallback = fallback
         self.output_frame = output_frame
-        self.bev_frame = bev_frame
+        self.rig_name = rig_name
         self._report = report
         self._lock = threading.Lock()
-        self._status: dict[str, str] = {}
+        bev = fallback.bev
+        self._status: dict[str, str] = {"BEV": f"model {describe_bev_frame(bev)}"}
         self._counts: Counter[str] = Counter()
 
     def resolve(self, frames: Sequence[CameraFrame], stamp_ns: int) -> SetExtrinsics:
         """Look the set's frames up in TF at its stamp ``stamp_ns`` (one ``tf_timeout`` for
-        the whole set). Raises OutputFrameError: a frame fell back to the rig and TF
-        does not connect the rig's frame to the output frame."""
+        the whole set). Raises OutputFrameError: TF does not connect the rig's frame to the
+        output frame (needed for the BEV frame, and for a camera that fell back)."""
         deadline = self.tf.deadline()
         base: list[np.ndarray] = []  # T_output_from_base, looked up once, if a frame needs it
 
@@ -205,9 +209,7 @@ class TfExtrinsics:
                     raise
             return base[0] @ T_base_from_frame
 
-        T_output_from_bev = self._pose(
-            "BEV", self.bev_frame, self.fallback.T_base_from_bev, stamp_ns, deadline, rig_pose
-        )
+        T_output_from_bev = rig_pose(self.fallback.T_base_from_bev)
         T_camera_from_bev = {}
         for frame in frames:
             T_base_from_camera = self.fallback.cameras[frame.camera].T_base_from_sensor
@@ -220,12 +222,13 @@ class TfExtrinsics:
         return SetExtrinsics(T_camera_from_bev, T_output_from_bev)
 
     def status(self) -> dict[str, str]:
-        """``extrinsics_<camera>`` (and ``extrinsics_BEV``): TF and the frame, or the fallback."""
+        """``extrinsics_<camera>``: TF and the frame, or the fallback; ``extrinsics_BEV``:
+        the model's BEV frame in the rig's frame."""
         with self._lock:
             return {f"extrinsics_{k}": v for k, v in self._status.items()}
 
     def counters(self) -> dict[str, int]:
-        """``extrinsics_fallback``: lookups that fell back to the rig (BEV frame included);
+        """``extrinsics_fallback``: camera lookups that fell back to the rig;
         ``output_frame_unavailable``: sets not published for want of TF to the output frame."""
         with self._lock:
             return {
@@ -258,10 +261,10 @@ class TfExtrinsics:
             self._counts["extrinsics_fallback"] += 1
         self._set_status(
             name,
-            "nuScenes rig (fallback)",
+            f"{self.rig_name} (fallback)",
             "extrinsics_fallback",
-            f"{name}: {problem}; using the nuScenes rig's {name} mounting instead. Publish the "
-            "transform on /tf_static (or give calibration_file) for this vehicle's geometry",
+            f"{name}: {problem}; using the {self.rig_name}'s {name} mounting instead. Publish "
+            "the transform on /tf_static (or give calibration_file) for this vehicle's geometry",
         )
         return rig_pose(T_base_from_frame)
 

@@ -61,11 +61,18 @@ class MapInference:
         """Raise CalibrationError unless every camera is known to the rig and the model."""
         unknown = [c for c in cameras if c not in self.model_cameras]
         if unknown:
-            msg = f"cameras {', '.join(unknown)} are not cameras of the model {self.model_cameras}"
+            msg = (
+                f"cameras {', '.join(unknown)} are not cameras of the model "
+                f"{self.model_cameras}: give a model trained for this rig (maptr-train --rig "
+                "RIG.yaml, docs/training.md), or name the model's cameras"
+            )
             raise CalibrationError(msg)
         uncalibrated = [c for c in cameras if c not in self.rig.cameras]
         if uncalibrated:
-            msg = f"cameras {', '.join(uncalibrated)} are not in the calibration"
+            msg = (
+                f"cameras {', '.join(uncalibrated)} are not in the rig "
+                f"({', '.join(self.rig.cameras)}): add them to the rig file"
+            )
             raise CalibrationError(msg)
 
     def run(

@@ -1,11 +1,13 @@
-"""The ``mapper`` node: six cameras in, a vectorized HD map out.
+"""The ``mapper`` node: a rig's cameras in (nuScenes' six, or the rig a model was trained
+for), a vectorized HD map out.
 
 Camera callbacks decode and validate each message and hand it to the synchroniser; complete
 camera sets go into a one-slot mailbox (``maptr_ros.ros.mailbox``) that a worker thread
 drains, so the newest set always wins and latency stays bounded when the network is slower
 than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
 ``frame_id``, at the set's stamp (or from a calibration file; ``maptr_ros.ros.extrinsics``,
-``maptr_ros.ros.stamped_tf``) and, for models that take it, the ``can_bus`` from the ego
+``maptr_ros.ros.stamped_tf``; the BEV frame is the checkpoint's, fixed to ``base_link``)
+and, for models that take it, the ``can_bus`` from the ego
 pose in TF (``maptr_ros.ros.ego_pose``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
@@ -31,7 +33,9 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
-from maptr_ros.camera.rig_calibration import default_calibration_path, load_calibration
+from maptr_ros.camera.bev_frame import describe_bev_frame
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.rig_calibration import RigCalibration, load_calibration
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.ros.camera_health import CameraHealth
@@ -79,13 +83,12 @@ class MapperNode(Node):
 
     def __init__(self, predictor_factory=None) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True)
-        for name in declare_parameters(self):
+        given: set[str] = set()
+        for name in declare_parameters(self, given):
             self.get_logger().warning(unknown_parameter_warning(name))
         p = self._param
-        self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
         calibration_file = p("calibration_file")
-        self.rig = load_calibration(calibration_file or default_calibration_path())
 
         checkpoint = p("checkpoint") or str(default_checkpoint())
         factory = predictor_factory or Predictor
@@ -96,6 +99,9 @@ class MapperNode(Node):
             backend=p("backend"),
             calibration_frames=RENDERED_FRAMES,
         )
+        self.rig, self.rig_name = self._rig(calibration_file)
+        model_cameras = list(self.predictor.config.camera_names)
+        self.cameras: list[str] = list(p("cameras")) if "cameras" in given else model_cameras
         self.inference = MapInference(
             self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")
         )
@@ -136,7 +142,8 @@ class MapperNode(Node):
             f"mapper ready: model {self.model_id} on {getattr(self.predictor, 'device', '?')}, "
             f"cameras {', '.join(self.cameras)} ({p('input_type')} images, input_qos "
             f"{p('input_qos')}), extrinsics from {self.extrinsics_source} ({self.tf.backend}), "
-            f"output {ELEMENTS_TOPIC} in {self.output_frame}"
+            f"output {ELEMENTS_TOPIC} in {self.output_frame}; {self.rig_name}, BEV "
+            f"frame {describe_bev_frame(self.rig.bev)}"
         )
         int8_calibration = getattr(self.predictor, "int8_calibration", None)
         if int8_calibration:
@@ -144,6 +151,18 @@ class MapperNode(Node):
 
     def _param(self, name: str):
         return self.get_parameter(name).value
+
+    def _rig(self, calibration_file: str) -> tuple[RigCalibration, str]:
+        """The rig (camera names, fallback intrinsics and mountings) and how messages name
+        it: ``rig``, else ``calibration_file``, else the checkpoint's; its BEV frame is
+        always the checkpoint's (the frame the model predicts in)."""
+        rig_file = self._param("rig") or calibration_file
+        if rig_file:
+            rig, name = load_calibration(rig_file), f"rig file {rig_file}"
+        else:
+            rig = self.predictor.rig
+            name = "nuScenes rig" if rig.camera_names == CAMERA_NAMES else "checkpoint's rig"
+        return rig.with_bev(self.predictor.bev_frame), name
 
     def _geometry_sources(self, calibration_file: str) -> None:
         """TF, where the extrinsics come from, and the can_bus input (models that take it)."""
@@ -158,9 +177,8 @@ class MapperNode(Node):
             )
         else:
             self.extrinsics_source = "tf"
-            bev_frame = self._param("bev_frame")
             self.extrinsics = TfExtrinsics(
-                self.stamped_tf, self.rig, self.output_frame, bev_frame, self._report
+                self.stamped_tf, self.rig, self.output_frame, self._report, self.rig_name
             )
         self.can_bus: CanBusInput | None = None
         if self.inference.uses_can_bus:
@@ -360,7 +378,9 @@ class MapperNode(Node):
         fallback = [k.removeprefix("extrinsics_") for k, v in extrinsics_status.items()
                     if "fallback" in v]  # fmt: skip
         if fallback:
-            problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
+            problems.append(
+                f"extrinsics of {', '.join(fallback)} from the {self.rig_name} (no TF)"
+            )
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
         return values, problems

@@ -46,7 +46,11 @@ class ParameterSpec(NamedTuple):
 
 
 PARAMETERS: tuple[ParameterSpec, ...] = (
-    ParameterSpec("cameras", list(CAMERA_NAMES), "camera names, a subset of the model's cameras"),
+    ParameterSpec(
+        "cameras",
+        list(CAMERA_NAMES),
+        "camera names, a subset of the model's cameras; not given: all of the model's",
+    ),
     ParameterSpec("image_topic", IMAGE_TOPIC, "sensor_msgs/Image topic pattern"),
     ParameterSpec("compressed_topic", COMPRESSED_TOPIC, "CompressedImage topic pattern"),
     ParameterSpec("camera_info_topic", CAMERA_INFO_TOPIC, "CameraInfo topic pattern"),
@@ -83,7 +87,7 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         (0.01, 3600.0),
         True,
     ),
-    ParameterSpec("min_cameras", 1, "the fewest cameras a set may have", (1, 6), True),
+    ParameterSpec("min_cameras", 1, "the fewest cameras a set may have", (1, 32), True),
     ParameterSpec(
         "output_frame",
         "base_link",
@@ -96,12 +100,13 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
         (0.0, 10.0),
     ),
     ParameterSpec(
-        "bev_frame",
-        "LIDAR_TOP",
-        "TF frame of the network's BEV frame (nuScenes LIDAR_TOP); absent: the nuScenes mounting",
+        "odom_frame", "", "fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'"
     ),
     ParameterSpec(
-        "odom_frame", "", "fixed frame of the ego pose for can_bus; empty: 'map', else 'odom'"
+        "rig",
+        "",
+        "rig file: camera names, intrinsics until CameraInfo, mountings TF lacks; "
+        "empty: the checkpoint's rig",
     ),
     ParameterSpec(
         "calibration_file", "", "rig calibration YAML instead of TF; empty: extrinsics from TF"
@@ -146,9 +151,10 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     return out
 
 
-def declare_parameters(node: Node) -> list[str]:
+def declare_parameters(node: Node, given: set[str] | None = None) -> list[str]:
     """Declare every parameter of the table on ``node`` (with the value given to the node,
-    if any) and undeclare the others it was given; returns their names.
+    if any) and undeclare the others it was given; returns their names. ``given``, if
+    passed, receives the names of the table's parameters that were given to the node.
 
     Raises:
         NodeParameterError: a value of the wrong type, outside its range or its choices.
@@ -156,6 +162,8 @@ def declare_parameters(node: Node) -> list[str]:
     for spec in PARAMETERS:
         if node.has_parameter(spec.name):  # declared from an override, without descriptor
             node.undeclare_parameter(spec.name)
+            if given is not None:
+                given.add(spec.name)
         try:
             node.declare_parameter(spec.name, spec.default, descriptor(spec))
         except ParameterException as exc:
