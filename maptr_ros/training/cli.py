@@ -6,6 +6,9 @@ Examples::
     maptr-train --out runs/nano --resume            # continue exactly where it stopped
     maptr-train --out runs/nano --history           # validation mAP and hours per epoch
     maptr-train ... --dataroot data/a --extra-train-root data/b   # train on a's and b's train
+    maptr-synth --rig config/rigs/four_cam_robot.yaml --out data/robot --scenes 40
+    maptr-train --config small --dataroot data/robot --version v1.0-synth \
+        --rig config/rigs/four_cam_robot.yaml --init-weights models/maptr_default.pt --out runs/r
     torchrun --nproc-per-node 4 -m maptr_ros.training.cli --config nano ...   # multi-GPU
 """
 
@@ -18,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.checkpoint import load_checkpoint
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.training.config import PERMUTATION_GROUPS, PRECISIONS, TrainConfig, TrainConfigError
@@ -77,6 +81,13 @@ def _add_run_flags(run: argparse._ArgumentGroup) -> None:
     run.add_argument(
         "--init-weights",
         help="start from this checkpoint's weights (new optimiser and schedule)",
+    )
+    run.add_argument(
+        "--rig",
+        metavar="RIG.yaml",
+        help="train for this rig's cameras (a rig file: config/rigs/, maptr-bag calibration); "
+        "default nuScenes' six. With --init-weights of another rig, the per-camera weights "
+        "of cameras the checkpoint lacks start fresh (said on stderr)",
     )
     run.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
     run.add_argument("--seed", type=int, help="seed of weights, data order, dropout (0)")
@@ -188,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not Path(root).is_dir():
                 msg = f"dataset root not found: {root}"
                 raise TrainConfigError(msg)
+        if cfg.rig:
+            load_rig(cfg.rig)  # a bad rig file: one line now, not after the data is read
         run_dir = fit(cfg, resume=resume)
     except MaptrError as exc:
         return report_error("maptr-train", exc)
