@@ -12,7 +12,7 @@ from tf2_msgs.msg import TFMessage
 from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.camera.rig_calibration import nuscenes_rig
 from maptr_ros.can_bus import GRAVITY, can_bus_vector
-from maptr_ros.frames import matrix_to_quaternion
+from maptr_ros.frames import invert_transform, matrix_to_quaternion
 from maptr_ros.ros.camera_sync import CameraFrame
 from maptr_ros.ros.ego_pose import CanBusInput, fallback_can_bus
 from maptr_ros.ros.extrinsics import OutputFrameError, RigExtrinsics, TfExtrinsics
@@ -54,11 +54,11 @@ class Reports(list):
         self.append((kind, message))
 
 
-def test_tf_extrinsics_follow_the_frame_ids_and_a_shift_of_every_sensor():
+def test_tf_extrinsics_follow_the_frame_ids_and_a_shift_of_the_cameras():
     buffer = TransformBuffer()
     buffer.add(rig_tf(), static=True)
     reports = Reports()
-    extrinsics = TfExtrinsics(StampedTf(buffer), nuscenes_rig(), "base_link", "lidar_top", reports)
+    extrinsics = TfExtrinsics(StampedTf(buffer), nuscenes_rig(), "base_link", reports)
     got = extrinsics.resolve(frames(), 0)
     rig = nuscenes_rig()
     for camera in CAMERA_NAMES:
@@ -66,17 +66,20 @@ def test_tf_extrinsics_follow_the_frame_ids_and_a_shift_of_every_sensor():
             got.T_camera_from_bev[camera], rig.T_camera_from_bev(camera), atol=1e-9
         )
     np.testing.assert_allclose(got.T_output_from_bev, rig.T_base_from_bev, atol=1e-12)
-    assert {k for k, _ in reports} == {"extrinsics_from_tf"} and len(reports) == 7
+    assert {k for k, _ in reports} == {"extrinsics_from_tf"} and len(reports) == 6
     assert extrinsics.status()["extrinsics_CAM_FRONT"] == "tf cam_front_optical_frame"
+    assert extrinsics.status()["extrinsics_BEV"].startswith("model ")  # never a TF frame
     buffer.add(rig_tf(shift_m=1.0), static=True)
     shifted = extrinsics.resolve(frames(), 0)
-    for camera in CAMERA_NAMES:  # the network sees the same geometry ...
-        np.testing.assert_allclose(
-            shifted.T_camera_from_bev[camera], got.T_camera_from_bev[camera], atol=1e-9
-        )
-    moved = shifted.T_output_from_bev[:3, 3] - got.T_output_from_bev[:3, 3]
-    np.testing.assert_allclose(moved, [1.0, 0.0, 0.0], atol=1e-12)  # ... the map moves 1 m
-    assert len(reports) == 7  # nothing new to say
+    T_shift = np.eye(4)
+    T_shift[0, 3] = 1.0
+    for camera in CAMERA_NAMES:  # the cameras are 1 m further ahead of the BEV grid ...
+        T_base_from_camera = T_shift @ rig.cameras[camera].T_base_from_sensor
+        expected = invert_transform(T_base_from_camera) @ rig.T_base_from_bev
+        np.testing.assert_allclose(shifted.T_camera_from_bev[camera], expected, atol=1e-9)
+    # ... which stays where the model's BEV frame is on base_link: the map does not move
+    np.testing.assert_allclose(shifted.T_output_from_bev, got.T_output_from_bev, atol=1e-12)
+    assert len(reports) == 6  # nothing new to say
     assert extrinsics.counters() == {"extrinsics_fallback": 0, "output_frame_unavailable": 0}
 
 
@@ -84,7 +87,7 @@ def test_frames_missing_from_tf_fall_back_to_the_rig_once_and_recover():
     buffer = TransformBuffer()
     buffer.add(rig_tf(cameras=CAMERA_NAMES[1:]), static=True)  # no CAM_FRONT
     reports = Reports()
-    extrinsics = TfExtrinsics(StampedTf(buffer), nuscenes_rig(), "base_link", "lidar_top", reports)
+    extrinsics = TfExtrinsics(StampedTf(buffer), nuscenes_rig(), "base_link", reports)
     for _ in range(3):
         got = extrinsics.resolve(frames(), 0)
     fallbacks = [m for k, m in reports if k == "extrinsics_fallback"]
@@ -148,7 +151,7 @@ def test_tf_extrinsics_are_taken_at_the_images_stamp_between_tf_samples():
     the pose at 0.95 s, interpolated between the samples at 0.94 and 0.96 s."""
     buffer = moving_buffer(1_200_000_000)
     stamp_ns = 950_000_000
-    extrinsics = TfExtrinsics(StampedTf(buffer, 0.0), nuscenes_rig(), "odom", "lidar_top")
+    extrinsics = TfExtrinsics(StampedTf(buffer, 0.0), nuscenes_rig(), "odom")
     got = extrinsics.resolve(frames(), stamp_ns)
     rig = nuscenes_rig()
     expected = drive_pose(stamp_ns) @ rig.T_base_from_bev
@@ -167,7 +170,7 @@ def test_a_stamp_newer_than_tf_waits_for_it_within_the_timeout():
     late = threading.Timer(0.05, buffer.add, (drive_tf(1_020_000_000, 1_100_000_000),))
     late.start()
     try:  # a timeout that only a hang reaches: the outcome is the stamp's pose
-        extrinsics = TfExtrinsics(StampedTf(buffer, 60.0), nuscenes_rig(), "odom", "lidar_top")
+        extrinsics = TfExtrinsics(StampedTf(buffer, 60.0), nuscenes_rig(), "odom")
         got = extrinsics.resolve(frames(), stamp_ns)
     finally:
         late.join()
@@ -180,7 +183,7 @@ def test_tf_that_never_covers_the_stamp_falls_back_to_the_newest_counted_and_sai
     buffer = moving_buffer(1_000_000_000)
     reports = Reports()
     stamped = StampedTf(buffer, 0.0, reports)
-    extrinsics = TfExtrinsics(stamped, nuscenes_rig(), "odom", "lidar_top", reports)
+    extrinsics = TfExtrinsics(stamped, nuscenes_rig(), "odom", reports)
     for k in range(3):
         got = extrinsics.resolve(frames(), 1_500_000_000 + k)
     newest = drive_pose(1_000_000_000) @ nuscenes_rig().T_base_from_bev
@@ -195,14 +198,14 @@ def test_a_camera_missing_from_tf_falls_back_to_the_rig_in_the_output_frame():
     buffer = TransformBuffer()
     buffer.add(rig_tf(cameras=CAMERA_NAMES[1:]), static=True)  # no CAM_FRONT
     buffer.add(drive_tf(0, 1_000_000_000))
-    extrinsics = TfExtrinsics(StampedTf(buffer, 0.0), nuscenes_rig(), "odom", "lidar_top")
+    extrinsics = TfExtrinsics(StampedTf(buffer, 0.0), nuscenes_rig(), "odom")
     got = extrinsics.resolve(frames(), 500_000_000)
     np.testing.assert_allclose(
         got.T_camera_from_bev["CAM_FRONT"],
         nuscenes_rig().T_camera_from_bev("CAM_FRONT"),
         atol=1e-9,
     )
-    lonely = TfExtrinsics(StampedTf(TransformBuffer(), 0.0), nuscenes_rig(), "odom", "lidar_top")
+    lonely = TfExtrinsics(StampedTf(TransformBuffer(), 0.0), nuscenes_rig(), "odom")
     with pytest.raises(OutputFrameError, match="'odom'"):  # never base_link as odom
         lonely.resolve(frames(), 500_000_000)
     assert lonely.counters()["output_frame_unavailable"] == 1

@@ -256,7 +256,9 @@ def test_node_publishes_what_the_predictor_returns(raw_node, cameras, camera_sam
     assert 0.0 < float(values["node_path_cpu_ms_p50"]) <= float(values["node_cpu_ms_p50"])
     # no TF in this graph: the nuScenes rig, said once per frame in the log and shown in
     # the diagnostics (the images carry the rig's own names, which TF does not have)
-    assert values["extrinsics_CAM_FRONT"] == values["extrinsics_BEV"] == "nuScenes rig (fallback)"
+    assert values["extrinsics_CAM_FRONT"] == "nuScenes rig (fallback)"
+    # the BEV frame is the checkpoint's (nuScenes' LIDAR_TOP: it records none), never TF's
+    assert values["extrinsics_BEV"] == "model LIDAR_TOP (0.94, 0.00, 1.84 m in base_link)"
     assert int(values["extrinsics_fallback"]) > 0
     assert raw_node["diagnostics"].messages[-1].status[0].level == DiagnosticStatus.WARN
     log = raw_node["log"].read_text()

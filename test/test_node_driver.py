@@ -135,7 +135,7 @@ def mapper(ros_graph, tmp_path_factory) -> Iterator[dict]:
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
     command = [
         console_script("mapper"), "--ros-args", "-p", "score_threshold:=0.0",
-        "-p", "bev_frame:=lidar_top", "-p", "diagnostics_period:=0.25",
+        "-p", "diagnostics_period:=0.25",
         "-p", f"camera_timeout:={CAMERA_TIMEOUT_S}",
     ]  # fmt: skip
     with launched(command, log, unset=DEFAULT_TRANSPORT) as process:
@@ -150,7 +150,7 @@ def driver(mapper, tmp_path_factory) -> Iterator[DriverProcess]:
     try:
         expected = {f"qos_image_{c}": "reliable" for c in CAMERA_NAMES}
         expected |= {f"extrinsics_{c}": f"tf {c.lower()}_optical_frame" for c in CAMERA_NAMES}
-        expected["extrinsics_BEV"] = "tf lidar_top"
+        expected["extrinsics_BEV"] = "model LIDAR_TOP (0.94, 0.00, 1.84 m in base_link)"
 
         def ready(values: dict[str, str]) -> bool:
             return all(values.get(k) == v for k, v in expected.items())
@@ -443,7 +443,7 @@ def test_run_time_parameters_take_effect_and_the_rest_are_read_only(mapper, driv
     finally:
         set_parameters(ros_graph, score_threshold=0.0)
     for name, value in (("input_qos", "best_effort"), ("checkpoint", "/tmp/x.pt"),
-                        ("bev_frame", "base_link"), ("cameras", "CAM_FRONT")):  # fmt: skip
+                        ("rig", "rig.yaml"), ("cameras", "CAM_FRONT")):  # fmt: skip
         (result,) = set_parameters(ros_graph, **{name: value})
         assert not result.successful and "read-only" in result.reason, (name, result.reason)
     (result,) = set_parameters(ros_graph, min_cameras=7)

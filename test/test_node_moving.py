@@ -44,7 +44,7 @@ def odom_mapper(ros_graph, small_checkpoint: Path, tmp_path_factory) -> Iterator
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
     command = [
         *mapper_command(small_checkpoint), "-p", "output_frame:=odom",
-        "-p", "bev_frame:=lidar_top", "-p", "tf_timeout:=10.0",
+        "-p", "tf_timeout:=10.0",
     ]  # fmt: skip
     with launched(command, log) as process:
         ros_graph.wait_for_subscriber("/CAM_BACK_RIGHT/image_raw", timeout=120.0)
@@ -78,7 +78,7 @@ def test_on_a_moving_vehicle_the_odom_map_stays_where_the_world_is(odom_mapper, 
     )
     try:
         expected = {f"extrinsics_{c}": f"tf {c.lower()}_optical_frame" for c in CAMERA_NAMES}
-        expected["extrinsics_BEV"] = "tf lidar_top"
+        expected["extrinsics_BEV"] = "model LIDAR_TOP (0.94, 0.00, 1.84 m in base_link)"
         wait_for_status(
             odom_mapper,
             lambda s: all(values_of(s).get(k) == v for k, v in expected.items()),

@@ -15,6 +15,10 @@ stdout once done:
   at V m/s; answers ``drive V T0_NS X0`` (the pose is ``x = X0 + V (t - T0_NS)``);
 * ``quit``.
 
+With ``--rig RIG.yaml`` the driver is that rig instead: its cameras (topics named by the
+rig's camera names), at half the rig's resolution, their mountings on ``/tf_static`` under
+``<camera>_optical_frame``, and no ``lidar_top`` at all.
+
 Every set carries one stamp; the images stay the same from set to set. With ``--tf-rate``
 the driver is a vehicle: it publishes ``odom -> base_link`` on ``/tf`` at that rate, stamped
 with the wall clock (at rest at the origin until ``drive``), and its images are stamped at
@@ -40,14 +44,41 @@ from tf2_msgs.msg import TFMessage
 
 from maptr_ros.camera.nuscenes_rig import (
     CAMERA_NAMES,
+    IMAGE_HEIGHT,
     IMAGE_WIDTH,
     NUSCENES_CAMERAS,
     NUSCENES_LIDAR,
+    SensorCalibration,
 )
+from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.frames import matrix_to_quaternion
 
 WIDTH, HEIGHT = 640, 360
 BEV_FRAME = "lidar_top"
+
+
+class Rig:
+    """The cameras the driver publishes: nuScenes' six at 640x360, or a rig file's."""
+
+    def __init__(self, path: str | None = None) -> None:
+        if path is None:
+            self.cameras: dict[str, SensorCalibration] = {
+                c: NUSCENES_CAMERAS[c] for c in CAMERA_NAMES
+            }
+            self.extra: list[tuple[str, SensorCalibration]] = [(BEV_FRAME, NUSCENES_LIDAR)]
+            self.sizes = {c: (WIDTH, HEIGHT) for c in CAMERA_NAMES}
+            self.full = {c: (IMAGE_WIDTH, IMAGE_HEIGHT) for c in CAMERA_NAMES}
+        else:
+            rig = load_rig(path)
+            self.cameras, self.extra = dict(rig.cameras), []
+            self.full = {c: (cam.width, cam.height) for c, cam in rig.cameras.items()}
+            self.sizes = {c: (w // 2, h // 2) for c, (w, h) in self.full.items()}
+
+    def info(self, camera: str) -> tuple[int, int, np.ndarray]:
+        """Width, height and camera matrix of the camera's published images."""
+        (width, height), (full_w, _) = self.sizes[camera], self.full[camera]
+        scale = width / full_w
+        return width, height, self.cameras[camera].camera_matrix * [[scale], [scale], [1.0]]
 
 
 def optical_frame(camera: str) -> str:
@@ -55,20 +86,21 @@ def optical_frame(camera: str) -> str:
     return f"{camera.lower()}_optical_frame"
 
 
-def camera_images() -> dict[str, np.ndarray]:
+def camera_images(rig: Rig) -> dict[str, np.ndarray]:
     """One fixed (H, W, 3) rgb8 picture per camera: coarse blocks of seeded colours."""
     out = {}
-    for index, camera in enumerate(CAMERA_NAMES):
-        blocks = np.random.default_rng(index).integers(0, 255, (HEIGHT // 20, WIDTH // 20, 3))
-        out[camera] = cv2.resize(blocks.astype(np.uint8), (WIDTH, HEIGHT), cv2.INTER_NEAREST)
+    for index, camera in enumerate(rig.cameras):
+        width, height = rig.sizes[camera]
+        blocks = np.random.default_rng(index).integers(0, 255, (height // 20, width // 20, 3))
+        out[camera] = cv2.resize(blocks.astype(np.uint8), (width, height), cv2.INTER_NEAREST)
     return out
 
 
-def static_transforms(shift_m: float, stamp) -> TFMessage:
-    """``base_link`` to every optical frame and to ``lidar_top`` (nuScenes mounting + shift)."""
+def static_transforms(shift_m: float, stamp, rig: Rig) -> TFMessage:
+    """``base_link`` to every optical frame (and ``lidar_top`` for nuScenes), shifted."""
     message = TFMessage()
-    sensors = [(optical_frame(c), NUSCENES_CAMERAS[c]) for c in CAMERA_NAMES]
-    for child, sensor in [*sensors, (BEV_FRAME, NUSCENES_LIDAR)]:
+    sensors = [(optical_frame(c), cam) for c, cam in rig.cameras.items()]
+    for child, sensor in [*sensors, *rig.extra]:
         T = sensor.T_base_from_sensor
         tf = TransformStamped()
         tf.header.stamp, tf.header.frame_id, tf.child_frame_id = stamp, "base_link", child
@@ -112,25 +144,32 @@ class Driver:
     """The publishers and the publishing loop."""
 
     def __init__(
-        self, node, reliability: ReliabilityPolicy, rate_hz: float, delay_s: float = 0.0
+        self,
+        node,
+        reliability: ReliabilityPolicy,
+        rate_hz: float,
+        delay_s: float = 0.0,
+        rig: Rig | None = None,
     ) -> None:
         self.node, self.period = node, 1.0 / rate_hz
+        self.rig = rig or Rig()
+        cameras = list(self.rig.cameras)
         self.delay_ns = int(delay_s * 1e9)
         self.motion: Motion | None = None
         qos = QoSProfile(depth=10, reliability=reliability)
         static_qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.tf_pub = node.create_publisher(TFMessage, "/tf_static", static_qos)
         self.image_pubs = {
-            c: node.create_publisher(Image, f"/{c}/image_raw", qos) for c in CAMERA_NAMES
+            c: node.create_publisher(Image, f"/{c}/image_raw", qos) for c in cameras
         }
         self.info_pubs = {
-            c: node.create_publisher(CameraInfo, f"/{c}/camera_info", qos) for c in CAMERA_NAMES
+            c: node.create_publisher(CameraInfo, f"/{c}/camera_info", qos) for c in cameras
         }
-        self.images = camera_images()
+        self.images = camera_images(self.rig)
         self.thinning: dict[str, float] = {}
         self.rng = np.random.default_rng(0)
         self.next_stamp_ns = time.time_ns()
-        self.tf_pub.publish(static_transforms(0.0, node.get_clock().now().to_msg()))
+        self.tf_pub.publish(static_transforms(0.0, node.get_clock().now().to_msg(), self.rig))
 
     def move(self, tf_rate_hz: float, stop: threading.Event) -> None:
         """Be a vehicle: ``odom -> base_link`` on ``/tf`` at ``tf_rate_hz`` until ``stop``."""
@@ -149,17 +188,16 @@ class Driver:
             stamp_ns = self.next_stamp_ns
             self.next_stamp_ns += int(self.period * 1e9)
         stamp = Time(nanoseconds=stamp_ns).to_msg()
-        scale = WIDTH / IMAGE_WIDTH
-        for camera in CAMERA_NAMES:
+        for camera in self.rig.cameras:
             if self.rng.random() < self.thinning.get(camera, 0.0):
                 continue
-            info = CameraInfo(width=WIDTH, height=HEIGHT)
-            k = NUSCENES_CAMERAS[camera].camera_matrix * np.array([[scale], [scale], [1.0]])
+            width, height, k = self.rig.info(camera)
+            info = CameraInfo(width=width, height=height)
             info.k = [float(v) for v in k.reshape(-1)]
             info.header.stamp, info.header.frame_id = stamp, optical_frame(camera)
             self.info_pubs[camera].publish(info)
             rgb = self.images[camera]
-            image = Image(height=HEIGHT, width=WIDTH, encoding="rgb8", step=WIDTH * 3)
+            image = Image(height=height, width=width, encoding="rgb8", step=width * 3)
             image.data = rgb.tobytes()
             image.header.stamp, image.header.frame_id = stamp, optical_frame(camera)
             self.image_pubs[camera].publish(image)
@@ -186,6 +224,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--rate", type=float, default=10.0)
     parser.add_argument("--tf-rate", type=float, default=0.0, help="odom -> base_link, Hz")
     parser.add_argument("--delay", type=float, default=0.0, help="image delivery delay, s")
+    parser.add_argument("--rig", help="publish this rig file's cameras instead of nuScenes'")
     return parser.parse_args()
 
 
@@ -194,7 +233,7 @@ def setting(driver: Driver, words: list[str]) -> str:
     command = words[0]
     if command == "shift":
         stamp = driver.node.get_clock().now().to_msg()
-        driver.tf_pub.publish(static_transforms(float(words[1]), stamp))
+        driver.tf_pub.publish(static_transforms(float(words[1]), stamp, driver.rig))
     elif command == "thin":
         driver.thinning[words[1]] = float(words[2])
     elif command == "drive" and driver.motion is not None:
@@ -216,7 +255,7 @@ def main() -> None:
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
-    driver = Driver(node, reliability, args.rate, args.delay)
+    driver = Driver(node, reliability, args.rate, args.delay, Rig(args.rig))
     parked = threading.Event()
     if args.tf_rate > 0:
         threading.Thread(target=driver.move, args=(args.tf_rate, parked), daemon=True).start()
