@@ -139,7 +139,7 @@ def test_checkpoints_record_their_bev_frame_and_older_ones_mean_lidar_top(tmp_pa
     ckpt = load_checkpoint(path)
     ckpt["bev_frame"]["rotation"] = [2.0, 0.0, 0.0, 0.0]
     save_checkpoint(tmp_path / "bad.pt", ckpt)
-    with pytest.raises(Exception, match="bad.pt.*not a unit quaternion"):
+    with pytest.raises(Exception, match=r"bad\.pt.*not a unit quaternion"):
         Predictor(tmp_path / "bad.pt", device="cpu", backend="eager")
 
 
@@ -157,12 +157,12 @@ def test_synth_renders_the_rigs_cameras_at_its_resolution(robot_root: Path) -> N
     np.testing.assert_allclose(record.T_ego_from_bev, BASE_LINK_BEV.T_base_from_sensor)
     rig = load_rig(RIG_FILE)
     K = record.intrinsics[ROBOT_CAMERAS.index("cam_rear")]
-    np.testing.assert_allclose(K[0, 0], rig.cameras["cam_rear"].camera_matrix[0, 0] * SCALE,
-                               rtol=0.02)  # fmt: skip (the synthetic rig's jitter: 0.5 %)
+    focal = rig.cameras["cam_rear"].camera_matrix[0, 0] * SCALE
+    np.testing.assert_allclose(K[0, 0], focal, rtol=0.02)  # the synthetic rig's jitter: 0.5 %
     sample = collate([dataset[0]])
     assert tuple(sample["images"].shape) == (1, 4, 3, 128, 192)  # 240x150 fitted: 192x120
     assert sample["gt_elements"][0], "no ground truth around the robot"
-    with pytest.raises(Exception, match="no key frame of camera CAM_FRONT.*cam_front"):
+    with pytest.raises(Exception, match=r"no key frame of camera CAM_FRONT.*cam_front"):
         MapDataset(robot_root, "v1.0-synth", use_cache=False)
 
 
@@ -173,7 +173,8 @@ def test_train_for_the_rig_from_a_six_camera_model_then_evaluate(
     argv = ["--config", "small", "--dataroot", str(robot_root), "--version", "v1.0-synth",
             "--train-split", "all", "--val-split", "", "--out", str(out), "--device", "cpu",
             "--precision", "fp32", "--workers", "0", "--max-steps", "1", "--batch-size", "2",
-            "--no-augment", "--rig", str(RIG_FILE), "--init-weights", str(small_checkpoint)]  # fmt: skip
+            "--no-augment", "--rig", str(RIG_FILE),
+            "--init-weights", str(small_checkpoint)]  # fmt: skip
     assert train_main(argv) == 0
     err = capsys.readouterr().err
     assert "encoder.layers.0.cross_attn.cams_embeds (6, 128) -> (4, 128)" in err
@@ -195,7 +196,8 @@ def test_train_for_the_rig_from_a_six_camera_model_then_evaluate(
                       "--version", "v1.0-synth", "--split", "all", "--device", "cpu",
                       "--workers", "0", "--json", str(results)]) == 0  # fmt: skip
     table = json.loads(results.read_text())
-    assert "mAP" in json.dumps(table)
+    assert table["num_samples"] == 2 and 0.0 <= table["mAP"] <= 100.0
+    assert sum(c["num_gt"] for c in table["classes"].values()) > 0
 
 
 def test_the_nuscenes_rig_stays_the_default_everywhere(tmp_path: Path) -> None:
