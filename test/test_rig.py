@@ -204,3 +204,55 @@ def test_the_nuscenes_rig_stays_the_default_everywhere(tmp_path: Path) -> None:
     assert get_config("nano").camera_names == CAMERA_NAMES
     nuscenes = load_calibration(REPO / "config" / "nuscenes_rig.yaml")
     assert nuscenes.camera_names == CAMERA_NAMES and nuscenes.bev.translation[0] == 0.943713
+
+
+def write_three_camera_bag(path: Path, info_frame: str = "{camera}_optical_frame") -> None:
+    """The issue's recording: /cam_front, /cam_left, /cam_right with their camera_info and
+    /tf_static from base_link, no LiDAR frame (mountings from the four-camera rig)."""
+    from geometry_msgs.msg import TransformStamped
+    from sensor_msgs.msg import CameraInfo
+    from tf2_msgs.msg import TFMessage
+
+    from maptr_ros.bag.io import BagWriter
+    from maptr_ros.frames import matrix_to_quaternion
+
+    rig = load_rig(RIG_FILE)
+    static = TFMessage()
+    with BagWriter(path) as writer:
+        for camera in ROBOT_CAMERAS[:3]:
+            T = rig.cameras[camera].T_base_from_sensor
+            tf = TransformStamped()
+            tf.header.frame_id, tf.child_frame_id = "base_link", f"{camera}_optical_frame"
+            t, r = tf.transform.translation, tf.transform.rotation
+            t.x, t.y, t.z = (float(v) for v in T[:3, 3])
+            r.w, r.x, r.y, r.z = (float(v) for v in matrix_to_quaternion(T[:3, :3]))
+            static.transforms.append(tf)
+        writer.write("/tf_static", static, 0)
+        for camera in ROBOT_CAMERAS[:3]:
+            cal = rig.cameras[camera]
+            info = CameraInfo(width=cal.width, height=cal.height)
+            info.k = [float(v) for v in cal.camera_matrix.reshape(-1)]
+            info.header.frame_id = info_frame.format(camera=camera)
+            writer.write(f"/{camera}/camera_info", info, 1)
+
+
+def test_a_bag_without_a_lidar_frame_gives_its_cameras_rig(tmp_path: Path) -> None:
+    from maptr_ros.bag.cli import main as bag_main
+    from maptr_ros.bag.errors import BagError
+    from maptr_ros.bag.recorded_rig import rig_from_bag
+
+    write_three_camera_bag(tmp_path / "three")
+    out = tmp_path / "r.yaml"
+    assert bag_main(["calibration", str(tmp_path / "three"), "--out", str(out)]) == 0
+    rig = load_rig(out)
+    assert rig.camera_names == ROBOT_CAMERAS[:3] and rig.bev == BASE_LINK_BEV
+    assert rig.camera_frame_id("cam_left") == "cam_left_optical_frame"
+    robot = load_rig(RIG_FILE)
+    for camera in rig.camera_names:
+        np.testing.assert_allclose(
+            rig.T_camera_from_bev(camera), robot.T_camera_from_bev(camera), atol=1e-9
+        )
+    write_three_camera_bag(tmp_path / "lost", info_frame="{camera}_link")
+    with pytest.raises(BagError, match="no base_link -> cam_front_link") as caught:
+        rig_from_bag(tmp_path / "lost")
+    assert "\n" not in str(caught.value)
