@@ -256,3 +256,29 @@ def test_a_bag_without_a_lidar_frame_gives_its_cameras_rig(tmp_path: Path) -> No
     with pytest.raises(BagError, match="no base_link -> cam_front_link") as caught:
         rig_from_bag(tmp_path / "lost")
     assert "\n" not in str(caught.value)
+
+
+def test_maptr_bench_times_a_model_of_the_rig(tmp_path: Path, capsys) -> None:
+    from maptr_ros.bench.inference import main as bench_main
+
+    report = tmp_path / "bench.json"
+    argv = ["--config", "small", "--rig", str(RIG_FILE), "--paths", "eager-fp32",
+            "--repeats", "1", "--warmup", "1", "--top-ops", "0", "--no-node", "--peak-budget", "0",
+            "--json", str(report)]  # fmt: skip
+    assert bench_main(argv) == 0
+    (path,) = json.loads(report.read_text())["paths"]
+    assert path["error"] is None and path["total_ms"] > 0
+    assert bench_main(["--rig", str(tmp_path / "none.yaml"), "--no-node"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_cameras_a_model_does_not_have_stop_the_node_with_what_to_do() -> None:
+    from maptr_ros.ros.map_inference import MapInference
+
+    predictor = Predictor(default_checkpoint(), device="cpu", backend="eager")  # nuScenes'
+    rig = load_rig(RIG_FILE)
+    inference = MapInference(predictor, rig.with_bev(predictor.bev_frame))
+    with pytest.raises(CalibrationError, match=r"cam_front.*not cameras of the model.*--rig"):
+        inference.check_cameras(["cam_front", "cam_left", "cam_right"])
+    with pytest.raises(CalibrationError, match=r"CAM_FRONT.*not in the rig \(cam_front"):
+        inference.check_cameras(["CAM_FRONT"])

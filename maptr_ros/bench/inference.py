@@ -56,6 +56,7 @@ from maptr_ros.bench.roofline import (
     stage_precisions,
     stage_rates,
 )
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
 from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
@@ -494,7 +495,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"Predictor default here: backend {chosen.backend}, precision {chosen.precision}")
         print(machine_line(features).split("; ")[-1] + " (after the paths)")
         overhead = None
-        if args.node and SAMPLE_BAG.exists():
+        nuscenes = tuple(config.camera_names) == CAMERA_NAMES  # the sample bag's cameras
+        if args.node and not nuscenes:
+            print("node overhead: skipped (the sample bag has nuScenes' cameras, not the rig's)")
+        if args.node and nuscenes and SAMPLE_BAG.exists():
             spec = next((s for s in specs if s.backend == chosen.backend
                          and s.precision == chosen.precision), specs[0])  # fmt: skip
             overhead = node_overhead(checkpoint, spec, SAMPLE_BAG)
