@@ -109,8 +109,8 @@ class MapDataset(Dataset):
             (overrides ``image_scale``; the projections follow per axis).
         fit_size: a network input ``(H, W)`` each camera's images are fitted into, aspect
             kept, as the ``Predictor`` fits them (``network_image_size``: cameras of any
-            resolution; overrides ``image_scale`` and ``image_size``). Training and
-            evaluation pass the network config's ``input_size``.
+            resolution; overrides ``image_scale`` and ``image_size``), and padded to it.
+            Training and evaluation pass the network config's ``input_size``.
         resize_filter: how images are scaled (``maptr_ros.camera.preprocess.resize_image``;
             pass the network config's).
         pad_divisor: images are padded to multiples of this.
@@ -266,6 +266,11 @@ class MapDataset(Dataset):
                 img = photometric_distortion(img.astype(np.float32), rng)
             images.append(img)
         batch = normalized_batch(images, self.pad_divisor, self.pixel_mean, self.pixel_std)
+        if self.fit_size is not None and batch.shape[-2:] != self.fit_size:
+            # the whole network input, as the Predictor pads it, however wide the cameras
+            full = np.zeros((*batch.shape[:2], *self.fit_size), dtype=np.float32)
+            full[..., : batch.shape[-2], : batch.shape[-1]] = batch
+            batch = full
         if aug is not None and aug.gridmask:
             batch = grid_mask(batch, rng, prob=aug.gridmask_prob)
         camera_mask = np.ones(len(images), dtype=bool)
