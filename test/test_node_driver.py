@@ -357,31 +357,39 @@ def _points(msg: MapElementArray) -> list[tuple[int, np.ndarray]]:
     return [(e.class_id, np.array([[p.x, p.y, p.z] for p in e.points])) for e in msg.elements]
 
 
-def _mean_shift(old: MapElementArray, new: MapElementArray) -> np.ndarray:
-    return np.mean(np.concatenate([p for _, p in _points(new)]), 0) - np.mean(
-        np.concatenate([p for _, p in _points(old)]), 0
-    )
+def _difference(old: MapElementArray, new: MapElementArray) -> float:
+    """The largest distance between the points of two answers, element by element (in score
+    order), metres; inf when their elements differ in number or size."""
+    a, b = _points(old), _points(new)
+    if [(c, len(p)) for c, p in a] != [(c, len(p)) for c, p in b]:
+        return float("inf")
+    return max(float(np.abs(p - q).max()) for (_, p), (_, q) in zip(a, b, strict=True))
 
 
-def test_shifting_every_sensor_one_metre_forward_shifts_the_map_one_metre(mapper, driver):
+def test_a_shifted_tf_static_moves_the_cameras_not_the_bev_frame(mapper, driver):
+    """Every sensor 1 m forward on /tf_static (``lidar_top`` too): the cameras are 1 m further
+    ahead of the BEV grid, which stays where the model has it on base_link, so the network
+    sees another geometry and answers otherwise; shifted back, it answers as before. (The
+    geometry itself, exactly: ``test_extrinsics.py``.)"""
     before = answered_burst(mapper, driver, SHORT_BURST)[-1]
     assert driver.command("shift 1.0") == "ok shift"
     try:
         # /tf_static reaches the node seconds after the shift at most; how many seconds
-        # depends on the load, so bursts go on until an answer moved (at most a few)
+        # depends on the load, so bursts go on until an answer changed (at most a few)
         for _ in range(BURST_TRIES):
-            after = answered_burst(mapper, driver, SHORT_BURST)[-1]
-            if _mean_shift(before, after)[0] > 0.5:
+            shifted = answered_burst(mapper, driver, SHORT_BURST)[-1]
+            if _difference(before, shifted) > 0.5:
                 break
     finally:
         driver.command("shift 0.0")
-    old, new = _points(before), _points(after)
-    assert len(old) == len(new) == 50
-    for class_id, pts in new:
-        moved = pts - np.array([1.0, 0.0, 0.0])
-        errors = [np.abs(moved - p).max() for c, p in old if c == class_id and len(p) == len(pts)]
-        assert errors and min(errors) < 0.2
-    np.testing.assert_allclose(_mean_shift(before, after), [1.0, 0.0, 0.0], atol=0.2)
+    assert _difference(before, shifted) > 0.5
+    for _ in range(BURST_TRIES):
+        back = answered_burst(mapper, driver, SHORT_BURST)[-1]
+        if _difference(before, back) < 0.05:
+            break
+    assert _difference(before, back) < 0.05
+    bev = values_of(wait_for_status(mapper, lambda s: True, 30.0))["extrinsics_BEV"]
+    assert bev == "model LIDAR_TOP (0.94, 0.00, 1.84 m in base_link)"
 
 
 def test_a_thinned_out_camera_is_named_with_the_cause_and_the_fixes(mapper, driver):
