@@ -20,8 +20,8 @@ A rig (or calibration) file is YAML (read with ``yaml.safe_load``)::
 Without ``bev_frame`` the BEV grid is ``maptr_ros.camera.bev_frame.BASE_LINK_BEV`` (on
 ``frame_id``'s origin, x right, y forward). ``maptr-synth --rig`` and ``maptr-train --rig``
 use the file's BEV frame (the data's and the model's frame); the node and the bag tools
-always use the one the model's checkpoint records. ``load_rig`` reads a file as the rig of a model or
-a synthetic dataset: every camera then needs its intrinsics and image size.
+always use the one the model's checkpoint records. ``load_rig`` reads a file as the rig of
+a model or a synthetic dataset: every camera then needs its intrinsics and image size.
 
 The node takes intrinsics from ``CameraInfo`` and uses the file's only where a camera has
 not sent one. With a file, the node takes the extrinsics from it, not from TF; an image
