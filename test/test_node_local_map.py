@@ -40,7 +40,7 @@ def local_mapper(ros_graph, small_checkpoint: Path, tmp_path_factory) -> Iterato
     local = ros_graph.collect(MapElementArray, "/hd_map/local_map", RELIABLE)
     diagnostics = ros_graph.collect(DiagnosticArray, "/diagnostics")
     command = [
-        *mapper_command(small_checkpoint), "-p", "bev_frame:=lidar_top",
+        *mapper_command(small_checkpoint),
         "-p", "tf_timeout:=10.0", "-p", "local_map:=true",
         "-p", f"local_map_radius:={RADIUS_M}", "-p", f"local_map_max_elements:={MAX_ELEMENTS}",
     ]  # fmt: skip

@@ -9,10 +9,10 @@ scenes lie side by side in one map frame (scene ``i`` moved by ``scene_offset(i)
 as ``<out>/map.osm`` (``maptr_ros.data.synth.lanelet2_export``): the inputs
 ``maptr-bag dataset`` expects, with ``--bag <out>/<scene> --map <out>/map.osm``.
 
-The cameras are the scene's own (the nuScenes rig with its per-scene jitter). With a rig
-file, the bag's cameras take the rig's names and ``frame_id``s, each one rendered by the
-scene camera that looks most nearly its way, with that camera's extrinsics and intrinsics
-(what its pixels show): the rig's own mounting is not rendered.
+The cameras are the scene's own: the nuScenes rig, or the rig of the ``SynthConfig``
+(``maptr-synth --recording-rig``), rendered with its mountings, intrinsics and resolution
+and the generator's per-scene jitter; the bag's cameras then carry the rig's names and
+``frame_id``s, and its ``LIDAR_TOP`` is the rig's BEV frame.
 """
 
 from __future__ import annotations
@@ -68,15 +68,10 @@ class RecordedCamera:
 def recorded_cameras(
     cameras: dict[str, CameraModel], rig: RigCalibration | None
 ) -> list[RecordedCamera]:
-    """The bag's cameras: the scene's, or the rig's names each on the nearest-looking one."""
-    if rig is None:
-        return [RecordedCamera(n, n, replace(c, name=n)) for n, c in cameras.items()]
-    out = []
-    for name, sensor in rig.cameras.items():
-        axis = sensor.T_base_from_sensor[:3, 2]
-        best = max(cameras.values(), key=lambda c: float(c.T_ego_from_cam[:3, 2] @ axis))
-        out.append(RecordedCamera(name, rig.camera_frame_id(name), replace(best, name=name)))
-    return out
+    """The bag's cameras: the scene's (rendered from ``rig``, if any), each with the
+    ``frame_id`` its images carry (the rig's, else the camera's name)."""
+    frame_id = (lambda n: n) if rig is None else rig.camera_frame_id
+    return [RecordedCamera(n, frame_id(n), c) for n, c in cameras.items()]
 
 
 def _pose_at(poses: list[EgoPose], t: float) -> EgoPose:
@@ -101,14 +96,13 @@ def _tf(pose: EgoPose, offset: np.ndarray, stamp_ns: int) -> TFMessage:
 
 
 def write_scene_bag(
-    path: Path, plan: ScenePlan, config: SynthConfig, rig: RigCalibration | None, bar: tqdm
+    path: Path, plan: ScenePlan, config: SynthConfig, bar: tqdm
 ) -> list[RecordedCamera]:
     """Render scene ``plan``'s drive and write it as a bag at ``path``; returns its cameras."""
-    cams = recorded_cameras(plan.cameras, rig)
+    cams = recorded_cameras(plan.cameras, config.rig)
     light = scene_lighting(plan.rng, plan.night)
-    renderer = SceneRenderer(
-        plan.world, {c.name: c.model for c in cams}, light, plan.rng, config.image_scale
-    )
+    texture_scale = config.texture_scale(config.image_scale)
+    renderer = SceneRenderer(plan.world, plan.cameras, light, plan.rng, texture_scale)
     offset = scene_offset(plan.index)
     t0_ns = timestamp_us(plan.index, 0.0) * 1000
     step = round(TF_HZ / IMAGE_HZ)
@@ -118,7 +112,7 @@ def write_scene_bag(
         static = [
             transform_msg(c.model.T_ego_from_cam, BASE_FRAME, c.frame_id, stamp0) for c in cams
         ]
-        T_lidar = transform_from_pose(*lidar_calibration())
+        T_lidar = transform_from_pose(*lidar_calibration(config.rig))
         static.append(transform_msg(T_lidar, BASE_FRAME, LIDAR_NAME, stamp0))
         bag.write(TF_STATIC_TOPIC, TFMessage(transforms=static), t0_ns)
         tick = 0
@@ -156,11 +150,10 @@ def recording_plan(config: SynthConfig, index: int) -> ScenePlan:
     return plan_scene(replace(config, keyframe_hz=IMAGE_HZ), index)
 
 
-def write_recordings(
-    out: str | Path, config: SynthConfig, rig: RigCalibration | None = None, progress: bool = True
-) -> list[Path]:
-    """Write every scene of ``config`` as a bag under ``out``, their map as ``out/map.osm``
-    and the bags' rig as ``out/rig.yaml``; returns the bag folders."""
+def write_recordings(out: str | Path, config: SynthConfig, progress: bool = True) -> list[Path]:
+    """Write every scene of ``config`` (rendered from ``config.rig``, if any) as a bag under
+    ``out``, their map as ``out/map.osm`` and the first bag's rig as ``out/rig.yaml``;
+    returns the bag folders."""
     out = Path(out)
     bags = [out / scene_name(i) for i in range(config.scenes)]
     taken = [p for p in (*bags, out / MAP_FILE) if p.exists()]
@@ -175,15 +168,15 @@ def write_recordings(
         for i, path in enumerate(bags):
             plan = recording_plan(config, i)
             location = location or plan.location
-            cams = write_scene_bag(path, plan, config, rig, bar)
+            cams = write_scene_bag(path, plan, config, bar)
             worlds.append((plan.world, scene_offset(i)))
             if i == 0:
-                save_calibration(out / "rig.yaml", _rig_of(cams))
+                save_calibration(out / "rig.yaml", _rig_of(cams, config.rig))
     write_lanelet2_map(out / MAP_FILE, worlds, SYNTH_ORIGINS[location or "boston-seaport"])
     return bags
 
 
-def _rig_of(cams: list[RecordedCamera]) -> RigCalibration:
+def _rig_of(cams: list[RecordedCamera], rig: RigCalibration | None) -> RigCalibration:
     def sensor(name: str, T: np.ndarray, cam: CameraModel | None = None) -> SensorCalibration:
         t = tuple(float(v) for v in T[:3, 3])
         q = tuple(float(v) for v in matrix_to_quaternion(T[:3, :3]))
@@ -192,7 +185,7 @@ def _rig_of(cams: list[RecordedCamera]) -> RigCalibration:
         k = tuple(tuple(float(v) for v in row) for row in cam.K)
         return SensorCalibration(name, t, q, k, cam.width, cam.height)  # type: ignore[arg-type]
 
-    T_lidar = transform_from_pose(*lidar_calibration())
+    T_lidar = transform_from_pose(*lidar_calibration(rig))
     return RigCalibration(
         BASE_FRAME,
         sensor("bev", T_lidar),

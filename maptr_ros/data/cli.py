@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from maptr_ros.bag.synth_recording import IMAGE_HZ, MAP_FILE, TF_HZ, write_recordings
-from maptr_ros.camera.rig_calibration import load_calibration
+from maptr_ros.camera.rig_calibration import RigCalibration, load_rig
 from maptr_ros.data.nuscenes import ALL_SPLIT, NuScenesReader
 from maptr_ros.data.synth.config import SynthConfig
 from maptr_ros.data.synth.preview import write_previews
@@ -83,10 +83,18 @@ def _synth_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=d.seed, help="master seed (same seed, same data)")
     gen.add_argument("--val-scenes", type=int, default=d.val_scenes, help="scenes put in 'val'")
     gen.add_argument(
+        "--rig",
+        metavar="RIG.yaml",
+        help="render this rig's cameras (names, mountings, intrinsics, resolution; "
+        "config/rigs/four_cam_robot.yaml, or maptr-bag calibration's file) instead of "
+        "nuScenes' six",
+    )
+    gen.add_argument(
         "--image-scale",
         type=float,
         default=d.image_scale,
-        help="written image size relative to 1600x900 (intrinsics follow)",
+        help="written image size relative to 1600x900, or to the rig's resolution "
+        "(intrinsics follow)",
     )
     gen.add_argument(
         "--render-scale",
@@ -117,8 +125,8 @@ def _synth_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--recording-rig",
         metavar="RIG.yaml",
-        help="camera names and frame ids of the recordings (a rig calibration file); each is "
-        "rendered by the scene camera looking most nearly its way",
+        help="the rig the recordings are rendered from (as --rig): its cameras' names, frame "
+        "ids, mountings, intrinsics and resolution, its BEV frame as LIDAR_TOP",
     )
     prev = parser.add_argument_group("preview")
     prev.add_argument("--preview", metavar="DIR", help="also write preview PNGs to DIR")
@@ -148,6 +156,7 @@ def _synth_args_problem(args: argparse.Namespace) -> str | None:
         (args.lidar_azimuths >= 8, "--lidar-azimuths must be at least 8"),
         (bool(args.preview) or not args.preview_only, "--preview-only needs --preview DIR"),
         (args.recording or not args.recording_rig, "--recording-rig needs --recording"),
+        (not (args.rig and args.recording_rig), "give --rig or --recording-rig, not both"),
         (not (args.recording and args.preview), "--recording writes no dataset to preview"),
     )
     return next((msg for ok, msg in checks if not ok), None)
@@ -166,17 +175,22 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.recording:
             return _write_recordings(args)
+        rig = load_rig(args.rig) if args.rig else None
         if not args.preview_only:
             if (root / args.version / "scene.json").exists() and not args.overwrite:
                 print(f"{prog} {root / args.version} exists (use --overwrite)", file=sys.stderr)
                 return 2
-            config = _config(args)
+            config = _config(args, rig)
             generate_dataset(root, config, workers=args.workers, progress=not args.quiet)
             if not args.quiet:
                 n = config.scenes * config.samples_per_scene
-                print(f"wrote {config.scenes} scenes, {n} samples to {root}")
+                cams = f"{len(config.camera_names)} cameras" + (f" of {args.rig}" if rig else "")
+                print(f"wrote {config.scenes} scenes, {n} samples ({cams}) to {root}")
         if args.preview:
-            paths = write_previews(root, args.version, args.preview, args.preview_samples)
+            cameras = SynthConfig(rig=rig).camera_names
+            paths = write_previews(
+                root, args.version, args.preview, args.preview_samples, camera_names=cameras
+            )
             if not args.quiet:
                 print(f"wrote {len(paths)} previews to {args.preview}")
     except MaptrError as err:
@@ -184,7 +198,7 @@ def synth_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _config(args: argparse.Namespace) -> SynthConfig:
+def _config(args: argparse.Namespace, rig: RigCalibration | None) -> SynthConfig:
     return SynthConfig(
         scenes=args.scenes,
         seed=args.seed,
@@ -196,12 +210,14 @@ def _config(args: argparse.Namespace) -> SynthConfig:
         jpeg_quality=args.jpeg_quality,
         night_fraction=args.night_fraction,
         lidar_azimuths=args.lidar_azimuths,
+        rig=rig,
     )
 
 
 def _write_recordings(args: argparse.Namespace) -> int:
-    rig = load_calibration(args.recording_rig) if args.recording_rig else None
-    bags = write_recordings(args.out, _config(args), rig, progress=not args.quiet)
+    rig_file = args.recording_rig or args.rig
+    rig = load_rig(rig_file) if rig_file else None
+    bags = write_recordings(args.out, _config(args, rig), progress=not args.quiet)
     if not args.quiet:
         flags = " ".join(f"--bag {b}" for b in bags)
         print(f"wrote {len(bags)} bags and {Path(args.out) / MAP_FILE}; make a dataset with:")

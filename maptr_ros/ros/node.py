@@ -1,13 +1,15 @@
-"""The ``mapper`` node: six cameras in, a vectorized HD map out.
+"""The ``mapper`` node: a rig's cameras in (nuScenes' six, or the rig a model was trained
+for), a vectorized HD map out.
 
 Camera callbacks decode and validate each message and hand it to the synchroniser; complete
 camera sets go into a one-slot mailbox (``maptr_ros.ros.mailbox``) that a worker thread
 drains, so the newest set always wins and latency stays bounded when the network is slower
 than the cameras. For each set the worker takes the extrinsics from TF keyed by the images'
 ``frame_id``, at the set's stamp (or from a calibration file; ``maptr_ros.ros.extrinsics``,
-``maptr_ros.ros.stamped_tf``) and, for models that take it, the ``can_bus`` from the ego
-pose in TF (``maptr_ros.ros.ego_pose``); the elements get their track ids and, with
-``local_map``, go into the local map (``maptr_ros.ros.element_tracking``). Results go out
+``maptr_ros.ros.stamped_tf``; the BEV frame is the checkpoint's, fixed to ``base_link``)
+and, for models that take it, the ``can_bus`` from the ego pose in TF
+(``maptr_ros.ros.ego_pose``); the elements get their track ids and, with ``local_map``, go
+into the local map (``maptr_ros.ros.element_tracking``). Results go out
 as ``maptr_msgs/MapElementArray`` on ``/hd_map/elements`` and RViz markers on
 ``/hd_map/markers``; ``/diagnostics`` reports rates, per-camera loss, latencies, the set
 accounting, where the extrinsics and can_bus come from, and bad input. Input QoS follows the
@@ -40,7 +42,9 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from visualization_msgs.msg import MarkerArray
 
-from maptr_ros.camera.rig_calibration import default_calibration_path, load_calibration
+from maptr_ros.camera.bev_frame import describe_bev_frame
+from maptr_ros.camera.nuscenes_rig import CAMERA_NAMES
+from maptr_ros.camera.rig_calibration import RigCalibration, load_calibration
 from maptr_ros.data.calibration_frames import RENDERED_FRAMES
 from maptr_ros.errors import MaptrError, first_line, report_error
 from maptr_ros.ros.camera_health import CameraHealth
@@ -115,7 +119,9 @@ class MapperNode(LifecycleNode):
         super().__init__(
             NODE_NAME, context=context, automatically_declare_parameters_from_overrides=True
         )
-        for name in declare_parameters(self):
+        #: The table's parameters given to the node (``cameras`` not given: the model's).
+        self._given: set[str] = set()
+        for name in declare_parameters(self, self._given):
             self.get_logger().warning(unknown_parameter_warning(name))
         self.autostart: bool = bool(self._param("autostart"))
         self._predictor_factory = predictor_factory or Predictor
@@ -209,7 +215,8 @@ class MapperNode(LifecycleNode):
     def _clear_configured(self) -> None:
         """What configure builds, absent (unconfigured)."""
         self.predictor = self.inference = self.rig = None
-        self.model_id = ""
+        self.rig_name = self.model_id = ""
+        self.cameras: list[str] = []
         self.stats: NodeStats | None = None
         self.tf: TransformLookup | None = None
         self.extrinsics = self.stamped_tf = self.can_bus = None
@@ -237,10 +244,8 @@ class MapperNode(LifecycleNode):
                 does not have.
         """
         p = self._param
-        self.cameras: list[str] = list(p("cameras"))
         self.output_frame: str = p("output_frame")
         calibration_file = p("calibration_file")
-        self.rig = load_calibration(calibration_file or default_calibration_path())
         checkpoint = p("checkpoint") or str(default_checkpoint())
         load_start = time.monotonic()
         self.predictor = self._predictor_factory(
@@ -252,6 +257,9 @@ class MapperNode(LifecycleNode):
         )
         load_s = time.monotonic() - load_start
         self.model_loads += 1
+        self.rig, self.rig_name = self._rig(calibration_file)
+        model_cameras = list(self.predictor.config.camera_names)
+        self.cameras = list(p("cameras")) if "cameras" in self._given else model_cameras
         self.inference = MapInference(
             self.predictor, self.rig, self.output_frame, p("score_threshold"), p("debug_offset_m")
         )
@@ -318,7 +326,8 @@ class MapperNode(LifecycleNode):
             f"mapper ready: model {self.model_id} on {getattr(self.predictor, 'device', '?')}, "
             f"cameras {', '.join(self.cameras)} ({p('input_type')} images, input_qos "
             f"{p('input_qos')}), extrinsics from {self.extrinsics_source} ({self.tf.backend}), "
-            f"output {ELEMENTS_TOPIC} in {self.output_frame}"
+            f"output {ELEMENTS_TOPIC} in {self.output_frame}; {self.rig_name}, BEV "
+            f"frame {describe_bev_frame(self.rig.bev)}"
         )
 
     def _deactivate(self) -> None:
@@ -350,6 +359,18 @@ class MapperNode(LifecycleNode):
             self.tf.close()
         self._clear_configured()
 
+    def _rig(self, calibration_file: str) -> tuple[RigCalibration, str]:
+        """The rig (camera names, fallback intrinsics and mountings) and how messages name
+        it: ``rig``, else ``calibration_file``, else the checkpoint's; its BEV frame is
+        always the checkpoint's (the frame the model predicts in)."""
+        rig_file = self._param("rig") or calibration_file
+        if rig_file:
+            rig, name = load_calibration(rig_file), f"rig file {rig_file}"
+        else:
+            rig = self.predictor.rig
+            name = "nuScenes rig" if rig.camera_names == CAMERA_NAMES else "checkpoint's rig"
+        return rig.with_bev(self.predictor.bev_frame), name
+
     def _geometry_sources(self, calibration_file: str) -> None:
         """TF, where the extrinsics come from, and the can_bus input (models that take it)."""
         self.tf = tf_listener(self)
@@ -363,9 +384,8 @@ class MapperNode(LifecycleNode):
             )
         else:
             self.extrinsics_source = "tf"
-            bev_frame = self._param("bev_frame")
             self.extrinsics = TfExtrinsics(
-                self.stamped_tf, self.rig, self.output_frame, bev_frame, self._report
+                self.stamped_tf, self.rig, self.output_frame, self._report, self.rig_name
             )
         self.can_bus: CanBusInput | None = None
         if self.inference.uses_can_bus:
@@ -412,9 +432,12 @@ class MapperNode(LifecycleNode):
 
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes (ranges and read-only flags are checked by rclpy)."""
-        cameras = len(self._param("cameras"))
+        # configured: the cameras in use; unconfigured: those given (else the model's, unknown)
+        cameras = len(self.cameras)
+        if not cameras and "cameras" in self._given:
+            cameras = len(self._param("cameras"))
         for param in params:
-            if param.name == "min_cameras" and int(param.value) > cameras:
+            if param.name == "min_cameras" and cameras and int(param.value) > cameras:
                 reason = f"min_cameras {param.value} is more than the {cameras} cameras"
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
@@ -578,7 +601,9 @@ class MapperNode(LifecycleNode):
         fallback = [k.removeprefix("extrinsics_") for k, v in extrinsics_status.items()
                     if "fallback" in v]  # fmt: skip
         if fallback:
-            problems.append(f"extrinsics of {', '.join(fallback)} from the nuScenes rig (no TF)")
+            problems.append(
+                f"extrinsics of {', '.join(fallback)} from the {self.rig_name} (no TF)"
+            )
         if "fallback" in str(values["can_bus"]):
             problems.append("can_bus fallback: no ego pose in TF")
         if "no TF" in str(values["tracking"]):
