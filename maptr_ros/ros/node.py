@@ -246,6 +246,9 @@ class MapperNode(LifecycleNode):
         p = self._param
         self.output_frame: str = p("output_frame")
         calibration_file = p("calibration_file")
+        rig_file = p("rig") or calibration_file
+        # a bad rig file fails before the model loads (the cheap check first)
+        file_rig = load_calibration(rig_file) if rig_file else None
         checkpoint = p("checkpoint") or str(default_checkpoint())
         load_start = time.monotonic()
         self.predictor = self._predictor_factory(
@@ -257,7 +260,7 @@ class MapperNode(LifecycleNode):
         )
         load_s = time.monotonic() - load_start
         self.model_loads += 1
-        self.rig, self.rig_name = self._rig(calibration_file)
+        self.rig, self.rig_name = self._rig(file_rig, rig_file)
         model_cameras = list(self.predictor.config.camera_names)
         self.cameras = list(p("cameras")) if "cameras" in self._given else model_cameras
         self.inference = MapInference(
@@ -359,13 +362,12 @@ class MapperNode(LifecycleNode):
             self.tf.close()
         self._clear_configured()
 
-    def _rig(self, calibration_file: str) -> tuple[RigCalibration, str]:
+    def _rig(self, file_rig: RigCalibration | None, rig_file: str) -> tuple[RigCalibration, str]:
         """The rig (camera names, fallback intrinsics and mountings) and how messages name
-        it: ``rig``, else ``calibration_file``, else the checkpoint's; its BEV frame is
-        always the checkpoint's (the frame the model predicts in)."""
-        rig_file = self._param("rig") or calibration_file
-        if rig_file:
-            rig, name = load_calibration(rig_file), f"rig file {rig_file}"
+        it: the file's (``rig``, else ``calibration_file``), else the checkpoint's; its BEV
+        frame is always the checkpoint's (the frame the model predicts in)."""
+        if file_rig is not None:
+            rig, name = file_rig, f"rig file {rig_file}"
         else:
             rig = self.predictor.rig
             name = "nuScenes rig" if rig.camera_names == CAMERA_NAMES else "checkpoint's rig"
