@@ -358,6 +358,37 @@ def test_synthetic_recording_round_trip(tmp_path: Path):
     assert not extras, [CLASS_NAMES[e.class_id] for e in extras]
 
 
+def test_a_recording_is_rendered_from_its_rig(tmp_path: Path):
+    """``--recording --recording-rig``: the bag's cameras are the rig's own (names, frame
+    ids, mountings, intrinsics, resolution), not nuScenes' renamed, and ``LIDAR_TOP`` is the
+    rig's BEV frame."""
+    from maptr_ros.bag.io import read_bag
+    from maptr_ros.camera.rig_calibration import load_rig
+
+    rig_path = Path(__file__).resolve().parents[1] / "config" / "rigs" / "four_cam_robot.yaml"
+    rig = load_rig(rig_path)
+    rec = tmp_path / "rec"
+    argv = ["--out", str(rec), "--recording", "--recording-rig", str(rig_path),
+            "--scenes", "1", "--scene-seconds", "0.2", "--image-scale", "0.1",
+            "--night-fraction", "0", "--quiet"]  # fmt: skip
+    assert synth_main(argv) == 0
+    bag = rec / "synth-0000"
+    static = {t.child_frame_id: t.transform.translation
+              for m in read_bag(bag, ["/tf_static"]) for t in m.decode().transforms}  # fmt: skip
+    for name, cam in rig.cameras.items():
+        info = next(m.decode() for m in read_bag(bag, [f"/{name}/camera_info"]))
+        assert (info.width, info.height) == (round(cam.width * 0.1), round(cam.height * 0.1))
+        assert info.header.frame_id == rig.camera_frame_id(name)
+        assert info.k[0] == pytest.approx(cam.camera_matrix[0, 0] * 0.1, rel=0.02)
+        t = static[rig.camera_frame_id(name)]
+        assert np.allclose([t.x, t.y, t.z], cam.translation, atol=0.08)  # the jitter: 1.5 cm
+        image = next(m.decode() for m in read_bag(bag, [f"/{name}/image_raw/compressed"]))
+        jpeg = cv2.imdecode(np.frombuffer(bytes(image.data), np.uint8), cv2.IMREAD_COLOR)
+        assert jpeg.shape[:2] == (info.height, info.width)
+    lidar = static["LIDAR_TOP"]
+    assert np.allclose([lidar.x, lidar.y, lidar.z], rig.bev.translation, atol=1e-6)
+
+
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
