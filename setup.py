@@ -35,6 +35,7 @@ setup(
             "maptr-compare = maptr_ros.evaluation.compare:main",
             "maptr-bag = maptr_ros.bag.cli:main",
             "maptr-bench = maptr_ros.bench.inference:main",
+            "maptr-soak = maptr_ros.bench.soak:main",
             "maptr-export = maptr_ros.export:main",
             "maptr-convert = maptr_ros.convert_official:main",
         ],
