@@ -195,6 +195,8 @@ def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
             next_sample = started
             while True:
                 now = time.monotonic()
+                if not rclpy.ok():  # rclpy's SIGINT/SIGTERM handler shut the context down
+                    raise KeyboardInterrupt
                 if node.poll() is not None:
                     msg = f"the mapper exited ({node.returncode}); see {log_dir / 'mapper.log'}"
                     raise SoakError(msg)

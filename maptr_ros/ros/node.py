@@ -53,6 +53,7 @@ from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
 from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
 from maptr_ros.ros.map_inference import MapInference
+from maptr_ros.ros.memory import limit_malloc_arenas, start_memory_trace
 from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
 from maptr_ros.ros.node_params import (
     PARAMETERS,
@@ -61,7 +62,7 @@ from maptr_ros.ros.node_params import (
     unknown_parameter_warning,
 )
 from maptr_ros.ros.qos_match import MatchedSubscription
-from maptr_ros.ros.shutdown import shutdown_rclpy
+from maptr_ros.ros.shutdown import shutdown_rclpy, spin_until_done
 from maptr_ros.ros.stamped_tf import StampedTf
 from maptr_ros.ros.stats import NodeStats, SetCpuTime
 from maptr_ros.ros.tf_listener import TransformLookup, tf_listener
@@ -613,6 +614,7 @@ def main(args: list[str] | None = None) -> None:
     # whenever the executor wants it; at Python's default 5 ms, 60 images/s of callbacks
     # starve and the subscriptions' histories overflow. 0.5 ms keeps them served.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    limit_malloc_arenas()  # before rclpy's and the worker's threads
     argv = sys.argv if args is None else args
     unknown = remove_ros_args(argv)[1:]
     if unknown:
@@ -624,6 +626,7 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()  # before the node: a signal may come any time after
     try:
         node = MapperNode()
+        start_memory_trace(node.get_logger().info)
         if node.autostart:
             node.start()
     except KeyboardInterrupt:  # interrupted while loading the model
@@ -641,7 +644,7 @@ def main(args: list[str] | None = None) -> None:
         raise
     try:
         executor.add_node(node)
-        executor.spin_until_future_complete(node.finalized)
+        spin_until_done(executor, node.finalized)
         if node.finalized.done():  # shut down through lifecycle_msgs: answer, then exit
             executor.spin_until_future_complete(Future(), timeout_sec=SHUTDOWN_GRACE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
