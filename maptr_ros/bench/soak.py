@@ -6,9 +6,12 @@ node (the ``mapper`` command, its own process) runs the shipped model with track
 local map on, both in ``odom``, so tracks are born and end and the local map fills and is
 pruned for the whole run. Every ``--interval`` seconds the benchmark reads the node's
 resident set (``VmRSS`` of ``/proc/<pid>/status``) and the sizes its diagnostics report
-(``tracking_tracks``, ``local_map_elements``); it prints the table, the growth over the
-last 20 minutes (the last two-thirds of a shorter run), the CPU and a verdict against the
-bound (10 MiB)::
+(``tracking_tracks``, ``tracking_ids_issued``, ``local_map_elements``); it prints the
+table, the growth over the last 20 minutes (the last two-thirds of a shorter run), the CPU
+and a verdict against the bound (10 MiB). The resident set swings by several MiB from
+sample to sample (images and tensors in flight), so the growth is the least-squares trend
+of the window's samples times its length; the first and last samples are shown beside
+it::
 
     maptr-soak --minutes 30
 
@@ -30,6 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
@@ -58,6 +62,7 @@ class Sample:
     t_s: float
     rss_mib: float
     tracks: int
+    ids_issued: int
     local_map_elements: int
     processed: int
 
@@ -71,13 +76,22 @@ def rss_mib(pid: int) -> float:
     raise SoakError(msg)
 
 
-def growth_window(samples: Sequence[Sample], duration_s: float) -> tuple[Sample, Sample]:
-    """The first and last samples of the growth window: the last 20 minutes of the run, or
-    its last two-thirds if it is shorter than 30 minutes."""
+def growth_window(samples: Sequence[Sample], duration_s: float) -> list[Sample]:
+    """The samples of the growth window: the last 20 minutes of the run, or its last
+    two-thirds if it is shorter than 30 minutes."""
     window_s = min(GROWTH_WINDOW_S, GROWTH_SHARE * duration_s)
     start_s = samples[-1].t_s - window_s
-    first = next(s for s in samples if s.t_s >= start_s)
-    return first, samples[-1]
+    return [s for s in samples if s.t_s >= start_s]
+
+
+def trend_growth_mib(window: Sequence[Sample]) -> float:
+    """The resident set's growth over ``window``: its least-squares slope times the
+    window's length, MiB (0 for fewer than two samples)."""
+    if len(window) < 2:
+        return 0.0
+    t = np.array([s.t_s for s in window])
+    slope, _ = np.polyfit(t - t[0], np.array([s.rss_mib for s in window]), 1)
+    return float(slope * (t[-1] - t[0]))
 
 
 class DiagnosticsWatch:
@@ -209,6 +223,7 @@ def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
                         t_s=now - started,
                         rss_mib=rss_mib(node.pid),
                         tracks=watch.number("tracking_tracks"),
+                        ids_issued=watch.number("tracking_ids_issued"),
                         local_map_elements=watch.number("local_map_elements"),
                         processed=watch.number("sets_processed"),
                     )
@@ -236,21 +251,26 @@ def report(samples: Sequence[Sample], args: argparse.Namespace) -> bool:
         f"{args.local_map_radius} m, at most {args.local_map_max_elements} elements), "
         f"driving at {args.speed} m/s"
     )
-    print(f"{'t (s)':>8} {'RSS (MiB)':>10} {'tracks':>7} {'local map':>10} {'processed':>10}")
+    print(
+        f"{'t (s)':>8} {'RSS (MiB)':>10} {'tracks':>7} {'ids issued':>11} {'local map':>10} "
+        f"{'processed':>10}"
+    )
     for s in samples:
         print(
-            f"{s.t_s:8.0f} {s.rss_mib:10.1f} {s.tracks:7d} {s.local_map_elements:10d} "
-            f"{s.processed:10d}"
+            f"{s.t_s:8.0f} {s.rss_mib:10.1f} {s.tracks:7d} {s.ids_issued:11d} "
+            f"{s.local_map_elements:10d} {s.processed:10d}"
         )
-    first, last = growth_window(samples, args.minutes * 60.0)
-    growth = last.rss_mib - first.rss_mib
+    window = growth_window(samples, args.minutes * 60.0)
+    first, last = window[0], window[-1]
+    growth = trend_growth_mib(window)
     minutes = (last.t_s - first.t_s) / 60.0
     peak_map = max(s.local_map_elements for s in samples)
     peak_tracks = max(s.tracks for s in samples)
     map_ok = peak_map <= args.local_map_max_elements
     print(
-        f"growth: {growth:+.1f} MiB over the last {minutes:.1f} min "
-        f"({first.rss_mib:.1f} -> {last.rss_mib:.1f} MiB); peak RSS "
+        f"growth: {growth:+.1f} MiB over the last {minutes:.1f} min (trend; samples "
+        f"{first.rss_mib:.1f} -> {last.rss_mib:.1f} MiB, {min(s.rss_mib for s in window):.1f}"
+        f" .. {max(s.rss_mib for s in window):.1f}); peak RSS "
         f"{max(s.rss_mib for s in samples):.1f} MiB"
     )
     print(
@@ -273,7 +293,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", type=Path, help="model (default: the shipped one)")
     parser.add_argument("--speed", type=float, default=5.0, help="vehicle speed, m/s (5)")
     parser.add_argument("--tf-rate", type=float, default=50.0, help="odom -> base_link, Hz")
-    parser.add_argument("--local-map-radius", type=float, default=60.0, help="m (60)")
+    parser.add_argument("--local-map-radius", type=float, default=30.0, help="m (30)")
     parser.add_argument("--local-map-max-elements", type=int, default=300, help="(300)")
     parser.add_argument("--log-dir", type=Path, help="node and driver logs (default: temporary)")
     return parser
