@@ -11,7 +11,7 @@ table, the growth over the last 20 minutes (the last two-thirds of a shorter run
 and a verdict against the bound (10 MiB). The resident set swings by several MiB from
 sample to sample (images and tensors in flight), so the growth is the least-squares trend
 of the window's samples times its length; the first and last samples are shown beside
-it::
+it. The rows come as they are sampled::
 
     maptr-soak --minutes 30
 
@@ -229,6 +229,7 @@ def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
                     )
                     samples.append(sample)
                     progress.set_postfix(rss_mib=f"{sample.rss_mib:.0f}")
+                    tqdm.write(table_row(sample), file=sys.stdout)
                     next_sample += args.interval
                     if sample.t_s >= duration_s:
                         break
@@ -242,8 +243,8 @@ def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
     return samples
 
 
-def report(samples: Sequence[Sample], args: argparse.Namespace) -> bool:
-    """Print the table, the growth, the CPU and the verdict; whether the bound held."""
+def print_header(args: argparse.Namespace) -> None:
+    """The CPU, what runs, and the table's header."""
     print(f"CPU: {cpu_name()}")
     model = args.checkpoint or "the shipped model (models/maptr_default.pt)"
     print(
@@ -253,13 +254,21 @@ def report(samples: Sequence[Sample], args: argparse.Namespace) -> bool:
     )
     print(
         f"{'t (s)':>8} {'RSS (MiB)':>10} {'tracks':>7} {'ids issued':>11} {'local map':>10} "
-        f"{'processed':>10}"
+        f"{'processed':>10}",
+        flush=True,
     )
-    for s in samples:
-        print(
-            f"{s.t_s:8.0f} {s.rss_mib:10.1f} {s.tracks:7d} {s.ids_issued:11d} "
-            f"{s.local_map_elements:10d} {s.processed:10d}"
-        )
+
+
+def table_row(s: Sample) -> str:
+    """One sample as a row of the table."""
+    return (
+        f"{s.t_s:8.0f} {s.rss_mib:10.1f} {s.tracks:7d} {s.ids_issued:11d} "
+        f"{s.local_map_elements:10d} {s.processed:10d}"
+    )
+
+
+def report(samples: Sequence[Sample], args: argparse.Namespace) -> bool:
+    """Print the growth, the bounds and the verdict; whether the bound held."""
     window = growth_window(samples, args.minutes * 60.0)
     first, last = window[0], window[-1]
     growth = trend_growth_mib(window)
@@ -273,10 +282,13 @@ def report(samples: Sequence[Sample], args: argparse.Namespace) -> bool:
         f" .. {max(s.rss_mib for s in window):.1f}); peak RSS "
         f"{max(s.rss_mib for s in samples):.1f} MiB"
     )
-    print(
-        f"largest local map: {peak_map} elements (bound {args.local_map_max_elements}); "
-        f"most tracks: {peak_tracks}"
-    )
+    if peak_map < 0:
+        print("local map and tracks: not reported yet (the model was still loading)")
+    else:
+        print(
+            f"largest local map: {peak_map} elements (bound {args.local_map_max_elements}); "
+            f"most tracks: {peak_tracks}"
+        )
     bounded = growth < GROWTH_BOUND_MIB and map_ok
     verdict = "PASS" if bounded else "FAIL"
     print(
@@ -311,6 +323,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             else:
                 log_dir = args.log_dir
                 log_dir.mkdir(parents=True, exist_ok=True)
+            print_header(args)
             samples = soak(args, log_dir)
             return 0 if report(samples, args) else 1
     except MaptrError as error:
