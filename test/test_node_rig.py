@@ -11,7 +11,6 @@ the ``Predictor`` computes from the same images and geometry.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,15 +23,13 @@ from ros_harness import launched, wait_until
 from test_node import NODE_VS_PREDICTOR_M, RELIABLE, mapper_command
 from test_node_driver import DriverProcess, values_of, wait_for_status
 
+from maptr_ros.bench import camera_driver  # the driver's own images and intrinsics
 from maptr_ros.camera.bev_frame import BASE_LINK_BEV
 from maptr_ros.camera.rig_calibration import load_rig
 from maptr_ros.checkpoint import model_payload, save_checkpoint
 from maptr_ros.model import build_model, get_config
 from maptr_ros.ros.messages import msg_to_elements
 from maptr_ros.runtime.predictor import CameraView, Predictor
-
-sys.path.insert(0, str(Path(__file__).parent / "ros_scripts"))
-import camera_driver  # the driver's own images and intrinsics
 
 RIG_FILE = Path(__file__).resolve().parents[1] / "config" / "rigs" / "four_cam_robot.yaml"
 
