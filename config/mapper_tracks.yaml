@@ -1,6 +1,5 @@
 # The mapper publishing its tracks instead of each set's raw elements: steadier output for
-# planners (on the sample bag 99.1 % frame-to-frame consistency, 99.3 % of ids kept, against
-# 90.6 % and 90.5 % with the defaults; docs/node.md#element-ids). Use beside the defaults:
+# planners (its figures on the sample bag: docs/node.md#element-ids). Use beside the defaults:
 #   ros2 run maptr_ros mapper --ros-args --params-file config/mapper.yaml --params-file config/mapper_tracks.yaml
 # An element gets its id (and is published) from its second set on; a missed track stays
 # published for up to 7 sets at its last geometry; geometry is smoothed over sets.

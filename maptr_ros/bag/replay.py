@@ -273,16 +273,17 @@ def _mapper_process(
         try:
             yield process
         finally:
-            _stop_process(process)
+            stop_process(process)
 
 
-def _stop_process(process: subprocess.Popen) -> None:
-    """SIGINT a running ``process`` and wait for it; kill it after 10 s."""
+def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """SIGINT a running ``process`` (as Ctrl-C does) and wait for it; kill it after
+    ``timeout_s``."""
     if process.poll() is not None:
         return
     process.send_signal(signal.SIGINT)
     try:
-        process.wait(timeout=10)
+        process.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -39,9 +38,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from tqdm import tqdm
 
-from maptr_ros.bench.tracking import cpu_name
+from maptr_ros.bag.replay import stop_process
 from maptr_ros.errors import MaptrError, report_error
 from maptr_ros.ros.graph_isolation import isolate_graph
+from maptr_ros.runtime.cpu_features import detect_cpu_features
 
 #: The acceptance bound (issue #43): growth of the resident set after warm-up.
 GROWTH_BOUND_MIB = 10.0
@@ -179,17 +179,6 @@ class Driver:
             self.process.wait()
 
 
-def stop_node(process: subprocess.Popen) -> None:
-    """Stop the node as Ctrl-C does, then kill if it hangs."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=20.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
     """Run the node and the driver for ``args.minutes``; the samples."""
     duration_s = args.minutes * 60.0
@@ -239,13 +228,13 @@ def soak(args: argparse.Namespace, log_dir: Path) -> list[Sample]:
         finally:
             watch.close()
             driver.stop()
-            stop_node(node)
+            stop_process(node, timeout_s=20.0)
     return samples
 
 
 def print_header(args: argparse.Namespace) -> None:
     """The CPU, what runs, and the table's header."""
-    print(f"CPU: {cpu_name()}")
+    print(f"CPU: {detect_cpu_features().model}")
     model = args.checkpoint or "the shipped model (models/maptr_default.pt)"
     print(
         f"mapper: {model}, tracking and local map in odom (radius "

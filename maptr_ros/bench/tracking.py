@@ -32,13 +32,15 @@ from maptr_ros.bag.io import ReadReport, read_bag
 from maptr_ros.bag.recorded_rig import rig_from_bag
 from maptr_ros.classes import MapClass
 from maptr_ros.elements import MapElement
-from maptr_ros.evaluation.temporal import TemporalParams, pair_consistency
+from maptr_ros.evaluation.chamfer import chamfer_distance
+from maptr_ros.evaluation.temporal import TemporalParams, in_window, pair_consistency
 from maptr_ros.frames import PC_RANGE, apply_transform, invert_transform, make_transform
 from maptr_ros.geometry import resample_polyline
 from maptr_ros.ros.element_tracking import MapTracking
 from maptr_ros.ros.messages import OutputMap, stamp_to_ns
 from maptr_ros.ros.tf_buffer import TransformBuffer, TransformError
 from maptr_ros.ros.topics import ELEMENTS_TOPIC, GT_TOPIC, TF_STATIC_TOPIC, TF_TOPIC
+from maptr_ros.runtime.cpu_features import detect_cpu_features
 from maptr_ros.tracking import ElementTracker, TrackerParams
 
 
@@ -266,7 +268,7 @@ def frame_figures(
             cols = [j for j in np.flatnonzero(b.class_ids == c) if len(cut_b[j]) >= 1]
             if not rows or not cols:
                 continue
-            cost = np.array([[_chamfer(cut_a[i], cut_b[j]) for j in cols] for i in rows])
+            cost = np.array([[chamfer_distance(cut_a[i], cut_b[j]) for j in cols] for i in rows])
             for r, k in zip(*linear_sum_assignment(cost), strict=True):
                 if cost[r, k] > match_m:
                     continue
@@ -301,30 +303,8 @@ def _cut(pts_bev: np.ndarray, T_other_from_bev: np.ndarray, pc_range: tuple) -> 
     """The points ``(K, 2)`` inside the window both in their own BEV frame and in the other
     frame's (``T_other_from_bev``)."""
     other = apply_transform(T_other_from_bev, pts_bev)[:, :2]
-    inside = _in_window(pts_bev, pc_range) & _in_window(other, pc_range)
+    inside = in_window(pts_bev, pc_range) & in_window(other, pc_range)
     return pts_bev[inside]
-
-
-def _in_window(pts: np.ndarray, pc_range: tuple) -> np.ndarray:
-    x0, y0, _, x1, y1, _ = pc_range
-    return (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
-
-
-def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
-    """The evaluation's Chamfer distance between point sets ``(K, 2)`` and ``(L, 2)``."""
-    d = np.linalg.norm(p[:, None] - q[None], axis=-1)
-    return float((d.min(1).mean() + d.min(0).mean()) / 2)
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), for the figures."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -349,7 +329,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.outputs is None:
-        print(f"{cpu_name()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
+        print(
+            f"{detect_cpu_features().model}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+        )
         for name, ms in time_tracker(args.sets).items():
             p50, p99 = np.percentile(ms, [50, 99])
             print(f"{name}, 50 elements: {p50:.3f} ms p50, {p99:.3f} ms p99, {ms.max():.3f} max")

@@ -221,7 +221,7 @@ def consecutive_pairs(frames: Sequence[Frame]) -> list[tuple[Frame, Frame]]:
     return [(a, b) for a, b in itertools.pairwise(frames) if a.drive == b.drive]
 
 
-def _in_window(pts: np.ndarray, pc_range: Sequence[float]) -> np.ndarray:
+def in_window(pts: np.ndarray, pc_range: Sequence[float]) -> np.ndarray:
     """``(...)`` whether BEV points ``(..., 2)`` lie in the window (edges included)."""
     x, y = pts[..., 0], pts[..., 1]
     return (x >= pc_range[0]) & (x <= pc_range[3]) & (y >= pc_range[1]) & (y <= pc_range[4])
@@ -238,7 +238,7 @@ def _clipped(
     x, y = resample_polylines_xy([e.pts_bev for e in elements], n)
     pts = np.stack([x, y], axis=-1)
     in_other = apply_transform(T_other_from_own, pts)[..., :2]
-    return pts, _in_window(pts, params.pc_range) & _in_window(in_other, params.pc_range)
+    return pts, in_window(pts, params.pc_range) & in_window(in_other, params.pc_range)
 
 
 def pair_consistency(
