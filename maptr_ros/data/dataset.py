@@ -33,7 +33,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -70,6 +70,9 @@ from maptr_ros.geometry import (
     padded_permutation_group,
     resample_polyline,
 )
+
+if TYPE_CHECKING:
+    from maptr_ros.model.config import MapTRConfig
 
 
 def element_targets(
@@ -192,6 +195,30 @@ class MapDataset(Dataset):
             gt = self.reader.ground_truth(self.pc_range, progress=verbose)
             self._gt = {i: gt[rec.sample_token] for i, rec in enumerate(self.reader)}
             self.reader.clear_maps()  # workers then need no copy of the maps
+
+    @classmethod
+    def for_network(
+        cls,
+        dataroot: str | Path,
+        version: str,
+        split: str,
+        network: MapTRConfig,
+        **options: Any,
+    ) -> MapDataset:
+        """The dataset as ``network`` sees it: its cameras, input size, resize filter,
+        normalisation and BEV range; ``options`` are the other keyword arguments."""
+        return cls(
+            dataroot,
+            version,
+            split,
+            fit_size=network.input_size,  # whatever size the dataset stores
+            resize_filter=network.resize_filter,
+            pixel_mean=network.pixel_mean,
+            pixel_std=network.pixel_std,
+            camera_names=network.camera_names,
+            pc_range=network.pc_range,
+            **options,
+        )
 
     @property
     def camera_names(self) -> tuple[str, ...]:

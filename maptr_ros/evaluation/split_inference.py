@@ -85,19 +85,8 @@ def _predict_split(
         backend=settings.backend,
         calibration_frames=RENDERED_FRAMES,
     )
-    cfg = predictor.config
-    dataset = MapDataset(
-        dataroot,
-        version,
-        split,
-        fit_size=cfg.input_size,  # as in training, whatever size the dataset stores
-        resize_filter=cfg.resize_filter,
-        pixel_mean=cfg.pixel_mean,
-        pixel_std=cfg.pixel_std,
-        camera_names=cfg.camera_names,
-        pc_range=cfg.pc_range,
-        train=False,
-        verbose=True,
+    dataset = MapDataset.for_network(
+        dataroot, version, split, predictor.config, train=False, verbose=True
     )
     indices = list(range(len(dataset)))
     if settings.scenes is not None:

@@ -168,8 +168,6 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
     The training set joins ``cfg.dataroot``'s training split with those of
     ``cfg.extra_train_dataroots``, in that order; validation is ``cfg.dataroot``'s alone.
     """
-    # Each camera's images are fitted into the network input, as the Predictor fits them.
-    fit_size = model_config.input_size
     dense = None
     if model_config.has_dense_heads:
         dense = DenseTargetConfig.for_network(
@@ -182,19 +180,15 @@ def build_datasets(cfg: TrainConfig, model_config: MapTRConfig) -> tuple[Dataset
     robust = CAMERA_ROBUST if cfg.camera_robust else None  # None: the defaults when training
 
     def make(root: str, split: str, train: bool) -> Dataset:
-        return map_dataset.MapDataset(
+        # Each camera's images are fitted into the network input, as the Predictor fits them.
+        return map_dataset.MapDataset.for_network(
             root,
             cfg.version,
             split,
-            fit_size=fit_size,
-            resize_filter=model_config.resize_filter,
-            pixel_mean=model_config.pixel_mean,
-            pixel_std=model_config.pixel_std,
-            camera_names=model_config.camera_names,
+            model_config,
             permutation_group=cfg.permutation_group,
             train=train,
             augment=robust if train else None,
-            pc_range=model_config.pc_range,
             dense_targets=dense if train else None,
         )
 
