@@ -55,10 +55,11 @@ from maptr_ros.ros.ego_pose import DEFAULT_ODOM_FRAMES, CanBusInput
 from maptr_ros.ros.element_tracking import MapTracking, tracking_from_params
 from maptr_ros.ros.extrinsics import RigExtrinsics, TfExtrinsics
 from maptr_ros.ros.images import InvalidMessageError
-from maptr_ros.ros.mailbox import ACCOUNTING, LatestSetMailbox
+from maptr_ros.ros.mailbox import LatestSetMailbox
 from maptr_ros.ros.map_inference import MapInference
 from maptr_ros.ros.memory import limit_malloc_arenas, start_memory_trace
 from maptr_ros.ros.messages import diagnostics_msg, stamp_to_ns
+from maptr_ros.ros.node_diagnostics import node_diagnostics
 from maptr_ros.ros.node_params import (
     PARAMETERS,
     RUNTIME,
@@ -81,11 +82,6 @@ from maptr_ros.runtime.predictor import Predictor, default_checkpoint
 NODE_NAME = "mapper"
 #: Seconds between re-reads of the input publishers' QoS offers.
 QOS_REFRESH_S = 1.0
-#: What to try when a camera's publisher is up but its images stop arriving.
-STALL_FIXES = (
-    "restart the driver, send compressed images (input_type:=compressed), or run driver and "
-    "node with FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA"
-)
 #: The interpreter's thread switch interval in the node process, seconds.
 GIL_SWITCH_INTERVAL_S = 0.0005
 #: How long deactivate waits for the camera set in progress, seconds.
@@ -556,76 +552,11 @@ class MapperNode(LifecycleNode):
 
     def _publish_diagnostics(self) -> None:
         stamp_ns = self.get_clock().now().nanoseconds
-        values, problems = self._diagnostics()
+        values, problems = node_diagnostics(self)
         level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         text = "; ".join(problems) or "ok"
         name = f"{NODE_NAME}: map inference"
         self.diagnostics_pub.publish(diagnostics_msg(stamp_ns, name, values, level, text))
-
-    def _diagnostics(self) -> tuple[dict[str, object], list[str]]:
-        """Every diagnostics value, and the problems the status message names."""
-        values = self.stats.snapshot()
-        values.update(self._mailbox.accounting())
-        values["accounting"] = ACCOUNTING
-        values["model_loads"] = self.model_loads
-        with self._sync_lock:
-            now_ns = time.monotonic_ns()
-            active = self.sync.active_cameras(now_ns)
-            offsets = self.sync.latest_offsets_ms(now_ns)
-        for camera, (offset_ms, age_ms) in offsets.items():
-            values[f"stamp_offset_ms_{camera}"] = round(offset_ms, 1)
-            values[f"age_ms_{camera}"] = round(age_ms, 1)
-        health, behind = self.health.report(now_ns)
-        values.update(health)
-        for key, subscription in self.inputs.items():
-            values[f"qos_{key}"] = subscription.reliability_name
-        values["extrinsics"] = self.extrinsics_source
-        values["tf_backend"] = self.tf.backend
-        extrinsics_status = self.extrinsics.status()
-        values.update(extrinsics_status)
-        values.update(self.extrinsics.counters())
-        values.update(self.stamped_tf.counters())
-        values["can_bus"] = "unused by the model"
-        if self.can_bus is not None:
-            values["can_bus"] = self.can_bus.status()
-            values.update(self.can_bus.counters())
-        values["tracking"] = "off"
-        if self.tracking is not None:
-            values["tracking"] = self.tracking.status()
-            values.update(self.tracking.counters())
-        missing = [c for c in self.cameras if c not in active]
-        values["cameras_active"] = ",".join(active)
-        values["cameras_missing"] = ",".join(missing)
-
-        problems = [self._missing_text(missing)] if missing else []
-        for text in behind:
-            problems.append(text)
-            self.get_logger().warning(text, throttle_duration_sec=10.0)
-        fallback = [k.removeprefix("extrinsics_") for k, v in extrinsics_status.items()
-                    if "fallback" in v]  # fmt: skip
-        if fallback:
-            problems.append(
-                f"extrinsics of {', '.join(fallback)} from the {self.rig_name} (no TF)"
-            )
-        if "fallback" in str(values["can_bus"]):
-            problems.append("can_bus fallback: no ego pose in TF")
-        if "no TF" in str(values["tracking"]):
-            problems.append("element tracking without ego-motion compensation: no TF")
-        return values, problems
-
-    def _missing_text(self, missing: list[str]) -> str:
-        """``missing cameras: ...``, saying which of them still have a publisher: a driver
-        that is up but silent (paused, or its images no longer delivered) is not one that
-        left."""
-        text = f"missing cameras: {', '.join(missing)}"
-        published = [c for c in missing if self.count_publishers(self.inputs[f"image_{c}"].topic)]
-        if published:
-            who = "all" if published == missing else ", ".join(published)
-            text += (
-                f" ({who}: publisher still there, so not publishing or not delivered; "
-                f"if the driver still publishes: {STALL_FIXES})"
-            )
-        return text
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the set in progress) and destroy the node."""
