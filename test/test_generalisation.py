@@ -84,7 +84,8 @@ def test_the_script_refuses_training_and_selection_seeds(capsys):
     sys.modules[spec.name] = module  # its dataclass looks itself up there
     spec.loader.exec_module(module)
     used = module.used_seeds(module.STAGES)
-    assert {777, 2026} <= used and 9101 not in used
+    # stage 18 trained on the fresh roots 9110 to 9121; 9101 to 9103 are the card's table
+    assert {777, 2026, 9110, 9121} <= used and not {9101, 9102, 9103} & used
     status = module.main(["--roots", "/nonexistent", "--seeds", "777", "--low-roots", "/x"])
     assert status != 0
     assert "seeds [777] are training or selection data" in capsys.readouterr().err

@@ -21,6 +21,18 @@ data:  # the synthetic dataset roots the commands name
   DATA2030: maptr-synth --out DATA2030 --scenes 140 --val-scenes 0 --seed 2030 --image-scale 0.2
   DATA2031: maptr-synth --out DATA2031 --scenes 140 --val-scenes 0 --seed 2031 --image-scale 0.2 --workers 2
   DATA777: maptr-synth --out DATA777 --scenes 15 --val-scenes 15 --seed 777 --image-scale 0.2
+  DATAF9110: maptr-synth --out DATAF9110 --scenes 8 --val-scenes 0 --seed 9110 --image-scale 1.0
+  DATAF9111: maptr-synth --out DATAF9111 --scenes 8 --val-scenes 0 --seed 9111 --image-scale 1.0
+  DATAF9112: maptr-synth --out DATAF9112 --scenes 8 --val-scenes 0 --seed 9112 --image-scale 1.0
+  DATAF9113: maptr-synth --out DATAF9113 --scenes 8 --val-scenes 0 --seed 9113 --image-scale 1.0
+  DATAF9114: maptr-synth --out DATAF9114 --scenes 8 --val-scenes 0 --seed 9114 --image-scale 1.0
+  DATAF9115: maptr-synth --out DATAF9115 --scenes 8 --val-scenes 0 --seed 9115 --image-scale 1.0
+  DATAF9116: maptr-synth --out DATAF9116 --scenes 8 --val-scenes 0 --seed 9116 --image-scale 1.0
+  DATAF9117: maptr-synth --out DATAF9117 --scenes 8 --val-scenes 0 --seed 9117 --image-scale 1.0
+  DATAF9118: maptr-synth --out DATAF9118 --scenes 8 --val-scenes 0 --seed 9118 --image-scale 1.0
+  DATAF9119: maptr-synth --out DATAF9119 --scenes 8 --val-scenes 0 --seed 9119 --image-scale 1.0
+  DATAF9120: maptr-synth --out DATAF9120 --scenes 8 --val-scenes 0 --seed 9120 --image-scale 1.0
+  DATAF9121: maptr-synth --out DATAF9121 --scenes 8 --val-scenes 0 --seed 9121 --image-scale 1.0
 
 stages:
   - stage: 1
