@@ -174,6 +174,12 @@ def line_summary(stages: list[dict] | None = None) -> list[str]:
 
 #: ``scripts/generalisation.py``'s figure file: the model on fresh seeds at two image sizes.
 GENERALISATION = "generalisation"
+#: Other models on the same fresh seeds, a pooled row each: (row name, figure file), shown
+#: where the file is present.
+GENERALISATION_OTHERS = (
+    ("stage 17 (the previous model)", "stage17_generalisation"),
+    ("stage 18 (not shipped)", "stage18_candidate_generalisation"),
+)
 
 
 def _with_interval(node: dict) -> str:
@@ -216,6 +222,18 @@ def generalisation_table(figures: Path = FIGURES) -> list[str]:
                  f"{b['mean_over_sets']:.1f})", sum(s["scenes"] for s in sets), a["num_samples"],
                  f"**{_with_interval(a)}**", f"**{_with_interval(b)}**",
                  _signed_interval(pool["difference"]), worst(a), "", worst(b)])  # fmt: skip
+    for name, file in GENERALISATION_OTHERS:
+        if not (figures / f"{file}.json").exists():
+            continue
+        other = _figure(figures, file)
+        if [s["name"] for s in other["sets"]] != [s["name"] for s in sets]:
+            raise SystemExit(f"{file}.json is not on the sets of {GENERALISATION}.json")
+        pool = other["pooled"]
+        a, b = pool["sizes"][full], pool["sizes"][low]
+        rows.append([f"{name}, pooled (mean of the sets: {a['mean_over_sets']:.1f} / "
+                     f"{b['mean_over_sets']:.1f})", sum(s["scenes"] for s in other["sets"]),
+                     a["num_samples"], _with_interval(a), _with_interval(b),
+                     _signed_interval(pool["difference"]), worst(a), "", worst(b)])  # fmt: skip
     lines = _table(header, rows)
     lines += ["", f"Worst scenes at {full} (their worst sample drawn: predictions over the "
               "ground truth):", ""]  # fmt: skip

@@ -47,6 +47,24 @@ def test_a_changed_figure_file_fails_the_check(tmp_path, capsys):
     assert "**51.2**" in card.read_text()
 
 
+def test_other_models_rows_must_be_on_the_same_fresh_sets(tmp_path):
+    script = _load_script()
+    figures = tmp_path / "model"
+    figures.mkdir()
+    for path in (ROOT / "docs" / "model").iterdir():
+        (figures / path.name).write_bytes(path.read_bytes())
+    name, file = script.GENERALISATION_OTHERS[0]
+    other = json.loads((figures / f"{script.GENERALISATION}.json").read_text())
+    (figures / f"{file}.json").write_text(json.dumps(other))
+    assert f"{name}, pooled" in "\n".join(script.generalisation_table(figures))
+    other["sets"][0]["name"] = "seed 1"
+    (figures / f"{file}.json").write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="not on the sets"):
+        script.generalisation_table(figures)
+    (figures / f"{file}.json").unlink()
+    assert f"{name}, pooled" not in "\n".join(script.generalisation_table(figures))
+
+
 def test_every_figure_file_the_stages_name_exists():
     script = _load_script()
     stages = script.load_stages()
