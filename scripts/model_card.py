@@ -32,13 +32,19 @@ CLASSES = ("divider", "ped_crossing", "boundary")
 HEADLINE = (
     ("validation", "fp32 (reference path)", "val_fp32"),
     ("validation", "auto (the node's default path)", "val_auto"),
-    ("validation", "stage 13 (the previous model), fp32", "stage13_epyc_val_fp32"),
+    ("validation", "stage 17 (the previous model), fp32", "stage17_val_fp32"),
     ("seed 777, 15 scenes", "fp32 (reference path)", "seed777_fp32"),
     ("seed 777, 15 scenes", "auto (the node's default path)", "seed777_auto"),
-    ("seed 777, 15 scenes", "stage 13 (the previous model), fp32", "stage13_epyc_seed777x15_fp32"),
+    ("seed 777, 15 scenes", "stage 17 (the previous model), fp32", "stage17_seed777_fp32"),
+    ("seed 777 at 1600 x 900", "fp32 (reference path)", "seed777f_fp32"),
+    ("seed 777 at 1600 x 900", "stage 17 (the previous model), fp32", "stage17_seed777f_fp32"),
 )
 #: The comparison with the previous model: (set, ``maptr-compare --json`` file).
-COMPARISON = (("validation", "compare_val"), ("seed 777, 15 scenes", "compare_seed777"))
+COMPARISON = (
+    ("validation", "compare_val"),
+    ("seed 777, 15 scenes", "compare_seed777"),
+    ("seed 777 at 1600 x 900", "compare_seed777f"),
+)
 
 _REGION = re.compile(
     r"(<!-- generated: (?P<name>[a-z_]+) -->\n)(?P<body>.*?)(<!-- end generated -->)", re.S
@@ -176,10 +182,7 @@ def line_summary(stages: list[dict] | None = None) -> list[str]:
 GENERALISATION = "generalisation"
 #: Other models on the same fresh seeds, a pooled row each: (row name, figure file), shown
 #: where the file is present.
-GENERALISATION_OTHERS = (
-    ("stage 17 (the previous model)", "stage17_generalisation"),
-    ("stage 18 (not shipped)", "stage18_candidate_generalisation"),
-)
+GENERALISATION_OTHERS = (("stage 17 (the previous model)", "stage17_generalisation"),)
 
 
 def _with_interval(node: dict) -> str:

@@ -44,7 +44,7 @@ def test_a_changed_figure_file_fails_the_check(tmp_path, capsys):
     assert "differs from the figure files" in capsys.readouterr().out
     assert script.main(["--card", str(card), "--figures", str(figures)]) == 0  # rewrites it
     assert script.main(["--check", "--card", str(card), "--figures", str(figures)]) == 0
-    assert "**51.2**" in card.read_text()
+    assert f"**{changed['mAP']:.1f}**" in card.read_text()
 
 
 def test_other_models_rows_must_be_on_the_same_fresh_sets(tmp_path):

@@ -227,7 +227,7 @@ def test_regress_gives_the_temporal_figures_of_the_sample_bag() -> None:
     report = regress(DATA / "sample_scene_golden", DATA / "sample_scene")
     t = report.temporal
     assert t is not None and t.num_frames == 40 and t.num_drives == 1
-    assert t.ids_source == "tracker"  # the golden bag predates MapElement.id
+    assert t.ids_source == "recorded"  # the golden bag carries the node's MapElement ids
     assert t.gt_consistency.pct > 95.0
     assert 0.0 < t.consistency.pct <= 100.0
     assert t.cmap_result.map_pct <= t.map_result.map_pct

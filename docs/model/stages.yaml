@@ -21,6 +21,7 @@ data:  # the synthetic dataset roots the commands name
   DATA2030: maptr-synth --out DATA2030 --scenes 140 --val-scenes 0 --seed 2030 --image-scale 0.2
   DATA2031: maptr-synth --out DATA2031 --scenes 140 --val-scenes 0 --seed 2031 --image-scale 0.2 --workers 2
   DATA777: maptr-synth --out DATA777 --scenes 15 --val-scenes 15 --seed 777 --image-scale 0.2
+  DATA777F: maptr-synth --out DATA777F --scenes 15 --val-scenes 15 --seed 777 --image-scale 1.0 --workers 2
   DATAF9110: maptr-synth --out DATAF9110 --scenes 8 --val-scenes 0 --seed 9110 --image-scale 1.0
   DATAF9111: maptr-synth --out DATAF9111 --scenes 8 --val-scenes 0 --seed 9111 --image-scale 1.0
   DATAF9112: maptr-synth --out DATAF9112 --scenes 8 --val-scenes 0 --seed 9112 --image-scale 1.0
@@ -371,7 +372,7 @@ stages:
       in the tree as `models/candidates/stage16.pt`, stage 17's start, until stage 17 shipped
       (`git show 4ecf1bf:models/candidates/stage16.pt`)
   - stage: 17
-    name: "17 (this file)"
+    name: "17"
     shipped: true
     machine: "EPYC"
     from: "stage 16's file (dense heads carried)"
@@ -379,8 +380,8 @@ stages:
     scenes: 408
     steps: 3500
     hours: "1.70"
-    compare: "compare"
-    train480: "train480_fp32"
+    compare: "stage17_compare"
+    train480: "stage17_train480_fp32"
     commands:
       - "maptr-train --config small --dataroot DATA --extra-train-root DATA2031 --extra-train-root DATA2027 --version v1.0-synth --out RUN17 --init-weights models/candidates/stage16.pt --lr 2e-4 --backbone-lr-mult 1.0 --warmup-steps 100 --batch-size 4 --workers 1 --max-steps 3500 --seed 17 --bev-seg-weight 1 --pv-seg-weight 2 --depth-weight 3 --keep-every 1 --ckpt-every 100"
     notes: >-
@@ -388,5 +389,34 @@ stages:
       its trained dense heads), the same heads, the training scenes of DATA, DATA2031 and DATA2027
       (408 scenes, 16 320 samples, 4080 steps per epoch), a cosine schedule of 3500 steps at 2e-4
       (what the session's time allowed): (command above), in one go (1.70 h on the trainer's
-      clock, median 1.72 s per step); this file is its last checkpoint (`RUN17/last.pt`, step
-      3500), released with its dense heads
+      clock, median 1.72 s per step); its file was its last checkpoint (`RUN17/last.pt`, step
+      3500), released with its dense heads; shipped until stage 18 (`git show
+      85f8abd:models/maptr_default.pt`)
+  - stage: 18
+    name: "18 (this file)"
+    shipped: true
+    machine: "EPYC"
+    from: "stage 17's file (dense heads carried)"
+    data: [DATA, DATAF9110, DATAF9111, DATAF9112, DATAF9113, DATAF9114, DATAF9115, DATAF9116, DATAF9117, DATAF9118, DATAF9119, DATAF9120, DATAF9121]
+    scenes: 224
+    steps: 4422
+    hours: "1.26"
+    compare: "compare"
+    commands:
+      - "maptr-train --config small --dataroot DATA --extra-train-root DATAF9110 --extra-train-root DATAF9111 --extra-train-root DATAF9112 --extra-train-root DATAF9113 --extra-train-root DATAF9114 --extra-train-root DATAF9115 --extra-train-root DATAF9116 --extra-train-root DATAF9117 --extra-train-root DATAF9118 --extra-train-root DATAF9119 --extra-train-root DATAF9120 --extra-train-root DATAF9121 --version v1.0-synth --out RUN18 --init-weights models/maptr_default.pt --lr 2e-4 --backbone-lr-mult 1.0 --warmup-steps 100 --batch-size 4 --workers 1 --max-steps 5000 --seed 18 --bev-seg-weight 1 --pv-seg-weight 2 --depth-weight 3 --camera-robust --keep-every 1 --ckpt-every 100"
+    notes: >-
+      issue #45: the camera's own resolution. On the EPYC, from stage 17's file
+      (`models/maptr_default.pt` then, with its trained dense heads), the training scenes of DATA
+      (128, the 320 x 180 renders) and twelve 1600 x 900 roots of eight scenes each (seeds 9110
+      to 9121, made as fresh evaluation seeds and turned into training data before any figure of
+      them; 96 scenes), 224 scenes, 8960 samples, 2240 steps per epoch, with the camera-appearance
+      augmentations (`--camera-robust`): (command above), stopped (SIGINT) at step 4422 of the
+      5000-step cosine schedule (learning rate 7e-6 there, so that its measurement fitted the
+      session) (1.26 h on the trainer's clock, median 1.02 s per step; validation after epoch 1:
+      47.4). This file is `RUN18/last.pt` (step 4422) released with its dense heads. The ship
+      rule from this stage on, decided when its 320 x 180 figures (validation and DATA777) were
+      in and before any figure at 1600 x 900: the paired interval against the shipped model above
+      zero on DATA777 rendered at 1600 x 900 (DATA777F, the same 15 scenes at the size a camera
+      delivers), and at 320 x 180 no loss beyond 1 mAP (the issue's "within 1 mAP") on
+      validation and DATA777; stage 18: +2.5 [+0.9, +3.8] at 1600 x 900, -0.5 on validation,
+      -0.9 on DATA777

@@ -26,7 +26,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: maptr_msgs/msg/MapElementArray
       type_description_hash: 
-        RIHS01_c08bc06752bfc31c22906fb41318c1ef8990e659289237860f9be4df8faa4e80
+        RIHS01_81a1ea0c161d32ce5330a8ca6bdd1b3720ba753e1dd5a2243cfc595ba6bc0dea
   - message_count: 40
     topic_metadata:
       name: /hd_map/markers
