@@ -125,7 +125,9 @@ def test_per_camera_weights_of_another_rig_keep_shared_cameras_and_say_what_star
 
 def test_checkpoints_record_their_bev_frame_and_older_ones_mean_lidar_top(tmp_path: Path):
     shipped = load_checkpoint(default_checkpoint())
-    assert "bev_frame" not in shipped and checkpoint_bev_frame(shipped) == LIDAR_TOP_BEV
+    assert checkpoint_bev_frame(shipped) == LIDAR_TOP_BEV  # recorded since stage 18
+    older = {k: v for k, v in shipped.items() if k != "bev_frame"}  # as stage 17 and before
+    assert checkpoint_bev_frame(older) == LIDAR_TOP_BEV
     predictor = Predictor(default_checkpoint(), device="cpu", backend="eager")
     assert predictor.bev_frame == LIDAR_TOP_BEV and predictor.rig.camera_names == CAMERA_NAMES
     rig = load_rig(RIG_FILE)

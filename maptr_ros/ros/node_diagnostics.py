@@ -10,12 +10,9 @@ the wording.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
+from typing import Any
 
 from maptr_ros.ros.mailbox import ACCOUNTING
-
-if TYPE_CHECKING:
-    from maptr_ros.ros.node import MapperNode
 
 #: What to try when a camera's publisher is up but its images stop arriving.
 STALL_FIXES = (
@@ -26,8 +23,9 @@ STALL_FIXES = (
 __all__ = ["STALL_FIXES", "missing_cameras_text", "node_diagnostics"]
 
 
-def node_diagnostics(node: MapperNode) -> tuple[dict[str, object], list[str]]:
-    """Every diagnostics value of an active ``node``, and the problems the status names."""
+def node_diagnostics(node: Any) -> tuple[dict[str, object], list[str]]:
+    """Every diagnostics value of an active ``MapperNode``, and the problems the status names
+    (the node is not imported here: it imports this module)."""
     values = node.stats.snapshot()
     values.update(node._mailbox.accounting())
     values["accounting"] = ACCOUNTING
@@ -76,7 +74,7 @@ def node_diagnostics(node: MapperNode) -> tuple[dict[str, object], list[str]]:
     return values, problems
 
 
-def missing_cameras_text(node: MapperNode, missing: list[str]) -> str:
+def missing_cameras_text(node: Any, missing: list[str]) -> str:
     """``missing cameras: ...``, saying which of them still have a publisher: a driver that
     is up but silent (paused, or its images no longer delivered) is not one that left."""
     text = f"missing cameras: {', '.join(missing)}"
